@@ -1,0 +1,37 @@
+# Two commands for a fresh machine (see README):
+#   make demo   -- the main job: router, site and station as separate processes, the experiment
+#   make test   -- the test suite
+# Both create .venv and install what they need (Debian packages too, when run as root).
+
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+APT_PKGS := libfreenect0.5 iproute2
+
+.PHONY: demo test system-deps install clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+# libfreenect (and its fakenect replay library) for the Kinect path; iproute2 for network tests.
+system-deps:
+	@missing=""; for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	  else echo "missing Debian packages:$$missing (run: sudo apt-get install$$missing)"; fi; \
+	fi
+
+demo: system-deps $(STAMP)
+	$(BIN)/hmi-demo --out out/demo
+
+test: system-deps $(STAMP)
+	$(BIN)/python -m pytest
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,49 @@
+"""Zenoh key expressions of the system, in one place (DESIGN.md §2).
+
+Several robots share one router by robot id: every key starts with ``hmi/<robot>/``.
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "hmi"
+DEFAULT_ROBOT = "arm0"
+ROLES = ("station", "site")
+_ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_robot_id(robot: str) -> str:
+    """Return ``robot`` if it is a valid id (letters, digits, ``_``, ``-``; 1-64), else raise ValueError."""
+    if not isinstance(robot, str) or not _ROBOT_ID.match(robot):
+        raise ValueError(
+            f"invalid robot id {robot!r}: use 1-64 letters, digits, '_' or '-' (no '/', '*', '$', '?', '#')"
+        )
+    return robot
+
+
+def hand(robot: str = DEFAULT_ROBOT) -> str:
+    """``HandSample`` at frame rate, station → site."""
+    return f"{PREFIX}/{check_robot_id(robot)}/hand"
+
+
+def state(robot: str = DEFAULT_ROBOT) -> str:
+    """``RobotState`` telemetry, site → any."""
+    return f"{PREFIX}/{check_robot_id(robot)}/state"
+
+
+def scene(robot: str = DEFAULT_ROBOT) -> str:
+    """``SceneState``, simulated world → simulated operator."""
+    return f"{PREFIX}/{check_robot_id(robot)}/scene"
+
+
+def estop(robot: str = DEFAULT_ROBOT) -> str:
+    """``EStop`` engage / release, any authorised → site."""
+    return f"{PREFIX}/{check_robot_id(robot)}/estop"
+
+
+def alive(robot: str = DEFAULT_ROBOT, role: str = "station") -> str:
+    """Liveliness token of a ``station`` or ``site``."""
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r}; expected one of {ROLES}")
+    return f"{PREFIX}/{check_robot_id(robot)}/alive/{role}"

@@ -1,0 +1,334 @@
+"""Wire messages and their msgpack codec (DESIGN.md §2).
+
+Every message is a msgpack map with an envelope and a body:
+
+=========  ==============================================================
+``v``      schema version ``[major, minor]``; a different major is refused,
+           a newer minor is accepted (unknown keys are ignored)
+``type``   ``"hand"``, ``"state"``, ``"scene"`` or ``"estop"``
+``seq``    sender's sequence number, integer in ``[0, 2**63)``
+``t``      sender's wall-clock time when the message was stamped, UNIX s
+=========  ==============================================================
+
+The body fields of each message type are the dataclass fields below; their
+wire names, types, units and ranges are listed in ``docs/protocol.md``.
+
+:func:`decode` validates everything (types, finite numbers, unit quaternions,
+ranges, sizes) and raises :class:`ProtocolError` -- and nothing else -- for any
+payload that is not a valid message. A receiver drops and counts such payloads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar
+
+import msgpack
+
+SCHEMA_VERSION: tuple[int, int] = (1, 0)
+MAX_PAYLOAD_BYTES = 64 * 1024
+MAX_POSITION_M = 100.0
+MAX_JOINTS = 16
+MAX_TEXT = 256
+UNIT_QUATERNION_TOLERANCE = 1e-3
+MODES = ("TRACK", "HOLD", "ESTOP", "FAULT")
+
+
+class ProtocolError(ValueError):
+    """A payload that does not decode or validate as a message."""
+
+
+# ---------------------------------------------------------------------------
+# Field validators: each takes the wire value and returns the Python value, or
+# raises ProtocolError. The same validators check values before encoding.
+# ---------------------------------------------------------------------------
+Validator = Callable[[str, Any], Any]
+
+
+def _real(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProtocolError(f"{name}: expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ProtocolError(f"{name}: not finite ({value})")
+    if not lo <= value <= hi:
+        raise ProtocolError(f"{name}: {value} outside [{lo}, {hi}]")
+    return value
+
+
+def real(lo: float = -math.inf, hi: float = math.inf) -> Validator:
+    return lambda name, value: _real(name, value, lo, hi)
+
+
+def integer(lo: int, hi: int) -> Validator:
+    def check(name: str, value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ProtocolError(f"{name}: expected an integer, got {type(value).__name__}")
+        if not lo <= value <= hi:
+            raise ProtocolError(f"{name}: {value} outside [{lo}, {hi}]")
+        return value
+
+    return check
+
+
+def boolean(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ProtocolError(f"{name}: expected a boolean, got {type(value).__name__}")
+    return value
+
+
+def text(name: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise ProtocolError(f"{name}: expected a string, got {type(value).__name__}")
+    if len(value) > MAX_TEXT:
+        raise ProtocolError(f"{name}: longer than {MAX_TEXT} characters")
+    return value
+
+
+def one_of(*choices: str) -> Validator:
+    def check(name: str, value: Any) -> str:
+        if value not in choices:
+            raise ProtocolError(f"{name}: expected one of {choices}, got {value!r}")
+        return value
+
+    return check
+
+
+def _sequence(name: str, value: Any, min_len: int, max_len: int) -> list:
+    if isinstance(value, tuple):
+        value = list(value)
+    if not isinstance(value, list):
+        raise ProtocolError(f"{name}: expected an array, got {type(value).__name__}")
+    if not min_len <= len(value) <= max_len:
+        want = str(min_len) if min_len == max_len else f"{min_len}..{max_len}"
+        raise ProtocolError(f"{name}: expected {want} elements, got {len(value)}")
+    return value
+
+
+def vector(n: int, bound: float = MAX_POSITION_M) -> Validator:
+    def check(name: str, value: Any) -> tuple[float, ...]:
+        items = _sequence(name, value, n, n)
+        return tuple(_real(f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(items))
+
+    return check
+
+
+def reals(max_len: int = MAX_JOINTS, bound: float = 1e6) -> Validator:
+    def check(name: str, value: Any) -> tuple[float, ...]:
+        items = _sequence(name, value, 0, max_len)
+        return tuple(_real(f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(items))
+
+    return check
+
+
+def points(n: int, bound: float = MAX_POSITION_M) -> Validator:
+    inner = vector(3, bound)
+
+    def check(name: str, value: Any) -> tuple[tuple[float, float, float], ...]:
+        items = _sequence(name, value, n, n)
+        return tuple(inner(f"{name}[{i}]", p) for i, p in enumerate(items))
+
+    return check
+
+
+def quaternion(name: str, value: Any) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(w, x, y, z)``; renormalised after the unit check."""
+    q = vector(4, 1.0 + UNIT_QUATERNION_TOLERANCE)(name, value)
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+        raise ProtocolError(f"{name}: not a unit quaternion (norm {norm:.6f})")
+    return tuple(c / norm for c in q)  # type: ignore[return-value]
+
+
+def optional(inner: Validator) -> Validator:
+    def check(name: str, value: Any) -> Any:
+        return None if value is None else inner(name, value)
+
+    return check
+
+
+def wire(validator: Validator, default: Any = dataclasses.MISSING) -> Any:
+    """A dataclass field carrying its wire validator in the metadata."""
+    if default is dataclasses.MISSING:
+        return field(metadata={"validate": validator})
+    return field(default=default, metadata={"validate": validator})
+
+
+# ---------------------------------------------------------------------------
+# Messages
+# ---------------------------------------------------------------------------
+_SEQ = integer(0, 2**63 - 1)
+_TIME = real(0.0, 1e11)
+
+
+@dataclass(frozen=True)
+class Message:
+    """Envelope shared by all messages: sequence number and stamp time (UNIX s)."""
+
+    TYPE: ClassVar[str] = ""
+    seq: int = wire(_SEQ)
+    t: float = wire(_TIME)
+
+    def encode(self) -> bytes:
+        return encode(self)
+
+
+@dataclass(frozen=True)
+class HandSample(Message):
+    """One hand estimate per camera frame, station → site, in the console (camera) frame.
+
+    Console frame: OpenCV camera axes of the station's RGB-D camera (x right, y down,
+    z forward), metres. ``orientation_wxyz`` rotates hand-frame vectors into it
+    (paper §4.3). ``markers_m`` holds palm, thumb tip and index tip.
+    """
+
+    TYPE: ClassVar[str] = "hand"
+    t_capture: float = wire(_TIME)
+    frame: int = wire(integer(0, 2**63 - 1))
+    tracking: bool = wire(boolean)
+    position_m: tuple[float, float, float] = wire(vector(3))
+    orientation_wxyz: tuple[float, float, float, float] = wire(quaternion)
+    grip_closed: bool = wire(boolean)
+    aperture_m: float = wire(real(0.0, 1.0))
+    markers_m: tuple[tuple[float, float, float], ...] = wire(points(3))
+
+
+@dataclass(frozen=True)
+class RobotState(Message):
+    """Robot-site telemetry, site → any (default 50 Hz), in the robot base frame."""
+
+    TYPE: ClassVar[str] = "state"
+    mode: str = wire(one_of(*MODES))
+    reason: str = wire(text)
+    q_rad: tuple[float, ...] = wire(reals())
+    dq_rad_s: tuple[float, ...] = wire(reals())
+    ee_position_m: tuple[float, float, float] = wire(vector(3))
+    ee_orientation_wxyz: tuple[float, float, float, float] = wire(quaternion)
+    distance_m: float | None = wire(optional(real(0.0, 1e3)))
+    amt_scale: float = wire(real(0.0, 1e3))
+    gripper_closed: bool = wire(boolean)
+    hand_age_s: float | None = wire(optional(real(0.0, 1e9)))
+    overruns: int = wire(integer(0, 2**63 - 1))
+    rejected: int = wire(integer(0, 2**63 - 1))
+    hand_seq: int | None = wire(optional(_SEQ), None)
+    hand_latency_s: float | None = wire(optional(real(0.0, 1e9)), None)
+
+
+@dataclass(frozen=True)
+class SceneState(Message):
+    """What the operator's video would show, simulated world → simulated operator.
+
+    Robot base frame, metres; yaw about the base z axis in radians.
+    """
+
+    TYPE: ClassVar[str] = "scene"
+    ee_position_m: tuple[float, float, float] = wire(vector(3))
+    ee_orientation_wxyz: tuple[float, float, float, float] = wire(quaternion)
+    gripper_closed: bool = wire(boolean)
+    grasped: bool = wire(boolean)
+    block_position_m: tuple[float, float, float] = wire(vector(3))
+    block_yaw_rad: float = wire(real(-100.0, 100.0))
+    block_size_m: tuple[float, float, float] = wire(vector(3, 10.0))
+    target_position_m: tuple[float, float, float] = wire(vector(3))
+    target_yaw_rad: float = wire(real(-100.0, 100.0))
+
+
+@dataclass(frozen=True)
+class EStop(Message):
+    """Emergency stop (``engage``) or release (``not engage``), any authorised → site."""
+
+    TYPE: ClassVar[str] = "estop"
+    engage: bool = wire(boolean)
+    source: str = wire(text)
+    reason: str = wire(text, "")
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls for cls in (HandSample, RobotState, SceneState, EStop)
+}
+
+
+# ---------------------------------------------------------------------------
+# Codec
+# ---------------------------------------------------------------------------
+def _validated_fields(cls: type[Message], values: dict[str, Any], prefix: str) -> dict[str, Any]:
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name in values:
+            out[f.name] = f.metadata["validate"](f"{prefix}{f.name}", values[f.name])
+        elif f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        else:
+            raise ProtocolError(f"{prefix}missing field '{f.name}'")
+    return out
+
+
+def validate(message: Message) -> Message:
+    """Return ``message`` with every field checked (and normalised), or raise ProtocolError."""
+    values = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+    return type(message)(**_validated_fields(type(message), _plain(values), f"{message.TYPE}."))
+
+
+def _plain(value: Any) -> Any:
+    """numpy arrays and scalars → lists and Python numbers, recursively."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def encode(message: Message) -> bytes:
+    """Validate and pack ``message``; raises ProtocolError for an invalid one."""
+    checked = validate(message)
+    body = {f.name: _plain(getattr(checked, f.name)) for f in dataclasses.fields(checked)}
+    body["v"] = list(SCHEMA_VERSION)
+    body["type"] = checked.TYPE
+    payload = msgpack.packb(body, use_bin_type=True)
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"encoded {checked.TYPE} is {len(payload)} B > {MAX_PAYLOAD_BYTES} B")
+    return payload
+
+
+def decode(payload: bytes | bytearray | memoryview, expect: type[Message] | None = None) -> Message:
+    """Unpack and validate one message; raise ProtocolError for anything else.
+
+    ``expect`` restricts the accepted type (a hand sample on the state key is refused).
+    """
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"payload of {len(payload)} B exceeds {MAX_PAYLOAD_BYTES} B")
+    try:
+        body = msgpack.unpackb(
+            bytes(payload),
+            raw=False,
+            strict_map_key=True,
+            max_str_len=4 * MAX_TEXT,
+            max_bin_len=0,
+            max_ext_len=0,
+            max_array_len=4 * MAX_JOINTS,
+            max_map_len=64,
+        )
+    except Exception as exc:  # msgpack raises many types (ExtraData, ValueError, ...)
+        raise ProtocolError(f"not a msgpack message: {type(exc).__name__}: {exc}") from None
+    if not isinstance(body, dict):
+        raise ProtocolError(f"expected a msgpack map, got {type(body).__name__}")
+    version = body.get("v")
+    if (
+        not isinstance(version, list)
+        or len(version) != 2
+        or not all(isinstance(x, int) and not isinstance(x, bool) for x in version)
+    ):
+        raise ProtocolError(f"bad schema version {version!r}; expected [major, minor]")
+    if version[0] != SCHEMA_VERSION[0]:
+        raise ProtocolError(f"unsupported schema major version {version[0]} (speak {SCHEMA_VERSION[0]})")
+    kind = body.get("type")
+    cls = MESSAGE_TYPES.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise ProtocolError(f"unknown message type {kind!r}")
+    if expect is not None and cls is not expect:
+        raise ProtocolError(f"expected a {expect.TYPE} message, got {cls.TYPE}")
+    return cls(**_validated_fields(cls, body, f"{cls.TYPE}."))

@@ -1,0 +1,76 @@
+"""``hmi-router``: the Zenoh router that station and site connect to (DESIGN.md §2).
+
+A plain Zenoh router (``mode: router``) configured by ``deploy/router.json5`` -- Zenoh's
+own JSON5 format, so the official ``zenohd -c deploy/router.json5`` can replace it. It
+logs each session that joins or leaves and exits cleanly on SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import zenoh
+
+from shared import session as zsession
+from shared.logs import setup_logging
+
+log = logging.getLogger("hmi.router")
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "router.json5"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hmi-router",
+        description="Zenoh router for the operator station and the robot site. "
+        "Both connect to it as clients; it only relays.",
+    )
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help=f"Zenoh JSON5 router config (default: {DEFAULT_CONFIG} if present, "
+                   "else listen on tcp/[::]:7447)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
+                   help="endpoint to listen on, repeatable; replaces the file's listen/endpoints "
+                   "(e.g. tcp/0.0.0.0:7447, tls/0.0.0.0:7448)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.log_level)
+    config_file = args.config
+    if config_file is None and DEFAULT_CONFIG.is_file():
+        config_file = str(DEFAULT_CONFIG)
+    listen = args.listen or ([] if config_file else ["tcp/[::]:7447"])
+    settings = zsession.ZenohSettings(mode="router", connect=[], listen=listen, config_file=config_file)
+    try:
+        session = zsession.open_session(settings)
+    except Exception as exc:
+        log.error("cannot start the router: %s", exc)
+        return 2
+
+    def on_transport(event: zenoh.TransportEvent) -> None:
+        t = event.transport
+        verb = "joined" if event.kind == zenoh.SampleKind.PUT else "left"
+        log.info("session %s (%s) %s", t.zid, str(t.whatami).lower(), verb)
+
+    listener = session.info.declare_transport_events_listener(on_transport)
+    log.info("router %s up (config: %s; listen: %s)", session.zid(), config_file or "built-in",
+             ", ".join(listen) if listen else "from config")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.set())
+    stop.wait()
+    log.info("stopping router")
+    listener.undeclare()
+    session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""Opening Zenoh sessions and declaring publishers with per-key QoS (DESIGN.md §2).
+
+Station and site are Zenoh *clients* of a router by default: each needs only an
+outbound connection, which is how the system crosses networks and NATs.
+
+Configuration precedence: Zenoh's defaults < ``--config FILE`` (Zenoh's own JSON5
+format, as ``zenohd`` reads it) < ``--mode`` / ``--connect`` / ``--listen`` flags.
+
+Reconnection: unless the config file sets them, connecting retries for ever
+(``connect/timeout_ms = -1``, ``connect/exit_on_failure = false``) with a short
+back-off, so a client started before its router connects once the router appears,
+and a session whose router restarts reconnects by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from shared import messages
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+MODES = ("client", "peer", "router")
+
+#: Retry back-off while connecting and reconnecting.
+RETRY_JSON5 = "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
+
+
+@dataclass
+class ZenohSettings:
+    """Where and how a process joins the Zenoh network."""
+
+    mode: str = "client"
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER])
+    listen: list[str] = field(default_factory=list)
+    config_file: str | None = None
+
+    def validate(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
+        if self.mode == "client" and not self.connect and self.config_file is None:
+            raise ValueError("connect: a client needs at least one router endpoint")
+        for endpoint in [*self.connect, *self.listen]:
+            if "/" not in endpoint:
+                raise ValueError(f"endpoint {endpoint!r}: expected <proto>/<address>, e.g. {DEFAULT_ROUTER}")
+
+
+@dataclass(frozen=True)
+class QoS:
+    priority: zenoh.Priority
+    congestion_control: zenoh.CongestionControl
+    express: bool
+
+
+#: Per-message-type QoS. Hand samples are real-time, express and dropped under congestion:
+#: a late sample is worth less than the next one. An E-stop is never dropped.
+QOS: dict[str, QoS] = {
+    messages.HandSample.TYPE: QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, True),
+    messages.EStop.TYPE: QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True),
+    messages.RobotState.TYPE: QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.DROP, False),
+    messages.SceneState.TYPE: QoS(zenoh.Priority.DATA, zenoh.CongestionControl.DROP, False),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
+    """Add ``--mode``, ``--connect``, ``--listen``, ``--config`` to a CLI."""
+    g = parser.add_argument_group("zenoh connection")
+    g.add_argument("--mode", choices=MODES, default=None,
+                   help=f"Zenoh mode of this process (default: {default_mode})")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
+                   help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER} for a client)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
+                   help="endpoint to listen on, repeatable (e.g. tcp/0.0.0.0:7447)")
+    g.add_argument("--config", dest="zenoh_config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 config file (the format zenohd reads); flags override it")
+    parser.set_defaults(_zenoh_default_mode=default_mode)
+
+
+def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    """The :class:`ZenohSettings` that the CLI flags of :func:`add_arguments` describe."""
+    mode = args.mode or args._zenoh_default_mode
+    connect = args.connect
+    if connect is None:
+        connect = [DEFAULT_ROUTER] if mode == "client" and args.zenoh_config is None else []
+    s = ZenohSettings(mode=mode, connect=connect, listen=args.listen or [], config_file=args.zenoh_config)
+    s.validate()
+    return s
+
+
+def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
+    """Build the ``zenoh.Config`` for ``settings`` (file first, then flags, then retry defaults)."""
+    settings.validate()
+    if settings.config_file is not None:
+        path = Path(settings.config_file)
+        if not path.is_file():
+            raise ValueError(f"{path}: no such Zenoh config file")
+        try:
+            cfg = zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh.ZError; message says what is wrong
+            raise ValueError(f"{path}: not a usable Zenoh config: {exc}") from None
+    else:
+        cfg = zenoh.Config()
+        # No multicast scouting unless asked for: the topology is explicit (clients → router).
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+    explicit_file = _file_keys(settings.config_file)
+    cfg.insert_json5("mode", json.dumps(settings.mode))
+    if settings.connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    if settings.listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    if "connect" not in explicit_file or "timeout_ms" not in explicit_file.get("connect", {}):
+        cfg.insert_json5("connect/timeout_ms", "-1")
+        cfg.insert_json5("connect/exit_on_failure", "false")
+        cfg.insert_json5("connect/retry", RETRY_JSON5)
+    return cfg
+
+
+def _file_keys(path: str | None) -> dict:
+    """Top-level structure of a JSON5 config file, to know which keys the user set."""
+    if path is None:
+        return {}
+    import json5
+
+    try:
+        data = json5.loads(Path(path).read_text())
+    except Exception:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """Open a Zenoh session; a client blocks until its router answers (retrying)."""
+    cfg = zenoh_config(settings)
+    where = ", ".join(settings.connect) or "(config file endpoints)"
+    log.info("opening zenoh %s session (connect: %s; listen: %s)", settings.mode, where,
+             ", ".join(settings.listen) or "-")
+    session = zenoh.open(cfg)
+    log.info("zenoh session %s open", session.zid())
+    return session
+
+
+def declare_publisher(session: zenoh.Session, key: str, message_type: type[messages.Message]):
+    """Publisher on ``key`` with the QoS of ``message_type`` (see :data:`QOS`)."""
+    qos = QOS[message_type.TYPE]
+    return session.declare_publisher(
+        key,
+        priority=qos.priority,
+        congestion_control=qos.congestion_control,
+        express=qos.express,
+    )
