@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar
 
 import msgpack
+import numpy as np
 
 SCHEMA_VERSION: tuple[int, int] = (1, 0)
 MAX_PAYLOAD_BYTES = 64 * 1024
@@ -45,10 +47,12 @@ class ProtocolError(ValueError):
 # raises ProtocolError. The same validators check values before encoding.
 # ---------------------------------------------------------------------------
 Validator = Callable[[str, Any], Any]
+_NUMBER_TYPES = frozenset((float, int))
+_SEQUENCE_TYPES = frozenset((list, tuple))
 
 
 def _real(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if type(value) not in _NUMBER_TYPES and (isinstance(value, bool) or not isinstance(value, numbers.Real)):
         raise ProtocolError(f"{name}: expected a number, got {type(value).__name__}")
     value = float(value)
     if not math.isfinite(value):
@@ -64,19 +68,19 @@ def real(lo: float = -math.inf, hi: float = math.inf) -> Validator:
 
 def integer(lo: int, hi: int) -> Validator:
     def check(name: str, value: Any) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        if type(value) is not int and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
             raise ProtocolError(f"{name}: expected an integer, got {type(value).__name__}")
         if not lo <= value <= hi:
             raise ProtocolError(f"{name}: {value} outside [{lo}, {hi}]")
-        return value
+        return int(value)
 
     return check
 
 
 def boolean(name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
+    if not isinstance(value, (bool, np.bool_)):
         raise ProtocolError(f"{name}: expected a boolean, got {type(value).__name__}")
-    return value
+    return bool(value)
 
 
 def text(name: str, value: Any) -> str:
@@ -96,10 +100,10 @@ def one_of(*choices: str) -> Validator:
     return check
 
 
-def _sequence(name: str, value: Any, min_len: int, max_len: int) -> list:
-    if isinstance(value, tuple):
-        value = list(value)
-    if not isinstance(value, list):
+def _sequence(name: str, value: Any, min_len: int, max_len: int) -> list | tuple:
+    if type(value) not in _SEQUENCE_TYPES and hasattr(value, "tolist"):  # numpy, when encoding
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
         raise ProtocolError(f"{name}: expected an array, got {type(value).__name__}")
     if not min_len <= len(value) <= max_len:
         want = str(min_len) if min_len == max_len else f"{min_len}..{max_len}"
@@ -107,28 +111,32 @@ def _sequence(name: str, value: Any, min_len: int, max_len: int) -> list:
     return value
 
 
-def vector(n: int, bound: float = MAX_POSITION_M) -> Validator:
-    def check(name: str, value: Any) -> tuple[float, ...]:
-        items = _sequence(name, value, n, n)
-        return tuple(_real(f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(items))
+def _reals(name: str, items: list, bound: float) -> tuple[float, ...]:
+    """Finite numbers within ±bound. Fast path for well-formed input; the slow path names the culprit."""
+    if (
+        set(map(type, items)) <= _NUMBER_TYPES
+        and math.isfinite(math.fsum(items))
+        and (not items or -bound <= min(items) and max(items) <= bound)
+    ):
+        return tuple(map(float, items))
+    return tuple(_real(f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(items))
 
-    return check
+
+def vector(n: int, bound: float = MAX_POSITION_M) -> Validator:
+    return lambda name, value: _reals(name, _sequence(name, value, n, n), bound)
 
 
 def reals(max_len: int = MAX_JOINTS, bound: float = 1e6) -> Validator:
-    def check(name: str, value: Any) -> tuple[float, ...]:
-        items = _sequence(name, value, 0, max_len)
-        return tuple(_real(f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(items))
-
-    return check
+    return lambda name, value: _reals(name, _sequence(name, value, 0, max_len), bound)
 
 
 def points(n: int, bound: float = MAX_POSITION_M) -> Validator:
-    inner = vector(3, bound)
+    """``n`` points of 3 coordinates each, checked as one flat array."""
 
     def check(name: str, value: Any) -> tuple[tuple[float, float, float], ...]:
-        items = _sequence(name, value, n, n)
-        return tuple(inner(f"{name}[{i}]", p) for i, p in enumerate(items))
+        items = [_sequence(f"{name}[{i}]", p, 3, 3) for i, p in enumerate(_sequence(name, value, n, n))]
+        flat = _reals(name, [x for p in items for x in p], bound)
+        return tuple(flat[i : i + 3] for i in range(0, 3 * n, 3))  # type: ignore[misc]
 
     return check
 
@@ -136,7 +144,7 @@ def points(n: int, bound: float = MAX_POSITION_M) -> Validator:
 def quaternion(name: str, value: Any) -> tuple[float, float, float, float]:
     """Unit quaternion ``(w, x, y, z)``; renormalised after the unit check."""
     q = vector(4, 1.0 + UNIT_QUATERNION_TOLERANCE)(name, value)
-    norm = math.sqrt(sum(c * c for c in q))
+    norm = math.hypot(*q)
     if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
         raise ProtocolError(f"{name}: not a unit quaternion (norm {norm:.6f})")
     return tuple(c / norm for c in q)  # type: ignore[return-value]
@@ -253,45 +261,51 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
 # ---------------------------------------------------------------------------
 # Codec
 # ---------------------------------------------------------------------------
+_NO_DEFAULT = dataclasses.MISSING
+_FIELDS: dict[type, tuple[tuple[str, Validator, Any], ...]] = {
+    cls: tuple((f.name, f.metadata["validate"], f.default) for f in dataclasses.fields(cls))
+    for cls in MESSAGE_TYPES.values()
+}
+
+
 def _validated_fields(cls: type[Message], values: dict[str, Any], prefix: str) -> dict[str, Any]:
     out = {}
-    for f in dataclasses.fields(cls):
-        if f.name in values:
-            out[f.name] = f.metadata["validate"](f"{prefix}{f.name}", values[f.name])
-        elif f.default is not dataclasses.MISSING:
-            out[f.name] = f.default
+    for name, check, default in _FIELDS[cls]:
+        if name in values:
+            out[name] = check(prefix + name, values[name])
+        elif default is not _NO_DEFAULT:
+            out[name] = default
         else:
-            raise ProtocolError(f"{prefix}missing field '{f.name}'")
+            raise ProtocolError(f"{prefix}missing field '{name}'")
     return out
 
 
 def validate(message: Message) -> Message:
     """Return ``message`` with every field checked (and normalised), or raise ProtocolError."""
-    values = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
-    return type(message)(**_validated_fields(type(message), _plain(values), f"{message.TYPE}."))
-
-
-def _plain(value: Any) -> Any:
-    """numpy arrays and scalars → lists and Python numbers, recursively."""
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
+    cls = type(message)
+    return cls(**_validated_fields(cls, message.__dict__, f"{cls.TYPE}."))
 
 
 def encode(message: Message) -> bytes:
-    """Validate and pack ``message``; raises ProtocolError for an invalid one."""
-    checked = validate(message)
-    body = {f.name: _plain(getattr(checked, f.name)) for f in dataclasses.fields(checked)}
-    body["v"] = list(SCHEMA_VERSION)
-    body["type"] = checked.TYPE
-    payload = msgpack.packb(body, use_bin_type=True)
+    """Validate and pack ``message``; raises ProtocolError for an invalid one.
+
+    Fields may hold numpy arrays and scalars; they go on the wire as msgpack arrays and numbers.
+    """
+    cls = type(message)
+    body = _validated_fields(cls, message.__dict__, f"{cls.TYPE}.")
+    body["v"] = SCHEMA_VERSION
+    body["type"] = cls.TYPE
+    payload = msgpack.packb(body)
     if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"encoded {checked.TYPE} is {len(payload)} B > {MAX_PAYLOAD_BYTES} B")
+        raise ProtocolError(f"encoded {cls.TYPE} is {len(payload)} B > {MAX_PAYLOAD_BYTES} B")
     return payload
+
+
+#: msgpack limits: no binary or extension types, short strings, arrays and maps.
+_UNPACK_LIMITS = dict(
+    raw=False, strict_map_key=True, max_str_len=4 * MAX_TEXT, max_bin_len=0, max_ext_len=0,
+    max_array_len=4 * MAX_JOINTS, max_map_len=64,
+)
 
 
 def decode(payload: bytes | bytearray | memoryview, expect: type[Message] | None = None) -> Message:
@@ -302,16 +316,7 @@ def decode(payload: bytes | bytearray | memoryview, expect: type[Message] | None
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise ProtocolError(f"payload of {len(payload)} B exceeds {MAX_PAYLOAD_BYTES} B")
     try:
-        body = msgpack.unpackb(
-            bytes(payload),
-            raw=False,
-            strict_map_key=True,
-            max_str_len=4 * MAX_TEXT,
-            max_bin_len=0,
-            max_ext_len=0,
-            max_array_len=4 * MAX_JOINTS,
-            max_map_len=64,
-        )
+        body = msgpack.unpackb(payload, **_UNPACK_LIMITS)
     except Exception as exc:  # msgpack raises many types (ExtraData, ValueError, ...)
         raise ProtocolError(f"not a msgpack message: {type(exc).__name__}: {exc}") from None
     if not isinstance(body, dict):

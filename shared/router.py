@@ -2,7 +2,7 @@
 
 A plain Zenoh router (``mode: router``) configured by ``deploy/router.json5`` -- Zenoh's
 own JSON5 format, so the official ``zenohd -c deploy/router.json5`` can replace it. It
-logs each session that joins or leaves and exits cleanly on SIGINT or SIGTERM.
+logs each session that joins or leaves (polled every 0.2 s) and exits cleanly on SIGINT or SIGTERM.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from shared.logs import setup_logging
 
 log = logging.getLogger("hmi.router")
 
+POLL_S = 0.2
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "router.json5"
 
 
@@ -40,6 +41,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _log_session_changes(session: zenoh.Session, known: dict[str, str]) -> dict[str, str]:
+    """Log sessions that joined or left since ``known`` (zid → kind); return the current set."""
+    now = {str(t.zid): str(t.whatami).lower() for t in session.info.transports()}
+    for zid in now.keys() - known.keys():
+        log.info("session %s (%s) joined; %d connected", zid, now[zid], len(now))
+    for zid in known.keys() - now.keys():
+        log.info("session %s (%s) left; %d connected", zid, known[zid], len(now))
+    return now
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
@@ -48,26 +59,21 @@ def main(argv: list[str] | None = None) -> int:
         config_file = str(DEFAULT_CONFIG)
     listen = args.listen or ([] if config_file else ["tcp/[::]:7447"])
     settings = zsession.ZenohSettings(mode="router", connect=[], listen=listen, config_file=config_file)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.set())
     try:
         session = zsession.open_session(settings)
     except Exception as exc:
         log.error("cannot start the router: %s", exc)
         return 2
 
-    def on_transport(event: zenoh.TransportEvent) -> None:
-        t = event.transport
-        verb = "joined" if event.kind == zenoh.SampleKind.PUT else "left"
-        log.info("session %s (%s) %s", t.zid, str(t.whatami).lower(), verb)
-
-    listener = session.info.declare_transport_events_listener(on_transport)
     log.info("router %s up (config: %s; listen: %s)", session.zid(), config_file or "built-in",
              ", ".join(listen) if listen else "from config")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, frame: stop.set())
-    stop.wait()
+    sessions: dict[str, str] = {}
+    while not stop.wait(POLL_S):
+        sessions = _log_session_changes(session, sessions)
     log.info("stopping router")
-    listener.undeclare()
     session.close()
     return 0
 

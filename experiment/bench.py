@@ -1,0 +1,56 @@
+"""``hmi-bench``: benchmark commands. Each prints one JSON document on stdout; logs go to stderr.
+
+Every benchmark is a module with ``configure(parser)`` (its flags) and ``run(args) -> dict``.
+Modules are imported only when their benchmark runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+
+from shared.logs import setup_logging
+
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "transport": ("experiment.bench_transport",
+                  "one-way latency of HandSamples through the router vs raw Zenoh bytes"),
+    "tracking": ("operator_station.bench_tracking",
+                 "station accuracy per filter (none, kf, pf) against rendered ground truth"),
+    "station": ("operator_station.bench_station", "station per-stage time per 640x480 frame"),
+    "site": ("robot_site.bench_site", "site control-cycle compute time and deadline misses"),
+    "e2e": ("experiment.bench_e2e", "frame capture to first joint command through the router"),
+    "soak": ("experiment.bench_soak", "station, router and site for N minutes with link dropouts"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hmi-bench", description=__doc__.splitlines()[0])
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    sub = p.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
+    for name, (module, summary) in BENCHMARKS.items():
+        sp = sub.add_parser(name, help=summary, description=summary)
+        sp.set_defaults(_module=module)
+        try:
+            importlib.import_module(module).configure(sp)
+        except ModuleNotFoundError as exc:
+            sp.set_defaults(_missing=str(exc))
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.log_level)
+    missing = getattr(args, "_missing", None)
+    if missing:
+        print(f"hmi-bench: benchmark '{args.benchmark}' is not available in this build ({missing})",
+              file=sys.stderr)
+        return 2
+    result = importlib.import_module(args._module).run(args)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
