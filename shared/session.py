@@ -69,8 +69,12 @@ QOS: dict[str, QoS] = {
 }
 
 
-def add_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
-    """Add ``--mode``, ``--connect``, ``--listen``, ``--config`` to a CLI."""
+def add_arguments(parser: argparse.ArgumentParser, default_mode: str = "client",
+                  config_flag: str = "--config") -> None:
+    """Add ``--mode``, ``--connect``, ``--listen``, ``--config`` to a CLI.
+
+    ``config_flag`` renames the Zenoh config file flag (e.g. ``--zenoh-config``) for a CLI whose
+    ``--config`` is its own settings file; the value is ``args.zenoh_config`` either way."""
     g = parser.add_argument_group("zenoh connection")
     g.add_argument("--mode", choices=MODES, default=None,
                    help=f"Zenoh mode of this process (default: {default_mode})")
@@ -78,7 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser, default_mode: str = "client")
                    help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER} for a client)")
     g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
                    help="endpoint to listen on, repeatable (e.g. tcp/0.0.0.0:7447)")
-    g.add_argument("--config", dest="zenoh_config", metavar="FILE", default=None,
+    g.add_argument(config_flag, dest="zenoh_config", metavar="FILE", default=None,
                    help="Zenoh JSON5 config file (the format zenohd reads); flags override it")
     parser.set_defaults(_zenoh_default_mode=default_mode)
 

@@ -1,0 +1,101 @@
+"""Across networks (issue 6): the shipped deployment files themselves (no root needed).
+
+The network-namespace tests use these files with only paths, addresses and passwords
+replaced; here they are checked as shipped: Zenoh's own parser reads them, the
+access-control policies name existing rules and subjects, ``make-certs.sh`` makes
+certificates that a TLS client accepts for exactly the given names and refuses bad
+arguments without writing anything, and the systemd units pass ``systemd-analyze verify``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import json5
+import pytest
+import zenoh
+
+from netns import DEPLOY
+
+ZENOH_FILES = ["router.json5", "router-secure.json5", "station-zenoh.json5", "site-zenoh.json5"]
+UNITS = sorted((DEPLOY / "systemd").glob("*.service"))
+
+
+@pytest.mark.parametrize("name", ZENOH_FILES)
+def test_zenoh_reads_the_shipped_config_as_it_is(name):
+    cfg = zenoh.Config.from_file(str(DEPLOY / name))
+    expected_mode = "router" if name.startswith("router") else "client"
+    assert cfg.get_json("mode") == f'"{expected_mode}"'
+
+
+def test_access_control_policies_name_existing_rules_and_subjects():
+    acl = json5.loads((DEPLOY / "router-secure.json5").read_text())["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    rules = {r["id"] for r in acl["rules"]}
+    subjects = {s["id"]: s["usernames"] for s in acl["subjects"]}
+    users = {line.split(":", 1)[0] for line in (DEPLOY / "users.example.txt").read_text().splitlines()}
+    assert set().union(*subjects.values()) == users
+    for policy in acl["policies"]:
+        assert set(policy["rules"]) <= rules and set(policy["subjects"]) <= set(subjects)
+    used = set().union(*(set(p["rules"]) for p in acl["policies"]))
+    assert used == rules, f"rules no policy uses: {rules - used}"
+
+
+def test_client_configs_log_in_as_their_own_user_over_tls():
+    for side in ("station", "site"):
+        cfg = json5.loads((DEPLOY / f"{side}-zenoh.json5").read_text())
+        assert cfg["transport"]["auth"]["usrpwd"]["user"] == side
+        [endpoint] = cfg["connect"]["endpoints"]
+        assert endpoint.startswith("tls/")
+        assert cfg["connect"]["timeout_ms"] == -1 and cfg["connect"]["exit_on_failure"] is False
+
+
+def make_certs(out: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), "-o", str(out), *args],
+                          capture_output=True, text=True, timeout=60)
+
+
+def openssl(*args: str) -> str:
+    return subprocess.run(["openssl", *args], capture_output=True, text=True, check=True).stdout
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
+def test_make_certs_issues_a_router_certificate_for_the_given_names(tmp_path):
+    out = tmp_path / "certs"
+    made = make_certs(out, "router.example.org", "10.20.30.1", "fd00::1")
+    assert made.returncode == 0, made.stderr
+    assert {p.name for p in out.iterdir()} == {"ca.pem", "ca.key", "router.pem", "router.key"}
+    assert (out / "router.key").stat().st_mode & 0o077 == 0
+    text = openssl("x509", "-in", str(out / "router.pem"), "-noout", "-text")
+    assert "DNS:router.example.org, IP Address:10.20.30.1, IP Address:FD00:0:0:0:0:0:0:1" in text
+    assert "CA:FALSE" in text and "TLS Web Server Authentication" in text
+    assert "OK" in openssl("verify", "-CAfile", str(out / "ca.pem"), str(out / "router.pem"))
+    ca = (out / "ca.pem").read_bytes()
+    assert make_certs(out, "other.example.org").returncode == 2  # keeps the certificate...
+    again = make_certs(out, "-f", "other.example.org")           # ...unless told to replace it
+    assert again.returncode == 0 and (out / "ca.pem").read_bytes() == ca, "the CA must be reused"
+    assert "DNS:other.example.org" in openssl("x509", "-in", str(out / "router.pem"), "-noout", "-ext",
+                                              "subjectAltName")
+
+
+@pytest.mark.parametrize("args", [[], ["bad name"], ["300.1.1.1"], ["-d", "soon", "host"], ["-x", "host"]])
+def test_make_certs_refuses_bad_arguments_and_writes_nothing(tmp_path, args):
+    made = make_certs(tmp_path / "certs", *args)
+    assert made.returncode == 2
+    assert made.stderr.strip().splitlines()[-1].startswith("make-certs: ")
+    assert not (tmp_path / "certs").exists()
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="needs systemd-analyze")
+@pytest.mark.parametrize("unit", UNITS, ids=[u.name for u in UNITS])
+def test_systemd_unit_verifies(unit, tmp_path):
+    # The units name the installed venv; point them at this one so that verify finds the scripts.
+    name = unit.name.replace("@.", "@arm0.")
+    (tmp_path / name).write_text(unit.read_text().replace("/opt/hmi-teleop/venv/bin", str(Path(sys.executable).parent)))
+    checked = subprocess.run(["systemd-analyze", "verify", "--man=no", str(tmp_path / name)],
+                             capture_output=True, text=True, timeout=60)
+    problems = [line for line in checked.stderr.splitlines() if str(tmp_path) in line]
+    assert checked.returncode == 0 and not problems, checked.stderr
