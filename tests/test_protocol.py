@@ -89,7 +89,7 @@ def test_arbitrary_bytes_raise_protocol_error_only(data):
 
 def _mutations():
     """Strategies that take a valid message's map and break it in one way."""
-    junk = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(), st.text(max_size=5),
+    junk = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.floats(), st.text(max_size=5),
                      st.binary(max_size=5), st.lists(st.floats(), max_size=5),
                      st.dictionaries(st.text(max_size=3), st.integers(), max_size=3))
     return junk

@@ -1,0 +1,170 @@
+"""Adaptive multispace transformation, AMT (paper §5.1).
+
+The hand's *velocity* in the master space (the station's console frame) becomes the velocity
+of the robot TCP in the working space, scaled by ``K(d)``, a function of the distance ``d``
+between the end effector and the target that the EE camera measures:
+
+* hand twist from consecutive samples, with the station's capture timestamps:
+  ``v_c = (p_k − p_{k−1}) / Δt``, ``ω_c = log(R_k R_{k−1}ᵀ) / Δt`` (console frame);
+* rotated into the robot base frame: ``v_b = R_bc v_c``, ``ω_b = R_bc ω_c``;
+* the paper's thresholds (§5.1): ``|v| < v_min`` → 0 (physiological tremor, Kinect jitter),
+  ``|v| > v_max`` → ``v_max · v/|v|`` (tracking jumps, bursts), same with ``ω_min, ω_max``;
+* ``v_EE = K(d) · v_b`` and, with its own scale, ``ω_EE = K_rot(d) · ω_b``.
+
+The paper's K(d) and its constants are lost in the available text. Here ``K`` rises smoothly
+and monotonically from a *fine* scale ``K_fine`` at ``d ≤ d_near`` to a *coarse* scale
+``K_coarse`` at ``d ≥ d_far`` (quintic smoothstep, C²; K < 1 slows the robot near the target,
+K > 1 lets small hand motions cover the cell), and is *neutral* (1) when ``d`` is unknown
+(marker not seen). ``mapping = "direct"`` is the paper's baseline: a fixed scale 1 for both,
+still velocity-based (the same thresholds, integrated the same way).
+
+Defaults and why:
+
+* ``K_fine = 0.3``, ``K_coarse = 2.5``: the operator's tremor (0.05–0.2 mm RMS) and Kinect jitter
+  shrink by 3.3× at the target, and a 0.15 m hand motion covers the 0.4 m cell far from it;
+* ``d_near = 0.15 m``, ``d_far = 0.45 m`` (EE-camera range to the marker): the camera sits
+  0.15 m behind the TCP, so ``d_near`` is "TCP at the object", ``d_far`` "30 cm above it";
+* ``K_rot_fine = 0.5``, ``K_rot_coarse = 1.0``: orientation is aligned near the target, where the
+  block's edges must match the outline (paper Fig. 5); far away the hand's rotation is mirrored;
+* ``v_min = 0.01 m/s``: about the RMS velocity of 0.15 mm RMS tremor at 10 Hz (2π·10 Hz·0.15 mm
+  = 9.4 mm/s); ``v_max = 0.4 m/s``: a brisk hand reach; a marker swap or tracking jump that
+  implies more is clipped. ``ω_min = 0.05 rad/s``, ``ω_max = 2.0 rad/s`` likewise;
+* ``max_sample_gap_s = 0.15``: a longer gap between samples re-references the hand (no twist from
+  a jump across a dropout), matching the site's dropout timeout.
+
+Console → base rotation (default): the Kinect faces the operator, and the operator imagines
+standing behind the robot base, looking along the robot's +x. Console axes are the camera's
+OpenCV axes (x right in the image, y down, z from the camera toward the operator), so
+
+    hand toward the camera → robot +x (forward),   −z_c → +x_b
+    hand to the operator's left (image right) → robot +y (left),   +x_c → +y_b
+    hand up → robot +z (up),   −y_c → +z_b
+
+``R_bc = [[0, 0, −1], [1, 0, 0], [0, −1, 0]]`` (rows: base axes in console coordinates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.geometry import matrix_from_quat, rotation_vector
+from shared.messages import HandSample
+
+MAPPINGS = ("amt", "direct")
+DEFAULT_CONSOLE_TO_BASE = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (0.0, -1.0, 0.0))
+
+
+@dataclass
+class AMTConfig:
+    """AMT parameters (module docstring gives the reasons for the defaults)."""
+
+    mapping: str = "amt"
+    scale_fine: float = 0.3
+    scale_coarse: float = 2.5
+    scale_neutral: float = 1.0
+    rot_scale_fine: float = 0.5
+    rot_scale_coarse: float = 1.0
+    rot_scale_neutral: float = 1.0
+    distance_near_m: float = 0.15
+    distance_far_m: float = 0.45
+    v_min_m_s: float = 0.01
+    v_max_m_s: float = 0.4
+    w_min_rad_s: float = 0.05
+    w_max_rad_s: float = 2.0
+    max_sample_gap_s: float = 0.15
+    #: rotation console → robot base (3×3, rows), a proper rotation
+    console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in DEFAULT_CONSOLE_TO_BASE])
+
+    def validate(self) -> None:
+        if self.mapping not in MAPPINGS:
+            raise ValueError(f"mapping: expected one of {MAPPINGS}, got {self.mapping!r}")
+        for key in ("scale_fine", "scale_coarse", "scale_neutral", "rot_scale_fine", "rot_scale_coarse",
+                    "rot_scale_neutral", "v_max_m_s", "w_max_rad_s", "max_sample_gap_s"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key}: must be > 0")
+        if not (self.scale_fine <= self.scale_coarse and self.rot_scale_fine <= self.rot_scale_coarse):
+            raise ValueError("scale_fine must be <= scale_coarse (and rot_scale_fine <= rot_scale_coarse)")
+        if not 0 <= self.distance_near_m < self.distance_far_m:
+            raise ValueError("distance_near_m must be >= 0 and < distance_far_m")
+        if not (0 <= self.v_min_m_s < self.v_max_m_s and 0 <= self.w_min_rad_s < self.w_max_rad_s):
+            raise ValueError("thresholds: need 0 <= v_min < v_max and 0 <= w_min < w_max")
+        R = np.asarray(self.console_to_base, float)
+        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ValueError("console_to_base: expected a 3×3 rotation matrix (orthonormal, det +1)")
+
+
+def _smoothstep(d: float, near: float, far: float) -> float:
+    """Quintic smoothstep 6u⁵ − 15u⁴ + 10u³ of u = (d − near)/(far − near) clipped to [0, 1]."""
+    u = min(max((d - near) / (far - near), 0.0), 1.0)
+    return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
+
+
+def _scale(distance_m: float | None, fine: float, coarse: float, neutral: float, config: AMTConfig) -> float:
+    if config.mapping == "direct":
+        return 1.0
+    if distance_m is None:
+        return neutral
+    return fine + (coarse - fine) * _smoothstep(distance_m, config.distance_near_m, config.distance_far_m)
+
+
+def amt_scale(distance_m: float | None, config: AMTConfig) -> float:
+    """Linear scale K(d) (§5.1): fine near the target, coarse far from it, neutral if d is None."""
+    return _scale(distance_m, config.scale_fine, config.scale_coarse, config.scale_neutral, config)
+
+
+def amt_rotation_scale(distance_m: float | None, config: AMTConfig) -> float:
+    """Rotational scale K_rot(d): the shape of :func:`amt_scale` with its own constants."""
+    return _scale(distance_m, config.rot_scale_fine, config.rot_scale_coarse, config.rot_scale_neutral, config)
+
+
+def threshold(v: np.ndarray, v_min: float, v_max: float) -> np.ndarray:
+    """Paper §5.1: 0 below ``v_min`` (dead band), ``v`` in between, ``v_max · v/|v|`` above."""
+    speed = float(np.linalg.norm(v))
+    if speed < v_min or speed == 0.0:
+        return np.zeros(3)
+    return v * (v_max / speed) if speed > v_max else v
+
+
+@dataclass
+class EETwist:
+    """The TCP twist one hand sample asks for, held for ``duration_s`` (its sample interval)."""
+
+    linear_m_s: np.ndarray
+    angular_rad_s: np.ndarray
+    duration_s: float
+    scale: float
+    rot_scale: float
+
+
+class AdaptiveMultispaceTransform:
+    """``update(sample, distance_m) -> EETwist``, once per hand sample; ``reset()`` re-references."""
+
+    def __init__(self, config: AMTConfig | None = None):
+        self.config = config or AMTConfig()
+        self.R_bc = np.asarray(self.config.console_to_base, float)
+        self._t: float | None = None
+        self._p = np.zeros(3)
+        self._R = np.eye(3)
+
+    def reset(self) -> None:
+        """Forget the reference sample: the next sample gives a zero twist."""
+        self._t = None
+
+    def update(self, sample: HandSample, distance_m: float | None) -> EETwist:
+        """TCP twist (base frame) from the motion since the previous sample (module docstring)."""
+        c = self.config
+        p = np.asarray(sample.position_m, float)
+        R = matrix_from_quat(sample.orientation_wxyz)
+        K, K_rot = amt_scale(distance_m, c), amt_rotation_scale(distance_m, c)
+        dt = None if self._t is None else sample.t_capture - self._t
+        if dt is not None and dt <= 0.0:  # duplicate or out of order: keep the reference
+            return EETwist(np.zeros(3), np.zeros(3), 0.0, K, K_rot)
+        self._t, p_prev, R_prev = sample.t_capture, self._p, self._R
+        self._p, self._R = p, R
+        if dt is None or dt > c.max_sample_gap_s:
+            return EETwist(np.zeros(3), np.zeros(3), 0.0, K, K_rot)
+        v = threshold(self.R_bc @ ((p - p_prev) / dt), c.v_min_m_s, c.v_max_m_s)
+        w = threshold(self.R_bc @ (rotation_vector(R @ R_prev.T) / dt), c.w_min_rad_s, c.w_max_rad_s)
+        return EETwist(K * v, K_rot * w, dt, K, K_rot)

@@ -1,0 +1,206 @@
+"""``hmi-site``: the robot site process (DESIGN.md §4).
+
+A fixed-rate real-time loop (default 500 Hz) calls :meth:`SiteController.step` with the newest
+hand sample from Zenoh (:class:`~robot_site.link.HandLink`), the station's liveliness and any
+e-stop; it declares the site's liveliness token ``hmi/<robot>/alive/site`` and publishes
+``RobotState`` on ``hmi/<robot>/state`` and, with the simulated driver, ``SceneState`` on
+``hmi/<robot>/scene`` (both at ``telemetry_rate_hz``, default 50 Hz). ``--jsonl`` logs the same
+telemetry, one JSON object per line (``{"state": {...}, "scene": {...}}``).
+
+Scheduling: cycle k is released at ``t0 + k·T`` on ``time.perf_counter`` (sleep until the
+release). A cycle that ends after the next release is an *overrun* (a deadline miss); when the
+loop falls a whole period behind it skips the lost releases instead of bursting commands.
+SIGINT/SIGTERM (or ``--duration``) end the loop cleanly; bad arguments or configuration exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+from robot_site.amt import MAPPINGS
+from robot_site.control import SiteConfig, build_simulated_site
+from robot_site.link import HandLink
+from robot_site.model import available_robots
+from shared import config as cfg
+from shared import keys
+from shared import session as zsession
+from shared.logs import setup_logging
+from shared.messages import RobotState, SceneState
+
+log = logging.getLogger("hmi.site")
+
+ZENOH_SUFFIXES = (".json5", ".json")
+
+
+class FixedRateLoop:
+    """Deadline scheduling on ``perf_counter``: ``run(body)`` calls ``body()`` once per period."""
+
+    def __init__(self, rate_hz: float):
+        self.period_s = 1.0 / rate_hz
+        self.cycles = 0
+        self.overruns = 0
+        self.skipped = 0
+
+    def run(self, body: Callable[[], None], stop: threading.Event, duration_s: float | None = None) -> None:
+        period = self.period_s
+        start = release = time.perf_counter()
+        end_at = None if duration_s is None else start + duration_s
+        while not stop.is_set():
+            now = time.perf_counter()
+            if end_at is not None and now >= end_at:
+                break
+            if now < release:
+                time.sleep(release - now)
+            body()
+            self.cycles += 1
+            release += period
+            done = time.perf_counter()
+            if done > release:
+                self.overruns += 1
+                behind = int((done - release) / period)
+                if behind:
+                    self.skipped += behind
+                    release += behind * period
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hmi-site",
+        description="Robot site: follows the operator's hand samples from Zenoh with AMT, "
+        "damped-least-squares IK and Ruckig jerk-limited joint commands (simulated arm and world).",
+    )
+    p.add_argument("--config", action="append", metavar="FILE", default=[],
+                   help="settings file, repeatable: a .toml file is the site's configuration "
+                   "(see deploy/site.toml; defaults without one), a .json5/.json file is the Zenoh "
+                   "config (same as --zenoh-config)")
+    p.add_argument("--robot", default=None, metavar="ID",
+                   help=f"robot id on the wire, hmi/<ID>/... (robot.id; default {keys.DEFAULT_ROBOT})")
+    p.add_argument("--model", default=None, metavar="NAME|FILE",
+                   help=f"arm model: {', '.join(available_robots())}, a robot .toml or a .urdf "
+                   "(robot.model; default grb3016)")
+    p.add_argument("--limits", default=None, metavar="FILE",
+                   help="robot file with the limits of a .urdf model (robot.limits)")
+    p.add_argument("--mapping", choices=MAPPINGS, default=None,
+                   help="hand → robot mapping: amt (adaptive scale K(d)) or direct (scale 1, the paper's "
+                   "baseline) (amt.mapping; default amt)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="control rate (control.rate_hz; default 500)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--jsonl", default=None, metavar="FILE", help="write the telemetry to FILE, one JSON per line")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the simulated world's block and target placement (world.seed; default 0)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    zsession.add_arguments(p, config_flag="--zenoh-config")
+    return p
+
+
+def _split_configs(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Path | None:
+    """The site TOML among ``--config`` files (the Zenoh ones go to ``args.zenoh_config``)."""
+    site = [f for f in args.config if Path(f).suffix == ".toml"]
+    zenoh = [f for f in args.config if Path(f).suffix in ZENOH_SUFFIXES]
+    other = [f for f in args.config if f not in site and f not in zenoh]
+    if other:
+        parser.error(f"--config {other[0]}: expected a .toml (site) or .json5/.json (Zenoh) file")
+    if len(site) > 1 or len(zenoh) + (args.zenoh_config is not None) > 1:
+        parser.error("--config: give at most one site .toml and one Zenoh config")
+    if zenoh:
+        args.zenoh_config = zenoh[0]
+    return Path(site[0]) if site else None
+
+
+def _telemetry_line(state: RobotState, scene: SceneState | None) -> str:
+    doc = {"state": dataclasses.asdict(state)}
+    if scene is not None:
+        doc["scene"] = dataclasses.asdict(scene)
+    return json.dumps(doc)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    site_toml = _split_configs(args, parser)
+    if args.duration is not None and args.duration <= 0:
+        parser.error("--duration: must be > 0")
+    overrides = {"robot.id": args.robot, "robot.model": args.model, "robot.limits": args.limits,
+                 "amt.mapping": args.mapping, "control.rate_hz": args.rate, "world.seed": args.seed}
+    try:
+        config = cfg.load(SiteConfig, site_toml, overrides)
+        settings = zsession.settings_from_args(args)
+        controller, world = build_simulated_site(config)
+        jsonl = open(args.jsonl, "w") if args.jsonl else None
+    except (cfg.ConfigError, ValueError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
+    model, driver, camera = controller.model, controller.driver, controller.ee_camera
+    robot = config.robot.id
+    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, world seed %d", robot, model.name,
+             " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping,
+             config.control.rate_hz, config.world.seed)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.set())
+    try:
+        zs = zsession.open_session(settings)
+    except Exception as exc:  # zenoh.ZError: says what is wrong with the endpoints
+        log.error("cannot open the zenoh session: %s", exc)
+        return 2
+    link = HandLink(zs, robot, config.link)
+    token = zs.liveliness().declare_token(keys.alive(robot, "site"))
+    pub_state = zsession.declare_publisher(zs, keys.state(robot), RobotState)
+    pub_scene = zsession.declare_publisher(zs, keys.scene(robot), SceneState)
+    loop = FixedRateLoop(config.control.rate_hz)
+    telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
+    seq = 0
+
+    # the controller's clock: wall-clock time (comparable with the station's capture stamps)
+    # that cannot jump, so that a clock step never hides a dropout
+    wall0, mono0 = time.time(), time.perf_counter()
+
+    def cycle() -> None:
+        nonlocal seq, jsonl
+        now = wall0 + (time.perf_counter() - mono0)
+        controller.step(now, link.take(), link.station_alive, link.take_estop())
+        if loop.cycles % telemetry_every == 0:
+            controller.overruns, controller.rejected = loop.overruns, link.rejected
+            state = controller.state_message(seq, now)
+            scene = world.scene(seq, now)
+            pub_state.put(state.encode())
+            pub_scene.put(scene.encode())
+            if jsonl is not None:
+                try:
+                    jsonl.write(_telemetry_line(state, scene) + "\n")
+                except OSError as exc:
+                    log.error("telemetry log %s: %s; no longer written", args.jsonl, exc)
+                    jsonl = None
+            seq += 1
+
+    try:
+        loop.run(cycle, stop, args.duration)
+    finally:
+        log.info("stopped after %d cycles: %d overruns (%d cycles skipped), %d samples accepted, "
+                 "%d rejected %s, mode %s", loop.cycles, loop.overruns, loop.skipped, link.accepted,
+                 link.rejected, dict(link.rejected_by_reason), controller.watchdog.mode)
+        link.close()
+        token.undeclare()
+        pub_state.undeclare()
+        pub_scene.undeclare()
+        zs.close()
+        camera.close()
+        driver.close()
+        if jsonl is not None:
+            jsonl.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,280 @@
+"""The robot site's control cycle (DESIGN.md §4): watchdog → AMT → virtual pose → DLS IK →
+Ruckig → position-limit braking → limit check → driver.
+
+:meth:`SiteController.step` is one cycle, deterministic: no threads, no Zenoh, no sleeping, no
+clock of its own. The real-time CLI calls it from its fixed-rate loop with the wall-clock time;
+the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
+
+1. :class:`~robot_site.link.HoldOnDropout` decides the mode from the new sample (if any), the
+   station's liveliness and e-stop messages.
+2. Every ``rate_hz / camera.rate_hz`` cycles the EE camera measures ``d`` (AMT's distance).
+3. A new hand sample gives, through :class:`~robot_site.amt.AdaptiveMultispaceTransform`, a TCP
+   twist for the sample's interval ``Δt``. The twist is integrated into the desired TCP pose, the
+   paper's *virtual position*, over the next ``Δt`` (so each sample moves it by exactly
+   ``K · v · Δt`` and nothing is integrated past it when samples stop):
+   ``p_v += v h``, ``R_v ← exp(ω h) R_v``. The virtual pose is kept within ``max_lag_m`` /
+   ``max_lag_rad`` of the commanded TCP (no wind-up when the arm is at a limit) and
+   ``floor_clearance_m`` above the table.
+4. :class:`~robot_site.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist.
+5. :class:`~robot_site.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
+   jerk-limited command and brakes before position limits; :class:`CommandGuard` checks it.
+6. ``driver.command(q, q̇, gripper_closed)``; the gripper follows the newest sample's
+   ``grip_closed`` while tracking and keeps its state in HOLD/ESTOP.
+
+In HOLD/ESTOP the joint velocity target is 0 (a jerk-limited stop) and the desired pose is
+frozen at the last commanded pose; on resume it restarts there, with the hand re-referenced.
+A command that fails the limit check, a Ruckig error or a driver fault latches FAULT and no
+further command is sent.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, EETwist, amt_scale
+from robot_site.driver import RobotDriver, SimDriver, SimWorld
+from robot_site.ee_camera import CameraConfig, EECamera, SimulatedEECamera, VideoCaptureCamera
+from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
+from robot_site.link import FAULT, TRACK, HoldOnDropout, LinkConfig
+from robot_site.model import RobotModel, load_robot
+from robot_site.trajectory import CommandGuard, VelocityTrajectory
+from shared import keys
+from shared.geometry import quat_from_matrix
+from shared.messages import MAX_TEXT, EStop, HandSample, RobotState
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RobotConfig:
+    """Which arm: ``id`` names it on the wire (``hmi/<id>/...``); ``model`` is a shipped robot
+    name, a robot ``.toml`` or a ``.urdf`` (then ``limits`` is its robot file)."""
+
+    id: str = keys.DEFAULT_ROBOT
+    model: str = "grb3016"
+    limits: str = ""
+
+    def validate(self) -> None:
+        keys.check_robot_id(self.id)
+
+
+@dataclass
+class ControlConfig:
+    """The fixed-rate loop."""
+
+    rate_hz: float = 500.0
+    telemetry_rate_hz: float = 50.0
+    #: anti-wind-up: the virtual pose stays this close to the commanded TCP (m, rad)
+    max_lag_m: float = 0.05
+    max_lag_rad: float = 0.35
+    #: the virtual TCP stays this far above the table top (m)
+    floor_clearance_m: float = 0.01
+
+    def validate(self) -> None:
+        if not 10.0 <= self.rate_hz <= 10000.0:
+            raise ValueError(f"rate_hz: {self.rate_hz} outside [10, 10000]")
+        if not 0 < self.telemetry_rate_hz <= self.rate_hz:
+            raise ValueError("telemetry_rate_hz: must be > 0 and <= rate_hz")
+        for key in ("max_lag_m", "max_lag_rad"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key}: must be > 0")
+
+
+@dataclass
+class WorldConfig:
+    """The simulated world (sim driver)."""
+
+    seed: int = 0
+
+
+@dataclass
+class SiteConfig:
+    """Everything the robot site reads from ``site.toml`` (see ``deploy/site.toml``)."""
+
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    amt: AMTConfig = field(default_factory=AMTConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+
+
+class CycleOutput:
+    """What one cycle did. One object, overwritten by every ``step``."""
+
+    def __init__(self, n: int):
+        self.mode = "HOLD"
+        self.reason = ""
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.gripper_closed = False
+        self.commanded = False
+        self.distance_m: float | None = None
+
+
+class SiteController:
+    """``step(now_s, sample, station_alive, estop) -> CycleOutput`` (module docstring)."""
+
+    def __init__(self, config: SiteConfig, model: RobotModel, driver: RobotDriver,
+                 ee_camera: EECamera | None = None):
+        self.config, self.model, self.driver, self.ee_camera = config, model, driver, ee_camera
+        c = config.control
+        self.dt_s = 1.0 / c.rate_hz
+        self.watchdog = HoldOnDropout(config.link)
+        self.amt = AdaptiveMultispaceTransform(config.amt)
+        self.ik = DampedLeastSquaresIK(model, config.ik)
+        self.trajectory = VelocityTrajectory(model, self.dt_s)
+        self.guard = CommandGuard(model, self.dt_s)
+        self._camera_every = max(1, round(c.rate_hz / config.camera.rate_hz))
+        self._floor_z = model.cell.table_z_m + c.floor_clearance_m
+        q, _ = driver.read_joints()
+        self.trajectory.reset(q)  # raises ValueError outside the limits
+        self._q_cmd = self.trajectory.output.position
+        self._virtual = model.fk(q).copy()
+        self._twist: EETwist | None = None
+        self._twist_left_s = 0.0
+        self._zero6 = np.zeros(6)
+        self._zero_n = np.zeros(model.n)
+        self._cycle = 0
+        self.out = CycleOutput(model.n)
+        self.out.q[:] = q
+        self.gripper_closed = False
+        self.distance_m: float | None = None
+        self.last_sample: HandSample | None = None
+        self.hand_seq: int | None = None
+        self.hand_latency_s: float | None = None
+        #: counters the real-time loop and the link keep; reported in the telemetry
+        self.overruns = 0
+        self.rejected = 0
+
+    # -- one cycle --------------------------------------------------------------------------
+    def step(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
+             estop: EStop | None = None) -> CycleOutput:
+        out, wd = self.out, self.watchdog
+        was_tracking = wd.mode == TRACK
+        fault = self.driver.fault()
+        if fault is not None:
+            wd.fault(f"driver: {fault}")
+        mode = wd.update(now_s, sample, station_alive, estop)
+        out.mode, out.reason, out.commanded = mode, wd.reason, False
+        if mode == FAULT:
+            return out
+        pose = self.model.fk(self._q_cmd)
+        if self.ee_camera is not None and self._cycle % self._camera_every == 0:
+            self.distance_m = self.ee_camera.distance(pose)
+        self._cycle += 1
+        twist = None
+        if sample is not None:
+            self.last_sample = sample
+            if sample.tracking:
+                twist = self.amt.update(sample, self.distance_m)
+            else:
+                self.amt.reset()
+        if mode == TRACK:
+            if not was_tracking:  # resume: start from where the arm is
+                self._virtual[:] = pose
+                self._twist, self._twist_left_s = None, 0.0
+            if sample is not None:
+                self._start_twist(twist)
+                self.gripper_closed = sample.grip_closed
+                self.hand_seq, self.hand_latency_s = sample.seq, max(0.0, now_s - sample.t_capture)
+            twist_ff = self._integrate(pose)
+            dq_target = self.ik.solve(self._q_cmd, pose_error(pose, self._virtual), twist_ff)
+        else:
+            if was_tracking:
+                self.amt.reset()
+                self._twist, self._twist_left_s = None, 0.0
+            self._virtual[:] = pose
+            dq_target = self._zero_n
+        return self._command(dq_target)
+
+    def _start_twist(self, twist: EETwist | None) -> None:
+        """Begin integrating a new sample's twist; what is left of the previous one is applied."""
+        if self._twist is not None and self._twist_left_s > 0.0:
+            self._advance(self._twist, self._twist_left_s)
+        self._twist = twist
+        self._twist_left_s = 0.0 if twist is None else twist.duration_s
+
+    def _advance(self, twist: EETwist, h: float) -> None:
+        self._virtual[:3, 3] += twist.linear_m_s * h
+        self._virtual[:3, :3] = pin.exp3(twist.angular_rad_s * h) @ self._virtual[:3, :3]
+
+    def _integrate(self, pose: np.ndarray) -> np.ndarray:
+        """Move the virtual pose one cycle along the current twist; return the feed-forward twist."""
+        twist_ff = self._zero6
+        if self._twist is not None and self._twist_left_s > 0.0:
+            h = min(self.dt_s, self._twist_left_s)
+            self._advance(self._twist, h)
+            self._twist_left_s -= h
+            twist_ff = np.concatenate((self._twist.linear_m_s, self._twist.angular_rad_s)) * (h / self.dt_s)
+        v = self._virtual
+        lag = v[:3, 3] - pose[:3, 3]
+        dist = float(np.linalg.norm(lag))
+        if dist > self.config.control.max_lag_m:
+            v[:3, 3] = pose[:3, 3] + lag * (self.config.control.max_lag_m / dist)
+        v[2, 3] = max(v[2, 3], self._floor_z)
+        rot = pin.log3(v[:3, :3] @ pose[:3, :3].T)
+        angle = float(np.linalg.norm(rot))
+        if angle > self.config.control.max_lag_rad:
+            v[:3, :3] = pin.exp3(rot * (self.config.control.max_lag_rad / angle)) @ pose[:3, :3]
+        return twist_ff
+
+    def _command(self, dq_target: np.ndarray) -> CycleOutput:
+        out, wd = self.out, self.watchdog
+        traj = self.trajectory.update(dq_target)
+        problem = traj.error or self.guard.check(traj.position, traj.velocity, traj.acceleration)
+        if problem is not None:
+            wd.fault(problem)
+            out.mode, out.reason = wd.mode, wd.reason
+            return out
+        self.driver.command(traj.position, traj.velocity, self.gripper_closed)
+        out.q[:] = traj.position
+        out.dq[:] = traj.velocity
+        out.gripper_closed, out.commanded, out.distance_m = self.gripper_closed, True, self.distance_m
+        return out
+
+    # -- telemetry --------------------------------------------------------------------------
+    def state_message(self, seq: int, t: float) -> RobotState:
+        """Telemetry (paper's robot side, in the base frame) at time ``t`` (UNIX s)."""
+        q, dq = self.driver.read_joints()
+        pose = self.model.fk(q)
+        sample = self.last_sample
+        return RobotState(
+            seq=seq, t=t,
+            mode=self.watchdog.mode,
+            reason=self.watchdog.reason[:MAX_TEXT],
+            q_rad=tuple(q.tolist()),
+            dq_rad_s=tuple(dq.tolist()),
+            ee_position_m=tuple(pose[:3, 3].tolist()),
+            ee_orientation_wxyz=tuple(quat_from_matrix(pose[:3, :3]).tolist()),
+            distance_m=self.distance_m,
+            amt_scale=amt_scale(self.distance_m, self.config.amt),
+            gripper_closed=self.gripper_closed,
+            hand_age_s=None if sample is None else max(0.0, t - sample.t_capture),
+            overruns=self.overruns,
+            rejected=self.rejected,
+            hand_seq=self.hand_seq,
+            hand_latency_s=self.hand_latency_s,
+        )
+
+    @property
+    def virtual_pose(self) -> np.ndarray:
+        """The desired TCP pose (4×4, base frame): the paper's virtual position."""
+        return self._virtual.copy()
+
+
+def build_simulated_site(config: SiteConfig) -> tuple[SiteController, SimWorld]:
+    """The site on the simulated arm: ``config.robot`` model, a :class:`SimWorld` seeded with
+    ``config.world.seed``, a :class:`SimDriver` at the control rate and the EE camera of
+    ``config.camera.source``. Raises ``ConfigError``/``ValueError`` for unusable settings."""
+    model = load_robot(config.robot.model, config.robot.limits or None)
+    world = SimWorld(model.cell, seed=config.world.seed)
+    driver = SimDriver(model, world, config.control.rate_hz)
+    camera = (SimulatedEECamera(world, config.camera) if config.camera.source == "sim"
+              else VideoCaptureCamera(config.camera))
+    return SiteController(config, model, driver, camera), world

@@ -1,0 +1,133 @@
+"""Differential inverse kinematics: damped least squares on Pinocchio's Jacobian (paper §5.2).
+
+The paper solves the inverse problem of the DH chain for the joint angles. In a velocity-
+controlled loop the robust form is differential: each cycle the desired TCP twist
+
+    ẋ = ẋ_ff + k_p · e,        e = [p_d − p ;  log(R_d Rᵀ)]   (base-aligned, linear first)
+
+becomes joint velocities by weighted damped least squares (Wampler 1986; Nakamura & Hanafusa 1986):
+
+    q̇ = J⁺ ẋ_ff + s · k_p · δq,     δq = J⁺ e,     J⁺ = W Jᵀ (J W Jᵀ + λ² I)⁻¹
+
+* ``δq`` is the joint motion that closes the pose error. Near the goal ``s = 1`` (a P-loop); a
+  large error (the goal jumped, the arm was held back) is closed along the braking curve,
+  ``s = min(1, min_i √(2 · ½q̈_max,i / |δq_i|) / k_p)``, so that no joint is asked for more than
+  half its deceleration to stop at the goal: a linear P-loop under acceleration limits would
+  overshoot and ring. ``s`` scales all joints alike, keeping the TCP's direction.
+* Damping grows near singularities from the manipulability w = √det(J Jᵀ) (Yoshikawa):
+  λ² = λ_max² (1 − w / w₀)² for w < w₀, else 0. Away from singularities this is the exact
+  inverse; near one the solution stays bounded (at most ‖ẋ‖ / 2λ_max in the lost direction)
+  instead of spiking.
+* Joint-limit avoidance (weighted least norm, after Chan & Dubey 1995): a joint inside its
+  margin that the unweighted solution drives further toward its limit gets the weight
+  w_i = (distance / margin)², so it slows while the other joints take over the task; and no
+  joint moves toward its limit faster than ``k_p · distance``, so it approaches the limit
+  exponentially and never reaches it.
+
+The result is the joint velocity target; velocity, acceleration, jerk and position limits are
+enforced downstream by :mod:`robot_site.trajectory`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from robot_site.model import RobotModel
+
+#: The pose-error feedback never asks a joint for more than this fraction of its deceleration
+#: limit to stop at the goal (the rest is margin for the jerk-limited ramp).
+APPROACH_DECEL = 0.5
+
+
+@dataclass
+class IKConfig:
+    """Damped-least-squares IK parameters."""
+
+    #: pose-error feedback gain k_p (1/s): the TCP closes a pose error with time constant 1/k_p
+    gain_1_s: float = 5.0
+    #: largest damping λ_max (m, for the linear rows), reached at a singularity
+    damping_max: float = 0.1
+    #: manipulability w₀ below which damping starts (m³ for a 6-DOF arm). The shipped arms have
+    #: w ≈ 0.01–0.08 in their work cells and w = 0 at wrist or elbow singularities; 0.02 keeps a
+    #: straight TCP line through the PUMA's wrist singularity below a third of its joint speeds
+    manipulability_threshold: float = 0.02
+    #: joint-limit margin (deg): inside it, motion toward the limit is weighted down
+    joint_margin_deg: float = 5.0
+
+    def validate(self) -> None:
+        for key in ("gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key}: must be > 0")
+
+
+def pose_error(T_current: np.ndarray, T_desired: np.ndarray) -> np.ndarray:
+    """6-vector ``[p_d − p ; log(R_d Rᵀ)]`` (m, rad) between two 4×4 poses, base-aligned axes."""
+    e = np.empty(6)
+    e[:3] = T_desired[:3, 3] - T_current[:3, 3]
+    e[3:] = pin.log3(T_desired[:3, :3] @ T_current[:3, :3].T)
+    return e
+
+
+class DampedLeastSquaresIK:
+    """``solve(q, pose_error) -> dq_des``: joint velocities (rad/s) that close ``pose_error``."""
+
+    def __init__(self, model: RobotModel, config: IKConfig | None = None):
+        self.model = model
+        self.config = config or IKConfig()
+        self._margin = np.radians(self.config.joint_margin_deg)
+        self._eye = np.eye(6)
+        self._rhs = np.zeros((6, 2))
+        self._approach_accel = 2.0 * APPROACH_DECEL * model.ddq_max
+        #: damping λ and manipulability w of the last solve (telemetry, tests)
+        self.damping = 0.0
+        self.manipulability = 0.0
+
+    def damping_for(self, manipulability: float) -> float:
+        """λ(w) = λ_max (1 − w/w₀) below the threshold w₀, else 0."""
+        w0 = self.config.manipulability_threshold
+        return self.config.damping_max * (1.0 - manipulability / w0) if manipulability < w0 else 0.0
+
+    def solve(self, q: np.ndarray, pose_error: np.ndarray, twist_ff: np.ndarray | None = None) -> np.ndarray:
+        """Joint velocity target (rad/s) closing ``pose_error`` (m, rad) on top of ``twist_ff``."""
+        J = self.model.jacobian(q)
+        rhs = self._rhs
+        rhs[:, 0] = pose_error
+        rhs[:, 1] = 0.0 if twist_ff is None else twist_ff
+        JJt = J @ J.T
+        self.manipulability = w = float(np.sqrt(max(np.linalg.det(JJt), 0.0)))
+        self.damping = lam = self.damping_for(w)
+        steps = J.T @ np.linalg.solve(JJt + (lam * lam) * self._eye, rhs)
+        dq = self._feedback(steps[:, 0]) + steps[:, 1]
+        weights = self._limit_weights(q, dq)
+        if weights is not None:
+            # a joint weighted to 0 removes a column; a damping floor keeps J W Jᵀ invertible
+            lam = max(lam, 0.1 * self.config.damping_max)
+            JW = J * weights
+            steps = JW.T @ np.linalg.solve(JW @ J.T + (lam * lam) * self._eye, rhs)
+            dq = self._feedback(steps[:, 0]) + steps[:, 1]
+        k = self.config.gain_1_s
+        return np.clip(dq, -k * (q - self.model.q_min), k * (self.model.q_max - q))
+
+    def _feedback(self, dq_error: np.ndarray) -> np.ndarray:
+        """``k_p · δq``, scaled down (keeping its direction) where a joint could not stop in
+        ``|δq_i|`` at ``APPROACH_DECEL`` of its deceleration limit: ``|q̇_i| ≤ √(2 a_i |δq_i|)``."""
+        k = self.config.gain_1_s
+        distance = np.abs(dq_error)
+        if not distance.any():
+            return dq_error
+        with np.errstate(divide="ignore"):
+            scale = min(1.0, float(np.min(np.sqrt(self._approach_accel / distance))) / k)
+        return (k * scale) * dq_error
+
+    def _limit_weights(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
+        """Weights (distance/margin)² for joints inside the margin moving toward the limit."""
+        to_max = self.model.q_max - q
+        to_min = q - self.model.q_min
+        near = ((to_max < self._margin) & (dq > 0)) | ((to_min < self._margin) & (dq < 0))
+        if not near.any():
+            return None
+        distance = np.where(dq > 0, to_max, to_min)
+        return np.where(near, np.clip(distance / self._margin, 0.0, 1.0) ** 2, 1.0)

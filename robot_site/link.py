@@ -1,0 +1,250 @@
+"""The link to the operator station: sample admission over Zenoh and the dropout watchdog
+(DESIGN.md §4 "Dropouts").
+
+:class:`HoldOnDropout` is the site's mode machine (``TRACK``, ``HOLD``, ``ESTOP``, ``FAULT``):
+
+* ``TRACK → HOLD`` when no fresh sample came for ``timeout_s`` (default 0.150 s, about 4 frames
+  at 30 Hz), a sample says ``tracking = false``, or the station's liveliness token is gone (a
+  station must declare ``hmi/<robot>/alive/station``: without it the site never tracks).
+  In HOLD the controller freezes the desired pose at the last commanded pose and brings the arm
+  to a jerk-limited stop.
+* ``HOLD → TRACK`` after ``resume_samples`` consecutive fresh samples (default 3) with the station
+  alive; the controller re-references the hand (the first sample after a gap gives a zero
+  twist), so the arm never jumps toward where the hand went meanwhile.
+* ``EStop(engage=True)`` → ``ESTOP``, latched until an ``EStop(engage=False)``, then ``HOLD``.
+* ``FAULT`` (driver fault, a command that failed its limit check) latches until restart.
+
+:class:`HandLink` is the Zenoh side: it subscribes ``hmi/<robot>/hand`` and ``hmi/<robot>/estop``,
+watches the station's liveliness token ``hmi/<robot>/alive/station``, and keeps ONLY the newest
+valid hand sample for the control loop (``take()``). Every rejected payload is dropped and
+counted: not a valid ``HandSample`` (``shared.messages.decode``), replayed or out of order
+(``seq`` not above the last accepted one), stale (captured more than ``max_age_s`` ago) or from
+the future (more than ``max_future_s`` ahead: the clocks of station and site must agree to that,
+e.g. by NTP). A station that restarts (its token reappears, or its ``seq`` starts again with a
+capture time ``restart_after_s`` newer than the last) is followed. E-stop messages are checked the
+same way per source and queued in order, so an engage is never lost behind a release.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from shared import keys
+from shared.messages import EStop, HandSample, Message, ProtocolError, decode
+
+log = logging.getLogger(__name__)
+
+TRACK, HOLD, ESTOP, FAULT = "TRACK", "HOLD", "ESTOP", "FAULT"
+MAX_PENDING_ESTOPS = 64
+
+
+@dataclass
+class LinkConfig:
+    """Dropout detection and sample admission."""
+
+    timeout_s: float = 0.150
+    resume_samples: int = 3
+    max_age_s: float = 0.5
+    max_future_s: float = 0.1
+    restart_after_s: float = 1.0
+
+    def validate(self) -> None:
+        for key in ("timeout_s", "max_age_s", "max_future_s", "restart_after_s"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key}: must be > 0")
+        if self.resume_samples < 1:
+            raise ValueError("resume_samples: must be >= 1")
+
+
+class HoldOnDropout:
+    """``update(now_s, sample, station_alive, estop) -> mode`` once per control cycle."""
+
+    def __init__(self, config: LinkConfig | None = None):
+        self.config = config or LinkConfig()
+        self.mode = HOLD
+        self.reason = "waiting for hand samples"
+        self._last_fresh_s: float | None = None
+        self._fresh = 0
+
+    def _stop(self, mode: str, reason: str) -> None:
+        self._fresh = 0
+        if self.mode != mode:
+            log.warning("%s -> %s: %s", self.mode, mode, reason)
+        self.mode, self.reason = mode, reason
+
+    def fault(self, reason: str) -> None:
+        """Latch FAULT (until restart)."""
+        if self.mode != FAULT:
+            log.error("%s -> FAULT: %s", self.mode, reason)
+        self.mode, self.reason = FAULT, reason
+
+    def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
+               estop: EStop | None = None) -> str:
+        if self.mode == FAULT:
+            return FAULT
+        if estop is not None:
+            if estop.engage:
+                self._stop(ESTOP, f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else ""))
+            elif self.mode == ESTOP:
+                log.warning("ESTOP -> HOLD: released by %s", estop.source)
+                self.mode, self.reason, self._fresh = HOLD, f"e-stop released by {estop.source}", 0
+        if self.mode == ESTOP:
+            return ESTOP
+        cfg = self.config
+        if self._last_fresh_s is not None and now_s - self._last_fresh_s > cfg.timeout_s:
+            self._stop(HOLD, f"no fresh hand sample for {1e3 * cfg.timeout_s:.0f} ms")
+        if sample is not None:
+            if sample.tracking:
+                self._last_fresh_s = now_s
+                self._fresh += 1
+            else:
+                self._stop(HOLD, "hand not tracked by the station")
+        if not station_alive:
+            self._stop(HOLD, "no station liveliness token")
+        if self.mode == HOLD and self._fresh >= cfg.resume_samples:
+            log.info("HOLD -> TRACK after %d fresh samples", self._fresh)
+            self.mode, self.reason = TRACK, "tracking"
+        return self.mode
+
+
+class _Admission:
+    """Order and freshness of one sender's messages: ``seq`` strictly rising, time plausible."""
+
+    def __init__(self, config: LinkConfig):
+        self.config = config
+        self.last_seq: int | None = None
+        self.last_t: float | None = None
+
+    def check(self, seq: int, t: float, now: float) -> str | None:
+        cfg = self.config
+        if now - t > cfg.max_age_s:
+            return "stale"
+        if t - now > cfg.max_future_s:
+            return "future"
+        if self.last_seq is not None and seq <= self.last_seq:
+            if t < self.last_t + cfg.restart_after_s:
+                return "replayed or out of order"
+            log.info("sender restarted (seq %d after %d)", seq, self.last_seq)
+        elif self.last_t is not None and t <= self.last_t:
+            return "replayed or out of order"
+        self.last_seq, self.last_t = seq, t
+        return None
+
+
+class HandLink:
+    """Newest valid hand sample, pending e-stops and the station's presence (module docstring).
+
+    ``session=None`` builds the admission logic without Zenoh (``receive_hand`` /
+    ``receive_estop`` are what the subscribers call).
+    """
+
+    def __init__(self, session, robot: str = keys.DEFAULT_ROBOT, config: LinkConfig | None = None,
+                 clock: Callable[[], float] = time.time):
+        self.config = config or LinkConfig()
+        self.robot = keys.check_robot_id(robot)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._newest: HandSample | None = None
+        self._hand_order = _Admission(self.config)
+        self._estops: collections.deque[EStop] = collections.deque(maxlen=MAX_PENDING_ESTOPS)
+        self._estop_order: dict[str, _Admission] = {}
+        self.station_alive = False
+        self.accepted = 0
+        self.superseded = 0
+        self.rejected = 0
+        self.rejected_by_reason: collections.Counter[str] = collections.Counter()
+        self._declared = []
+        if session is not None:
+            self._declared = [
+                session.declare_subscriber(keys.hand(robot), self._guarded(self.receive_hand)),
+                session.declare_subscriber(keys.estop(robot), self._guarded(self.receive_estop)),
+                session.liveliness().declare_subscriber(keys.alive(robot, "station"), self._on_alive, history=True),
+            ]
+
+    @staticmethod
+    def _guarded(receive: Callable[[bytes], object]) -> Callable:
+        def callback(sample) -> None:
+            try:
+                receive(sample.payload.to_bytes())
+            except Exception:  # a callback must never take the subscriber down
+                log.exception("error while receiving a message")
+
+        return callback
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            if alive and not self.station_alive:
+                self._hand_order = _Admission(self.config)  # a new station session may restart seq
+            self.station_alive = alive
+        log.info("station liveliness token %s", "present" if alive else "gone")
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected += 1
+        self.rejected_by_reason[reason] += 1
+        n = self.rejected_by_reason[reason]
+        if n <= 3 or n % 100 == 0:
+            log.warning("rejected payload #%d (%s): %s", n, reason, detail)
+
+    def _admit(self, payload: bytes, cls: type[Message], accept: Callable[[Message], None]) -> bool:
+        """Decode (outside the lock, which the control loop takes every cycle), check order and
+        freshness, and ``accept`` the message under the lock; False if it was rejected."""
+        try:
+            msg = decode(payload, expect=cls)
+        except ProtocolError as exc:
+            with self._lock:
+                self._reject("invalid", str(exc))
+            return False
+        with self._lock:
+            if cls is HandSample:
+                order, t = self._hand_order, msg.t_capture
+            else:
+                order, t = self._estop_order.setdefault(msg.source, _Admission(self.config)), msg.t
+            problem = order.check(msg.seq, t, self._clock())
+            if problem is not None:
+                self._reject(problem, f"{cls.TYPE} seq {msg.seq} stamped {t:.3f}")
+                return False
+            accept(msg)
+        return True
+
+    def _set_newest(self, sample: HandSample) -> None:
+        if self._newest is not None:
+            self.superseded += 1
+        self._newest = sample
+        self.accepted += 1
+
+    def _queue_estop(self, estop: EStop) -> None:
+        self._estops.append(estop)
+        log.warning("e-stop %s from %s%s", "ENGAGE" if estop.engage else "release", estop.source,
+                    f": {estop.reason}" if estop.reason else "")
+
+    def receive_hand(self, payload: bytes) -> bool:
+        """Admit one hand payload; True if it became the newest sample."""
+        return self._admit(payload, HandSample, self._set_newest)
+
+    def receive_estop(self, payload: bytes) -> bool:
+        """Admit one e-stop payload; True if it was queued."""
+        return self._admit(payload, EStop, self._queue_estop)
+
+    def take(self) -> HandSample | None:
+        """The newest sample not taken yet (older ones were dropped), or None."""
+        with self._lock:
+            sample, self._newest = self._newest, None
+        return sample
+
+    def take_estop(self) -> EStop | None:
+        """The oldest pending e-stop message, or None."""
+        with self._lock:
+            return self._estops.popleft() if self._estops else None
+
+    def close(self) -> None:
+        for entity in self._declared:
+            entity.undeclare()
+        self._declared = []

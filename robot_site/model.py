@@ -1,0 +1,248 @@
+"""Robot model: a standard-DH table (paper §5.2) or a URDF, turned into a Pinocchio model.
+
+Standard DH (Denavit-Hartenberg, as in Corke's Robotics Toolbox ``SerialLink``): link ``i`` is
+
+    A_i(q_i) = Rz(q_i + θ_offset_i) · Tz(d_i) · Tx(a_i) · Rx(α_i)
+
+and the flange pose is ``T_0n(q) = base · A_1(q_1) ··· A_n(q_n)``; the tool centre point (TCP)
+is ``T_0n(q) · tool``. In Pinocchio every joint is a revolute joint about its own z axis, so
+joint ``i + 1`` is placed on joint ``i`` at ``Rz(θ_offset_i) Tz(d_i) Tx(a_i) Rx(α_i)`` and the
+flange is an operational frame with the last link's placement.
+
+A robot file (TOML, ``robot_site/robots/<name>.toml``) holds, per joint, the DH parameters and
+the position, velocity, acceleration and jerk limits (degrees in the file, radians in the
+model), then the tool offset, the home posture and the simulated cell (table height and the
+region where the simulated world places block and target). A URDF robot uses the same file
+without the DH columns plus ``flange_frame``: :meth:`RobotModel.from_urdf`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from shared import config as cfg
+from shared.geometry import rpy_matrix
+
+ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+
+
+@dataclass
+class JointSpec:
+    """One joint: standard-DH parameters (DH files only) and limits (degrees, seconds)."""
+
+    name: str
+    q_min_deg: float
+    q_max_deg: float
+    dq_max_deg_s: float
+    ddq_max_deg_s2: float
+    dddq_max_deg_s3: float
+    a_m: float | None = None
+    alpha_deg: float | None = None
+    d_m: float | None = None
+    theta_offset_deg: float | None = None
+
+    def validate(self) -> None:
+        if not self.q_min_deg < self.q_max_deg:
+            raise ValueError(f"joint '{self.name}': q_min_deg must be < q_max_deg")
+        for key in ("dq_max_deg_s", "ddq_max_deg_s2", "dddq_max_deg_s3"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"joint '{self.name}': {key} must be > 0")
+
+    def dh(self) -> tuple[float, float, float, float]:
+        """(a_m, alpha_rad, d_m, theta_offset_rad); every DH column must be given."""
+        missing = [k for k in ("a_m", "alpha_deg", "d_m", "theta_offset_deg") if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"joint '{self.name}': missing DH column(s) {', '.join(missing)}")
+        return (self.a_m, np.radians(self.alpha_deg), self.d_m, np.radians(self.theta_offset_deg))
+
+
+@dataclass
+class ToolSpec:
+    """Flange → TCP offset: translation (m) then fixed-axis roll-pitch-yaw (deg)."""
+
+    xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class CellSpec:
+    """Simulated work cell in the robot base frame: table top height and the rectangle where the
+    simulated world places block and target (reachable with the tool pointing down). The
+    defaults are the GRB3016's cell."""
+
+    table_z_m: float = 0.0
+    region_x_m: tuple[float, float] = (0.34, 0.50)
+    region_y_m: tuple[float, float] = (-0.22, 0.22)
+
+    def validate(self) -> None:
+        for key in ("region_x_m", "region_y_m"):
+            lo, hi = getattr(self, key)
+            if not lo < hi:
+                raise ValueError(f"cell.{key}: expected [low, high] with low < high")
+
+
+@dataclass
+class RobotFile:
+    """The TOML robot description (see module docstring)."""
+
+    name: str
+    joint: list[JointSpec]
+    home_q_deg: list[float]
+    description: str = ""
+    nominal_estimate: bool = False
+    flange_frame: str = ""
+    tool: ToolSpec = field(default_factory=ToolSpec)
+    cell: CellSpec = field(default_factory=CellSpec)
+
+    def validate(self) -> None:
+        if not self.joint:
+            raise ValueError("joint: at least one [[joint]] table is needed")
+        for spec in self.joint:
+            spec.validate()
+        if len(self.home_q_deg) != len(self.joint):
+            raise ValueError(f"home_q_deg: expected {len(self.joint)} values, got {len(self.home_q_deg)}")
+        for spec, q in zip(self.joint, self.home_q_deg):
+            if not spec.q_min_deg <= q <= spec.q_max_deg:
+                raise ValueError(f"home_q_deg: {q} outside the limits of joint '{spec.name}'")
+
+
+def dh_transform(a_m: float, alpha_rad: float, d_m: float, theta_rad: float) -> pin.SE3:
+    """Standard-DH link transform Rz(θ) · Tz(d) · Tx(a) · Rx(α)."""
+    ct, st, ca, sa = np.cos(theta_rad), np.sin(theta_rad), np.cos(alpha_rad), np.sin(alpha_rad)
+    R = np.array([[ct, -st * ca, st * sa], [st, ct * ca, -ct * sa], [0.0, sa, ca]])
+    return pin.SE3(R, np.array([a_m * ct, a_m * st, d_m]))
+
+
+class RobotModel:
+    """Kinematics of a serial arm on Pinocchio: TCP pose, Jacobian, joint limits.
+
+    Arrays (radians, seconds): ``q_min, q_max, dq_max, ddq_max, dddq_max, q_home``.
+    ``nominal_estimate`` is True when the parameters are an estimate, not a datasheet.
+    """
+
+    def __init__(self, spec: RobotFile, model: pin.Model, flange_frame_id: int, q_index: np.ndarray):
+        self.spec = spec
+        self.name = spec.name
+        self.nominal_estimate = spec.nominal_estimate
+        self.cell = spec.cell
+        self.n = len(spec.joint)
+        self.joint_names = [j.name for j in spec.joint]
+        rad = np.radians
+        self.q_min = rad([j.q_min_deg for j in spec.joint])
+        self.q_max = rad([j.q_max_deg for j in spec.joint])
+        self.dq_max = rad([j.dq_max_deg_s for j in spec.joint])
+        self.ddq_max = rad([j.ddq_max_deg_s2 for j in spec.joint])
+        self.dddq_max = rad([j.dddq_max_deg_s3 for j in spec.joint])
+        self.q_home = rad(spec.home_q_deg)
+        tool = pin.SE3(rpy_matrix(*rad(spec.tool.rpy_deg)), np.asarray(spec.tool.xyz_m, float))
+        self.tool = tool.homogeneous
+        flange = model.frames[flange_frame_id]
+        self._q_index = q_index  # where each listed joint sits in Pinocchio's q (and v)
+        self._reorder = not np.array_equal(q_index, np.arange(self.n))
+        self.flange_frame_id = flange_frame_id
+        self.tcp_frame_id = model.addFrame(
+            pin.Frame("tcp", flange.parentJoint, flange_frame_id, flange.placement * tool, pin.FrameType.OP_FRAME)
+        )
+        model.lowerPositionLimit[q_index] = self.q_min
+        model.upperPositionLimit[q_index] = self.q_max
+        model.velocityLimit[q_index] = self.dq_max
+        self.model = model
+        self.data = model.createData()
+        self._q = pin.neutral(model)
+
+    # -- construction ---------------------------------------------------------------------
+    @classmethod
+    def from_dh(cls, spec: RobotFile) -> RobotModel:
+        """Pinocchio model of a standard-DH table (module docstring)."""
+        model = pin.Model()
+        model.name = spec.name
+        parent, placement = 0, pin.SE3.Identity()
+        for joint in spec.joint:
+            a, alpha, d, offset = joint.dh()
+            parent = model.addJoint(parent, pin.JointModelRZ(), placement, joint.name)
+            model.appendBodyToJoint(parent, pin.Inertia.Zero(), pin.SE3.Identity())
+            placement = dh_transform(a, alpha, d, offset)
+        flange = model.addFrame(pin.Frame("flange", parent, 0, placement, pin.FrameType.OP_FRAME))
+        return cls(spec, model, flange, np.arange(len(spec.joint)))
+
+    @classmethod
+    def from_urdf(cls, path: str | Path, limits_toml: str | Path) -> RobotModel:
+        """Any URDF through Pinocchio; ``limits_toml`` is a robot file without DH columns that
+        names the actuated joints (URDF names, in order), their limits and ``flange_frame``."""
+        spec = cfg.load(RobotFile, limits_toml)
+        if not spec.flange_frame:
+            raise cfg.ConfigError(f"{limits_toml}: flange_frame: name the URDF link the tool attaches to")
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+        except (RuntimeError, ValueError) as exc:
+            raise cfg.ConfigError(f"{path}: not a usable URDF: {exc}") from None
+        q_index = []
+        for joint in spec.joint:
+            if not model.existJointName(joint.name):
+                raise cfg.ConfigError(f"{limits_toml}: joint '{joint.name}' is not in {path}")
+            jm = model.joints[model.getJointId(joint.name)]
+            if jm.nq != 1 or jm.nv != 1:
+                raise cfg.ConfigError(f"{limits_toml}: joint '{joint.name}' is not a 1-DOF joint")
+            q_index.append(jm.idx_q)
+        if model.nq != len(q_index):
+            raise cfg.ConfigError(f"{limits_toml}: lists {len(q_index)} joints, the URDF has {model.nq} DOF")
+        if not model.existFrame(spec.flange_frame):
+            raise cfg.ConfigError(f"{limits_toml}: flange_frame '{spec.flange_frame}' is not in {path}")
+        return cls(spec, model, model.getFrameId(spec.flange_frame), np.asarray(q_index))
+
+    # -- kinematics ---------------------------------------------------------------------
+    def _pin_q(self, q) -> np.ndarray:
+        self._q[self._q_index] = q
+        return self._q
+
+    def fk(self, q) -> np.ndarray:
+        """Base → TCP pose (4×4) at joint positions ``q`` (rad)."""
+        pin.framesForwardKinematics(self.model, self.data, self._pin_q(q))
+        return self.data.oMf[self.tcp_frame_id].homogeneous
+
+    def flange_pose(self, q) -> np.ndarray:
+        """Base → flange pose (4×4): the DH chain without the tool offset."""
+        pin.framesForwardKinematics(self.model, self.data, self._pin_q(q))
+        return self.data.oMf[self.flange_frame_id].homogeneous
+
+    def jacobian(self, q) -> np.ndarray:
+        """6×n TCP Jacobian in base-aligned axes, linear rows first (Pinocchio LOCAL_WORLD_ALIGNED)."""
+        J = pin.computeFrameJacobian(self.model, self.data, self._pin_q(q), self.tcp_frame_id,
+                                     pin.LOCAL_WORLD_ALIGNED)
+        return J[:, self._q_index] if self._reorder else J
+
+    def within_limits(self, q) -> bool:
+        q = np.asarray(q, float)
+        return bool(np.all(q >= self.q_min) and np.all(q <= self.q_max))
+
+
+def available_robots() -> list[str]:
+    """Names of the robot files shipped in ``robot_site/robots``."""
+    return sorted(p.stem for p in ROBOTS_DIR.glob("*.toml"))
+
+
+def load_robot(name_or_path: str | Path, limits_toml: str | Path | None = None) -> RobotModel:
+    """A shipped robot by name (``puma560``, ``grb3016``), a DH robot file (``.toml``), or a URDF
+    (``.urdf``, with its ``limits_toml``). Raises ``ConfigError`` naming what is wrong."""
+    text = str(name_or_path)
+    path = ROBOTS_DIR / f"{text}.toml" if text in available_robots() else Path(text)
+    if path.suffix == ".urdf":
+        if limits_toml is None:
+            raise cfg.ConfigError(f"{path}: a URDF robot needs a limits file (robot TOML without DH columns)")
+        if not path.is_file():
+            raise cfg.ConfigError(f"{path}: no such URDF file")
+        return RobotModel.from_urdf(path, limits_toml)
+    if path.suffix != ".toml" or not path.is_file():
+        raise cfg.ConfigError(
+            f"unknown robot {text!r}: expected one of {', '.join(available_robots())}, "
+            "a robot .toml file or a .urdf file"
+        )
+    spec = cfg.load(RobotFile, path)
+    try:
+        return RobotModel.from_dh(spec)
+    except ValueError as exc:
+        raise cfg.ConfigError(f"{path}: {exc}") from None

@@ -1,0 +1,66 @@
+"""Helpers for the robot-site tests: hand samples and a controller rig in simulated time."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robot_site.control import SiteConfig, build_simulated_site
+from shared.messages import HandSample
+
+T0 = 1_700_000_000.0  # simulated wall-clock start (UNIX s)
+
+
+def hand_sample(seq: int, t: float, position=(0.0, 0.0, 0.8), orientation=(1.0, 0.0, 0.0, 0.0),
+                tracking: bool = True, grip_closed: bool = False) -> HandSample:
+    """A HandSample captured at ``t`` with the palm at ``position`` (console frame, m)."""
+    p = tuple(float(x) for x in position)
+    return HandSample(seq=seq, t=t, t_capture=t, frame=seq, tracking=tracking, position_m=p,
+                      orientation_wxyz=tuple(orientation), grip_closed=grip_closed, aperture_m=0.05,
+                      markers_m=(p, p, p))
+
+
+class Rig:
+    """Model, world, sim driver, EE camera and controller, stepped at the control rate."""
+
+    def __init__(self, robot: str = "grb3016", mapping: str = "direct", seed: int = 0, camera: bool = True,
+                 config: SiteConfig | None = None):
+        self.config = config or SiteConfig()
+        self.config.robot.model, self.config.amt.mapping, self.config.world.seed = robot, mapping, seed
+        self.controller, self.world = build_simulated_site(self.config)
+        self.model, self.driver = self.controller.model, self.controller.driver
+        if not camera:
+            self.controller.ee_camera = None
+        self.dt = 1.0 / self.config.control.rate_hz
+        self.now = T0
+        self.seq = 0
+        self.cycles = 0
+        self.R_bc = np.asarray(self.config.amt.console_to_base)
+
+    def ee(self) -> np.ndarray:
+        """Measured TCP pose (4×4)."""
+        return self.model.fk(self.driver.q).copy()
+
+    def step(self, sample: HandSample | None = None, **kw):
+        self.now += self.dt
+        self.cycles += 1
+        return self.controller.step(self.now, sample, **kw)
+
+    def sample(self, position, **kw) -> HandSample:
+        """A sample captured at the time of the next cycle (the next ``step``)."""
+        self.seq += 1
+        return hand_sample(self.seq, self.now + self.dt, position, **kw)
+
+    def run(self, duration_s: float, path=None, rate_hz: float = 30.0, record: bool = False, **step_kw):
+        """Step ``duration_s``; ``path(t_rel) -> position`` (None: no samples) is sampled at
+        ``rate_hz``. Returns the TCP position of every cycle when ``record``."""
+        out = []
+        start = next_sample = self.now + self.dt
+        for _ in range(int(round(duration_s / self.dt))):
+            s = None
+            if path is not None and self.now + self.dt >= next_sample - 1e-9:
+                s = self.sample(path(self.now + self.dt - start))
+                next_sample += 1.0 / rate_hz
+            self.step(s, **step_kw)
+            if record:
+                out.append(self.ee()[:3, 3])
+        return np.array(out)

@@ -1,0 +1,98 @@
+"""Sample admission (HandLink without Zenoh) and the HoldOnDropout mode machine."""
+
+from __future__ import annotations
+
+import msgpack
+from site_support import hand_sample
+
+from robot_site.link import ESTOP, HOLD, TRACK, HandLink, HoldOnDropout, LinkConfig
+from shared.messages import EStop
+
+NOW = 1_700_000_000.0
+
+
+def _link(now=NOW):
+    clock = {"t": now}
+    return HandLink(None, "arm0", LinkConfig(), clock=lambda: clock["t"]), clock
+
+
+def test_only_the_newest_valid_sample_is_kept():
+    link, clock = _link()
+    for seq in range(1, 5):
+        assert link.receive_hand(hand_sample(seq, NOW - 0.01 * (5 - seq)).encode())
+    got = link.take()
+    assert got.seq == 4 and link.take() is None
+    assert link.accepted == 4 and link.superseded == 3 and link.rejected == 0
+
+
+def test_rejected_payloads_are_dropped_and_counted():
+    link, clock = _link()
+    assert link.receive_hand(hand_sample(10, NOW).encode())
+    bad = [
+        b"\x00garbage",                                                # not msgpack
+        msgpack.packb({"v": [1, 0], "type": "hand", "seq": 11}),       # fields missing
+        EStop(seq=1, t=NOW, engage=True, source="x").encode(),         # wrong type on the hand key
+        hand_sample(10, NOW + 0.001).encode(),                         # replayed seq
+        hand_sample(9, NOW + 0.002).encode(),                          # out of order
+        hand_sample(11, NOW - 2.0).encode(),                           # stale
+        hand_sample(12, NOW + 5.0).encode(),                           # from the future
+    ]
+    for payload in bad:
+        assert not link.receive_hand(payload)
+    assert link.rejected == len(bad)
+    assert link.rejected_by_reason == {"invalid": 3, "replayed or out of order": 2, "stale": 1, "future": 1}
+    assert link.take().seq == 10  # the good sample is untouched
+
+
+def test_station_restart_is_followed():
+    link, clock = _link()
+    assert link.receive_hand(hand_sample(500, NOW).encode())
+    clock["t"] = NOW + 3.0
+    assert link.receive_hand(hand_sample(0, NOW + 3.0).encode())  # new station, seq from 0
+    assert link.take().seq == 0
+
+
+def test_estops_are_queued_in_order_and_checked_per_source():
+    link, clock = _link()
+    engage = EStop(seq=1, t=NOW, engage=True, source="panel", reason="test")
+    release = EStop(seq=2, t=NOW + 0.001, engage=False, source="panel")
+    assert link.receive_estop(engage.encode()) and link.receive_estop(release.encode())
+    assert not link.receive_estop(engage.encode())  # replay of the engage
+    assert link.receive_estop(EStop(seq=1, t=NOW, engage=True, source="web").encode())  # other source
+    assert [e.engage for e in iter(link.take_estop, None)] == [True, False, True]
+
+
+def test_hold_on_dropout_modes():
+    wd = HoldOnDropout(LinkConfig(timeout_s=0.15, resume_samples=3))
+    t = 10.0
+    assert wd.mode == HOLD and wd.reason == "waiting for hand samples"
+    for i in range(2):
+        assert wd.update(t + i * 0.033, hand_sample(i, t)) == HOLD
+    assert wd.update(t + 0.066, hand_sample(2, t)) == TRACK
+    assert wd.update(t + 0.066 + 0.14) == TRACK          # within the timeout
+    assert wd.update(t + 0.066 + 0.16) == HOLD           # beyond it
+    assert "no fresh hand sample" in wd.reason
+    # untracked samples never count; station loss holds at once
+    t = 20.0
+    for i in range(5):
+        wd.update(t + i * 0.033, hand_sample(i, t, tracking=False))
+    assert wd.mode == HOLD and wd.reason == "hand not tracked by the station"
+    for i in range(3):
+        wd.update(t + 0.2 + i * 0.033, hand_sample(i, t))
+    assert wd.mode == TRACK
+    assert wd.update(t + 0.3, hand_sample(9, t), station_alive=False) == HOLD
+
+
+def test_estop_latches_until_released():
+    wd = HoldOnDropout()
+    for i in range(3):
+        wd.update(1.0 + i * 0.03, hand_sample(i, 1.0))
+    assert wd.mode == TRACK
+    assert wd.update(1.1, estop=EStop(seq=1, t=1.1, engage=True, source="panel", reason="hand in cell")) == ESTOP
+    assert wd.reason == "e-stop by panel: hand in cell"
+    for i in range(10):  # samples keep coming: still latched
+        assert wd.update(1.1 + i * 0.03, hand_sample(10 + i, 1.1)) == ESTOP
+    assert wd.update(1.5, estop=EStop(seq=2, t=1.5, engage=False, source="panel")) == HOLD
+    for i in range(3):
+        wd.update(1.5 + i * 0.03, hand_sample(30 + i, 1.5))
+    assert wd.mode == TRACK
