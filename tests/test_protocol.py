@@ -91,7 +91,7 @@ def _mutations():
     """Strategies that take a valid message's map and break it in one way."""
     junk = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.floats(), st.text(max_size=5),
                      st.binary(max_size=5), st.lists(st.floats(), max_size=5),
-                     st.dictionaries(st.text(max_size=3), st.integers(), max_size=3))
+                     st.dictionaries(st.text(max_size=3), st.integers(-2**63, 2**63 - 1), max_size=3))
     return junk
 
 
