@@ -4,8 +4,13 @@ The hand's *velocity* in the master space (the station's console frame) becomes 
 of the robot TCP in the working space, scaled by ``K(d)``, a function of the distance ``d``
 between the end effector and the target that the EE camera measures:
 
-* hand twist from consecutive samples, with the station's capture timestamps:
-  ``v_c = (p_k − p_{k−1}) / Δt``, ``ω_c = log(R_k R_{k−1}ᵀ) / Δt`` (console frame);
+* hand twist from the samples, with the station's capture timestamps, over a baseline of the
+  last ``n = velocity_window`` samples (console frame):
+  ``v_c = (p_k − p_{k−n+1}) / (t_k − t_{k−n+1})``, ``ω_c = log(R_k R_{k−n+1}ᵀ) / (t_k − t_{k−n+1})``.
+  A longer baseline divides the velocity noise of a jittery position estimate by ``n − 1``
+  (Kinect depth jitter of ~1 mm per frame is ~40 mm/s frame to frame, above any sensible tremor
+  dead band), at a delay of ``(n − 1)/2`` frames; and the integrated displacement still telescopes
+  to the hand's net motion (the sum of these velocities × Δt is the difference of running means);
 * rotated into the robot base frame: ``v_b = R_bc v_c``, ``ω_b = R_bc ω_c``;
 * the paper's thresholds (§5.1): ``|v| < v_min`` → 0 (physiological tremor, Kinect jitter),
   ``|v| > v_max`` → ``v_max · v/|v|`` (tracking jumps, bursts), same with ``ω_min, ω_max``;
@@ -29,6 +34,8 @@ Defaults and why:
 * ``v_min = 0.01 m/s``: about the RMS velocity of 0.15 mm RMS tremor at 10 Hz (2π·10 Hz·0.15 mm
   = 9.4 mm/s); ``v_max = 0.4 m/s``: a brisk hand reach; a marker swap or tracking jump that
   implies more is clipped. ``ω_min = 0.05 rad/s``, ``ω_max = 2.0 rad/s`` likewise;
+* ``velocity_window = 4``: a 0.1 s baseline at 30 Hz, about the duration of the fastest
+  voluntary corrections, so deliberate motion passes and per-frame jitter is averaged;
 * ``max_sample_gap_s = 0.15``: a longer gap between samples re-references the hand (no twist from
   a jump across a dropout), matching the site's dropout timeout.
 
@@ -45,6 +52,7 @@ OpenCV axes (x right in the image, y down, z from the camera toward the operator
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,6 +81,7 @@ class AMTConfig:
     v_max_m_s: float = 0.4
     w_min_rad_s: float = 0.05
     w_max_rad_s: float = 2.0
+    velocity_window: int = 4
     max_sample_gap_s: float = 0.15
     #: rotation console → robot base (3×3, rows), a proper rotation
     console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in DEFAULT_CONSOLE_TO_BASE])
@@ -86,6 +95,8 @@ class AMTConfig:
                 raise ValueError(f"{key}: must be > 0")
         if not (self.scale_fine <= self.scale_coarse and self.rot_scale_fine <= self.rot_scale_coarse):
             raise ValueError("scale_fine must be <= scale_coarse (and rot_scale_fine <= rot_scale_coarse)")
+        if not 2 <= self.velocity_window <= 30:
+            raise ValueError(f"velocity_window: expected 2..30 samples, got {self.velocity_window}")
         if not 0 <= self.distance_near_m < self.distance_far_m:
             raise ValueError("distance_near_m must be >= 0 and < distance_far_m")
         if not (0 <= self.v_min_m_s < self.v_max_m_s and 0 <= self.w_min_rad_s < self.w_max_rad_s):
@@ -144,27 +155,30 @@ class AdaptiveMultispaceTransform:
     def __init__(self, config: AMTConfig | None = None):
         self.config = config or AMTConfig()
         self.R_bc = np.asarray(self.config.console_to_base, float)
-        self._t: float | None = None
-        self._p = np.zeros(3)
-        self._R = np.eye(3)
+        #: the last ``velocity_window`` samples: (t_capture_s, position_m, R)
+        self._window: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=self.config.velocity_window)
 
     def reset(self) -> None:
-        """Forget the reference sample: the next sample gives a zero twist."""
-        self._t = None
+        """Forget the reference samples: the next sample gives a zero twist."""
+        self._window.clear()
 
     def update(self, sample: HandSample, distance_m: float | None) -> EETwist:
-        """TCP twist (base frame) from the motion since the previous sample (module docstring)."""
+        """TCP twist (base frame) from the motion over the sample window (module docstring)."""
         c = self.config
         p = np.asarray(sample.position_m, float)
         R = matrix_from_quat(sample.orientation_wxyz)
         K, K_rot = amt_scale(distance_m, c), amt_rotation_scale(distance_m, c)
-        dt = None if self._t is None else sample.t_capture - self._t
+        window = self._window
+        dt = None if not window else sample.t_capture - window[-1][0]
         if dt is not None and dt <= 0.0:  # duplicate or out of order: keep the reference
             return EETwist(np.zeros(3), np.zeros(3), 0.0, K, K_rot)
-        self._t, p_prev, R_prev = sample.t_capture, self._p, self._R
-        self._p, self._R = p, R
-        if dt is None or dt > c.max_sample_gap_s:
+        if dt is not None and dt > c.max_sample_gap_s:
+            window.clear()
+        window.append((sample.t_capture, p, R))
+        if len(window) < 2:
             return EETwist(np.zeros(3), np.zeros(3), 0.0, K, K_rot)
-        v = threshold(self.R_bc @ ((p - p_prev) / dt), c.v_min_m_s, c.v_max_m_s)
-        w = threshold(self.R_bc @ (rotation_vector(R @ R_prev.T) / dt), c.w_min_rad_s, c.w_max_rad_s)
+        t_old, p_old, R_old = window[0]
+        span = sample.t_capture - t_old
+        v = threshold(self.R_bc @ ((p - p_old) / span), c.v_min_m_s, c.v_max_m_s)
+        w = threshold(self.R_bc @ (rotation_vector(R @ R_old.T) / span), c.w_min_rad_s, c.w_max_rad_s)
         return EETwist(K * v, K_rot * w, dt, K, K_rot)

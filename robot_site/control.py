@@ -168,6 +168,9 @@ class SiteController:
         if self.ee_camera is not None and self._cycle % self._camera_every == 0:
             self.distance_m = self.ee_camera.distance(pose)
         self._cycle += 1
+        resuming = mode == TRACK and not was_tracking
+        if resuming:  # re-reference the hand: no twist from motion before the resume
+            self.amt.reset()
         twist = None
         if sample is not None:
             self.last_sample = sample
@@ -176,7 +179,7 @@ class SiteController:
             else:
                 self.amt.reset()
         if mode == TRACK:
-            if not was_tracking:  # resume: start from where the arm is
+            if resuming:  # start from where the arm is
                 self._virtual[:] = pose
                 self._twist, self._twist_left_s = None, 0.0
             if sample is not None:

@@ -61,9 +61,11 @@ def test_amt_scales_each_sample_by_k_of_the_measured_distance():
         assert d is not None, "the EE camera must see the block's marker"
         ratios.append(moved / np.linalg.norm(step))
         distances.append(d)
-    # each sample's displacement is K(d) of its distance (the last sample's twist is still running)
-    np.testing.assert_allclose(ratios[1:-1], [amt_scale(d, rig.config.amt) for d in distances[:-2]], rtol=0.05)
-    assert ratios[-2] < 0.6 * ratios[1]
+    # once the velocity window is full, each sample's displacement is K(d) of its distance
+    # (the last sample's twist is still running)
+    w = rig.config.amt.velocity_window
+    np.testing.assert_allclose(ratios[w:-1], [amt_scale(d, rig.config.amt) for d in distances[w - 1:-2]], rtol=0.05)
+    assert ratios[-2] < 0.6 * ratios[w]
     assert distances[-1] < distances[0] - 0.1
 
 
