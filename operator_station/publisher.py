@@ -1,0 +1,38 @@
+"""Publishing the station's estimates over Zenoh (DESIGN §2).
+
+One ``HandSample`` per frame on ``hmi/<robot>/hand`` (real-time, express, dropped under
+congestion: see ``shared.session.QOS``) and a liveliness token on
+``hmi/<robot>/alive/station`` for as long as the publisher is open, so that the site notices
+a vanished station at once.
+"""
+
+from __future__ import annotations
+
+import time
+
+import zenoh
+
+from operator_station.pipeline import HandEstimate, to_message
+from shared import keys, messages
+from shared.session import declare_publisher
+
+
+class HandPublisher:
+    """Publishes :class:`HandEstimate` s as ``HandSample`` messages for robot ``robot``."""
+
+    def __init__(self, session: zenoh.Session, robot: str) -> None:
+        self.key = keys.hand(robot)
+        self.publisher = declare_publisher(session, self.key, messages.HandSample)
+        self.token = session.liveliness().declare_token(keys.alive(robot, "station"))
+        self.seq = 0
+
+    def publish(self, estimate: HandEstimate) -> messages.HandSample:
+        """Stamp (sequence number, UNIX time), encode and put one sample; returns it."""
+        sample = to_message(estimate, self.seq, time.time())
+        self.publisher.put(sample.encode())
+        self.seq += 1
+        return sample
+
+    def close(self) -> None:
+        self.token.undeclare()
+        self.publisher.undeclare()

@@ -1,0 +1,356 @@
+"""A simulated human operator, standing in for the person at the station (DESIGN.md §5).
+
+It watches the remote scene (``SceneState``, as the operator would watch the robot's video),
+decides what to do next, and moves the gloved hand; the hand pose it produces drives the
+synthetic RGB-D source, so every trial runs through the whole pipeline.
+
+The model is intermittent, feedback-corrected aiming (Woodworth 1899; Meyer et al. 1988):
+
+1. Perceive the scene as it was ``visual_delay_s`` ago, with perceptual noise.
+2. Compute the error between where the robot (or the held block) is and where the current task
+   phase wants it, in the robot base frame.
+3. Turn it into a hand displacement through the operator's *internal estimate* of the
+   hand-to-robot gain (people adapt to a visuomotor gain within a few movements: Krakauer et al.
+   2000), mapped from the robot base frame to the console frame by the mapping the operator has
+   learned (``console_to_base``).
+4. Execute it as one minimum-jerk submovement (Flash & Hogan 1985) whose duration follows Fitts'
+   law (Fitts 1954; Shannon form, MacKenzie 1992), with signal-dependent endpoint noise (Harris &
+   Wolpert 1998; van Beers, Haggard & Wolpert 2004) and physiological tremor (8–12 Hz, about
+   0.1 mm RMS: Elble & Koller 1990).
+5. Wait for the result to become visible and the robot to look still, then correct again, until the error looks smaller than
+   the task's tolerance or the operator's patience (corrections per phase) runs out.
+
+Every parameter is in :class:`OperatorParameters`, with its source; they are fixed and identical
+for every mapping method. The task tolerances there are the instructions given to the operator
+("edges aligned"), not properties of the human, and are the same for both methods too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.geometry import matrix_from_quat, matrix_from_rotation_vector
+from shared.messages import SceneState
+
+
+@dataclass(frozen=True)
+class OperatorParameters:
+    """Fixed, literature-based parameters of the simulated operator (same for every method)."""
+
+    #: Visuomotor feedback delay: ~0.2 s from seeing to acting on it (Miall et al. 1993; Jeannerod 1988).
+    visual_delay_s: float = 0.20
+    #: Fitts' law MT = a + b·log2(A/W + 1) for hand aiming (MacKenzie 1992: a ≈ 0.1 s, b ≈ 0.1–0.2 s/bit).
+    fitts_a_s: float = 0.10
+    fitts_b_s_per_bit: float = 0.15
+    #: Endpoint SD proportional to movement amplitude, signal-dependent noise (Harris & Wolpert 1998;
+    #: van Beers et al. 2004 report a few per cent of the distance): 5 %.
+    motor_noise_fraction: float = 0.05
+    #: Physiological tremor of the outstretched hand, 8–12 Hz, ~0.1 mm RMS (Elble & Koller 1990).
+    tremor_rms_m: float = 1.0e-4
+    tremor_band_hz: tuple[float, float] = (8.0, 12.0)
+    #: Relative judgement of lengths and angles on a display: Weber fraction ~3 % (Teghtsoonian 1971),
+    #: with an absolute floor set by vernier-like acuity at the video's resolution.
+    perception_fraction: float = 0.03
+    perception_floor_m: float = 3.0e-4
+    perception_floor_rad: float = math.radians(0.3)
+    #: Thumb–index aperture of an open hand and of a pinch, and the time to close or open it
+    #: (grasp closure ~0.3 s: Jeannerod 1984).
+    aperture_open_m: float = 0.09
+    aperture_closed_m: float = 0.015
+    pinch_time_s: float = 0.3
+    #: Task instructions (the same for both methods): precision asked for when aligning the block
+    #: with the outline, coarse tolerance while travelling, and patience.
+    place_tolerance_m: float = 1.0e-3
+    place_tolerance_rad: float = math.radians(0.5)
+    grasp_tolerance_m: float = 2.0e-3
+    grasp_tolerance_rad: float = math.radians(1.0)
+    travel_tolerance_m: float = 6.0e-3
+    travel_tolerance_rad: float = math.radians(3.0)
+    max_corrections_per_phase: int = 12
+    #: The operator corrects only once the robot looks still (it is watched moving on the video).
+    settle_speed_m_s: float = 0.005
+    settle_rate_rad_s: float = math.radians(2.0)
+    #: Heights of the task, m: clearance above objects while travelling, above the table when placing.
+    clearance_m: float = 0.06
+    place_clearance_m: float = 0.002
+
+
+@dataclass
+class HandCommand:
+    """The hand pose the operator holds at one instant, console frame."""
+
+    palm_position_m: np.ndarray
+    orientation: np.ndarray  # 3×3, hand frame in the console frame
+    aperture_m: float
+
+
+@dataclass
+class _Submovement:
+    t0_s: float
+    duration_s: float
+    start_m: np.ndarray
+    delta_m: np.ndarray  # intended + motor noise, console frame
+    start_yaw_rad: float
+    delta_yaw_rad: float
+    intended_robot_m: np.ndarray  # what the operator expected the robot to do, base frame
+
+    def progress(self, t_s: float) -> float:
+        """Minimum-jerk profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ (Flash & Hogan 1985)."""
+        tau = min(max((t_s - self.t0_s) / self.duration_s, 0.0), 1.0)
+        return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+
+
+PHASES = ("approach", "descend", "grasp", "lift", "transport", "lower", "release", "retreat", "done")
+
+
+@dataclass
+class OperatorLog:
+    """What the operator did: corrections per phase and when each phase began (s)."""
+
+    corrections: dict[str, int] = field(default_factory=dict)
+    phase_start_s: dict[str, float] = field(default_factory=dict)
+    gave_up: list[str] = field(default_factory=list)
+
+    @property
+    def total_corrections(self) -> int:
+        return sum(self.corrections.values())
+
+
+def _yaw_of(R: np.ndarray) -> float:
+    """Yaw (rad) of a frame about the base z axis, from its x axis projected on the base xy plane."""
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+def _wrap_half_turn(angle_rad: float) -> float:
+    """Angle wrapped into (−π/2, π/2]: the block and its outline look the same turned by π."""
+    return (angle_rad + math.pi / 2) % math.pi - math.pi / 2
+
+
+class SimulatedOperator:
+    """Closed-loop operator: ``observe`` scenes as they arrive, ``step`` once per camera frame."""
+
+    def __init__(self, console_to_base: np.ndarray, home: HandCommand, seed: int,
+                 params: OperatorParameters = OperatorParameters()):
+        self.params = params
+        self.R_cb = np.asarray(console_to_base, dtype=float)
+        # Hand rotation about the console axis that the learned mapping turns into base z (yaw).
+        self.yaw_axis_console = self.R_cb.T @ np.array([0.0, 0.0, 1.0])
+        self.home = home
+        self.rng = np.random.default_rng(seed)
+        self.phase = "approach"
+        self.log = OperatorLog(phase_start_s={"approach": 0.0})
+        self._scenes: deque[tuple[float, SceneState]] = deque()
+        self._seen: SceneState | None = None
+        self._seen_t = 0.0
+        self._robot_still = False
+        self._hand_m = np.array(home.palm_position_m, dtype=float)
+        self._hand_yaw_rad = 0.0
+        self._aperture_m = params.aperture_open_m
+        self._move: _Submovement | None = None
+        self._wait_until_s = params.visual_delay_s
+        self._gain = 1.0  # internal estimate of robot displacement per hand displacement
+        self._gain_probe: tuple[np.ndarray, np.ndarray] | None = None  # (robot start, intended)
+        self._pinch: tuple[float, float, float] | None = None  # (t0, from, to)
+        self._table_top_m: float | None = None
+        self._tremor = _Tremor(params, self.rng)
+
+    # -- perception ---------------------------------------------------------------------------
+    def observe(self, t_s: float, scene: SceneState) -> None:
+        """A scene arrived at time ``t_s`` (it is seen ``visual_delay_s`` later)."""
+        self._scenes.append((t_s, scene))
+        if self._table_top_m is None:
+            self._table_top_m = scene.block_position_m[2] - scene.block_size_m[2] / 2
+
+    def _perceived(self, t_s: float) -> SceneState | None:
+        """The newest scene old enough to have been seen; updates the robot-is-still judgement."""
+        visible_before = t_s - self.params.visual_delay_s
+        while self._scenes and self._scenes[0][0] <= visible_before:
+            seen_t, seen = self._scenes.popleft()
+            if self._seen is not None:
+                self._robot_still = self._still(self._seen, seen, seen_t - self._seen_t)
+            self._seen, self._seen_t = seen, seen_t
+        return self._seen
+
+    def _still(self, a: SceneState, b: SceneState, dt_s: float) -> bool:
+        if dt_s <= 0.0:
+            return self._robot_still
+        speed = np.linalg.norm(np.subtract(b.ee_position_m, a.ee_position_m)) / dt_s
+        Ra, Rb = matrix_from_quat(a.ee_orientation_wxyz), matrix_from_quat(b.ee_orientation_wxyz)
+        rate = abs(_wrap_half_turn(_yaw_of(Rb) - _yaw_of(Ra))) / dt_s
+        return speed <= self.params.settle_speed_m_s and rate <= self.params.settle_rate_rad_s
+
+    def _noisy(self, error: np.ndarray, floor: float) -> np.ndarray:
+        sigma = self.params.perception_fraction * np.abs(error) + floor
+        return error + self.rng.normal(0.0, 1.0, size=np.shape(error)) * sigma
+
+    # -- the task -------------------------------------------------------------------------------
+    def _goal(self, scene: SceneState) -> tuple[np.ndarray, float, float, float] | None:
+        """Position error (base, m), yaw error (rad), and tolerances for the current phase."""
+        p = self.params
+        ee = np.asarray(scene.ee_position_m)
+        ee_yaw = _yaw_of(matrix_from_quat(scene.ee_orientation_wxyz))
+        block = np.asarray(scene.block_position_m)
+        target = np.asarray(scene.target_position_m)
+        table = self._table_top_m if self._table_top_m is not None else block[2] - scene.block_size_m[2] / 2
+        rest_z = table + scene.block_size_m[2] / 2
+        if self.phase == "approach":
+            goal, yaw_err = block + [0, 0, scene.block_size_m[2] / 2 + p.clearance_m], scene.block_yaw_rad - ee_yaw
+            return goal - ee, _wrap_half_turn(yaw_err), p.travel_tolerance_m, p.travel_tolerance_rad
+        if self.phase == "descend":
+            return block - ee, _wrap_half_turn(scene.block_yaw_rad - ee_yaw), p.grasp_tolerance_m, p.grasp_tolerance_rad
+        if self.phase == "lift":
+            goal = np.array([ee[0], ee[1], rest_z + p.clearance_m])
+            return goal - block, 0.0, p.travel_tolerance_m, p.travel_tolerance_rad
+        if self.phase == "transport":
+            goal = target + [0, 0, rest_z - target[2] + p.clearance_m]
+            return goal - block, _wrap_half_turn(scene.target_yaw_rad - scene.block_yaw_rad), \
+                p.travel_tolerance_m, p.travel_tolerance_rad
+        if self.phase == "lower":
+            goal = np.array([target[0], target[1], rest_z + p.place_clearance_m])
+            return goal - block, _wrap_half_turn(scene.target_yaw_rad - scene.block_yaw_rad), \
+                p.place_tolerance_m, p.place_tolerance_rad
+        if self.phase == "retreat":
+            goal = np.array([ee[0], ee[1], rest_z + scene.block_size_m[2] / 2 + p.clearance_m])
+            return goal - ee, 0.0, p.travel_tolerance_m, p.travel_tolerance_rad
+        return None
+
+    def _next_phase(self, t_s: float) -> None:
+        self.phase = PHASES[PHASES.index(self.phase) + 1]
+        self.log.phase_start_s[self.phase] = t_s
+        self._gain_probe = None
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    # -- acting ---------------------------------------------------------------------------------
+    def step(self, t_s: float) -> HandCommand:
+        """The hand pose at time ``t_s`` (call once per camera frame, in time order)."""
+        scene = self._perceived(t_s)
+        if self._move is not None and t_s >= self._move.t0_s + self._move.duration_s:
+            self._finish_move()
+            self._wait_until_s = t_s + self.params.visual_delay_s
+        if self._pinch is not None and t_s >= self._pinch[0] + self.params.pinch_time_s:
+            self._aperture_m = self._pinch[2]
+            self._pinch = None
+            self._wait_until_s = t_s + self.params.visual_delay_s
+        if (self._move is None and self._pinch is None and t_s >= self._wait_until_s and scene is not None
+                and self._robot_still):
+            self._decide(t_s, scene)
+        return self._hand_at(t_s)
+
+    def _decide(self, t_s: float, scene: SceneState) -> None:
+        p = self.params
+        if self.phase == "grasp" or self.phase == "release":
+            want_closed = self.phase == "grasp"
+            if scene.grasped == want_closed and scene.gripper_closed == want_closed:
+                self._next_phase(t_s)
+                return
+            if (self._aperture_m < 0.5 * (p.aperture_open_m + p.aperture_closed_m)) != want_closed:
+                self._start_pinch(t_s, p.aperture_closed_m if want_closed else p.aperture_open_m)
+                return
+            # Closed but nothing grasped (or open but still held): try again from the approach height.
+            self._count(t_s)
+            if want_closed:
+                self._start_pinch(t_s, p.aperture_open_m)
+                self.phase = "descend"
+            return
+        goal = self._goal(scene)
+        if goal is None:
+            return
+        error_m, yaw_err, tol_m, tol_rad = goal
+        self._update_gain(scene)
+        seen_m = self._noisy(error_m, p.perception_floor_m)
+        seen_yaw = float(self._noisy(np.array([yaw_err]), p.perception_floor_rad)[0])
+        if np.linalg.norm(seen_m) <= tol_m and abs(seen_yaw) <= tol_rad:
+            self._next_phase(t_s)
+            return
+        if self.log.corrections.get(self.phase, 0) >= p.max_corrections_per_phase:
+            self.log.gave_up.append(self.phase)
+            self._next_phase(t_s)
+            return
+        self._count(t_s)
+        self._start_move(t_s, scene, seen_m, seen_yaw, tol_m)
+
+    def _count(self, t_s: float) -> None:
+        self.log.corrections[self.phase] = self.log.corrections.get(self.phase, 0) + 1
+
+    def _start_pinch(self, t_s: float, to_m: float) -> None:
+        self._pinch = (t_s, self._aperture_m, to_m)
+
+    def _start_move(self, t_s: float, scene: SceneState, robot_err_m: np.ndarray, yaw_err: float,
+                    tol_m: float) -> None:
+        p = self.params
+        hand_delta = self.R_cb.T @ robot_err_m / self._gain
+        yaw_delta = yaw_err  # hand rotation maps to robot rotation at about 1:1 (learned as for position)
+        amplitude_m = float(np.linalg.norm(hand_delta))
+        width_m = max(tol_m / self._gain, 1e-4)
+        rot_bits = math.log2(abs(yaw_delta) / p.travel_tolerance_rad + 1.0)
+        bits = max(math.log2(amplitude_m / width_m + 1.0), rot_bits)
+        duration = p.fitts_a_s + p.fitts_b_s_per_bit * bits
+        noise = self.rng.normal(0.0, p.motor_noise_fraction * amplitude_m, 3)
+        yaw_noise = self.rng.normal(0.0, p.motor_noise_fraction * abs(yaw_delta))
+        self._move = _Submovement(
+            t0_s=t_s, duration_s=duration, start_m=self._hand_m.copy(), delta_m=hand_delta + noise,
+            start_yaw_rad=self._hand_yaw_rad, delta_yaw_rad=yaw_delta + yaw_noise,
+            intended_robot_m=robot_err_m,
+        )
+        self._gain_probe = (np.asarray(scene.ee_position_m, dtype=float), robot_err_m)
+
+    def _finish_move(self) -> None:
+        m = self._move
+        self._hand_m = m.start_m + m.delta_m
+        self._hand_yaw_rad = m.start_yaw_rad + m.delta_yaw_rad
+        self._move = None
+
+    def _update_gain(self, scene: SceneState) -> None:
+        """Adapt the internal hand-to-robot gain from what the last submovement achieved."""
+        if self._gain_probe is None:
+            return
+        start, intended = self._gain_probe
+        self._gain_probe = None
+        intended_norm = float(np.linalg.norm(intended))
+        if intended_norm < 5 * self.params.travel_tolerance_m:
+            return  # too small a movement to judge the gain by
+        achieved = float(np.dot(np.asarray(scene.ee_position_m) - start, intended) / intended_norm)
+        observed_gain = self._gain * achieved / intended_norm
+        if observed_gain > 0.02:
+            self._gain = float(np.clip(math.sqrt(self._gain * observed_gain), 0.05, 20.0))
+
+    def _hand_at(self, t_s: float) -> HandCommand:
+        p_m, yaw = self._hand_m, self._hand_yaw_rad
+        if self._move is not None:
+            s = self._move.progress(t_s)
+            p_m = self._move.start_m + s * self._move.delta_m
+            yaw = self._move.start_yaw_rad + s * self._move.delta_yaw_rad
+        aperture = self._aperture_m
+        if self._pinch is not None:
+            t0, a0, a1 = self._pinch
+            tau = min(max((t_s - t0) / self.params.pinch_time_s, 0.0), 1.0)
+            aperture = a0 + (a1 - a0) * tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+        R = matrix_from_rotation_vector(self.yaw_axis_console * yaw) @ self.home.orientation
+        return HandCommand(palm_position_m=p_m + self._tremor(t_s), orientation=R, aperture_m=aperture)
+
+
+class _Tremor:
+    """Physiological tremor: band-limited noise (8–12 Hz) of a given RMS per axis.
+
+    A sum of sinusoids at random frequencies inside the band with random phases: a stationary,
+    band-limited signal whose RMS is set exactly.
+    """
+
+    N = 8
+
+    def __init__(self, params: OperatorParameters, rng: np.random.Generator):
+        lo, hi = params.tremor_band_hz
+        self.freq_hz = rng.uniform(lo, hi, size=(3, self.N))
+        self.phase = rng.uniform(0, 2 * np.pi, size=(3, self.N))
+        # RMS of a sum of N unit sinusoids is sqrt(N/2).
+        self.amp_m = params.tremor_rms_m / math.sqrt(self.N / 2)
+
+    def __call__(self, t_s: float) -> np.ndarray:
+        return self.amp_m * np.sin(2 * np.pi * self.freq_hz * t_s + self.phase).sum(axis=1)

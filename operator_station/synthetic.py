@@ -1,0 +1,471 @@
+"""Synthetic RGB-D source: the yellow glove rendered at a known pose with a Kinect-like
+noise model and per-frame ground truth (DESIGN §5).
+
+Glove model (hand frame of :mod:`operator_station.pose`, metres): a flat glove, palm
+85 × 80 mm with the red palm marker (radius 10 mm) at the origin; index finger and thumb
+whose tip markers (blue, radius 7 mm) sit at ``(0.095, ±a/2, 0)`` for aperture ``a``
+(thumb at −y); the other three fingers curled. All markers lie in the palm plane, so the
+hand frame of the markers is exactly the rendered one.
+
+Noise model (fixed; never tuned to make a filter look good):
+
+* depth, axial: σ_z(z) = 1.2 mm + 1.9 mm·(z/1 m − 0.4)² (Nguyen, Izadi, Lovell 2012), 60 %
+  of the variance spatially correlated over ≈ 8 px (the Kinect's disparity correlation
+  window), 40 % per pixel; then quantised to the 11-bit raw disparity
+  (``z = 1/(raw·A + B)``, a step of ≈ 3 mm at 1 m, 7 mm at 1.5 m);
+* depth, holes: 1.6 % of pixels at random, 30 % of the pixels on the glove's silhouette,
+  the projector shadow band beside the glove (75 mm projector baseline), and surfaces
+  seen at more than 75° from their normal;
+* depth, flying pixels: 40 % of the silhouette pixels take a depth between glove and
+  background;
+* colour: Lambertian shading, anti-aliased edges, a 3×3 blur, Gaussian noise σ = 4 levels
+  per channel, and lighting changes (slow drift ±18 %, switched lights every 6–12 s,
+  colour-temperature drift ±6 %);
+* occlusion of markers by the hand itself: a yellow finger patch 15 mm in front of the
+  hidden marker.
+
+Scenarios (seeded, functions of time, 30 fps): ``wave`` — free motion over the workspace
+at 0.8–1.5 m with rotations and pinches; ``occlusion`` — gentler motion while one or two
+markers are hidden for 0.2–1.0 s at a time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from operator_station.camera import DISPARITY_A, DISPARITY_B, project
+from operator_station.config import CameraIntrinsics
+from operator_station.pose import MARKER_NAMES, PALM
+from operator_station.source import EndOfStream, Frame
+from shared.geometry import matrix_from_rotation_vector
+
+FPS = 30.0
+
+# --- glove geometry (hand frame, metres) -------------------------------------------------
+TIP_X_M = 0.095
+PALM_MARKER_RADIUS_M = 0.010
+TIP_MARKER_RADIUS_M = 0.007
+APERTURE_OPEN_M = 0.085
+APERTURE_CLOSED_M = 0.020
+OCCLUDER_OFFSET_M = 0.015
+OCCLUDER_SCALE = 1.8
+
+# --- noise model ------------------------------------------------------------------------
+SIGMA_Z0_M = 0.0012
+SIGMA_Z2_M = 0.0019
+CORRELATED_VARIANCE = 0.6
+CORRELATION_PX = 8
+RANDOM_HOLE_LEVEL = 4  # out of 256 → 1.6 % of the pixels
+EDGE_HOLE_P = 0.3
+FLYING_P = 0.4
+PROJECTOR_BASELINE_M = 0.075
+GRAZING_COS = math.cos(math.radians(75.0))
+COLOUR_NOISE_SIGMA = 4.0
+
+# BGR colours of the glove and markers before shading.
+YELLOW = np.array([40.0, 200.0, 235.0])
+RED = np.array([40.0, 40.0, 205.0])
+BLUE = np.array([200.0, 90.0, 25.0])
+LIGHT_DIR = np.array([0.3, -0.6, -1.0]) / np.linalg.norm([0.3, -0.6, -1.0])
+
+
+@dataclass
+class GloveState:
+    """What the operator does: palm position (m) and hand orientation in the console frame
+    (``orientation`` rotates hand-frame vectors into it), thumb–index aperture (m)."""
+
+    palm_position_m: np.ndarray
+    orientation: np.ndarray
+    aperture_m: float
+
+
+@dataclass
+class GloveTruth:
+    """Ground truth of one rendered frame: the state, scenario time, the true 3D markers
+    (rows palm, thumb, index), their true pixels, and per-marker visibility / occlusion."""
+
+    state: GloveState
+    t_s: float
+    markers_m: np.ndarray
+    pixels: np.ndarray
+    visible: np.ndarray
+    occluded: np.ndarray
+
+
+def hand_markers(aperture_m: float) -> np.ndarray:
+    """Marker centres in the hand frame (rows palm, thumb, index)."""
+    return np.array([[0.0, 0.0, 0.0], [TIP_X_M, -aperture_m / 2, 0.0], [TIP_X_M, aperture_m / 2, 0.0]])
+
+
+def glove_markers(state: GloveState) -> np.ndarray:
+    """True 3D marker centres (console frame) of a glove state."""
+    return np.asarray(state.palm_position_m) + hand_markers(state.aperture_m) @ np.asarray(state.orientation).T
+
+
+def _disc(center, radius, n=20) -> np.ndarray:
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return np.column_stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a)])
+
+
+def _finger(base, tip, width, beyond=0.008, n=9) -> np.ndarray:
+    """Outline of a finger from ``base`` to a rounded end ``beyond`` past ``tip`` (2D)."""
+    base, tip = np.asarray(base, float), np.asarray(tip, float)
+    d = (tip - base) / np.linalg.norm(tip - base)
+    nrm = np.array([-d[1], d[0]])
+    c = tip + (beyond - width / 2) * d
+    ang = np.linspace(0.0, np.pi, n)
+    cap = c + (width / 2) * (np.cos(ang)[:, None] * nrm + np.sin(ang)[:, None] * d)
+    return np.vstack([base + (width / 2) * nrm, cap, base - (width / 2) * nrm])
+
+
+_PALM_OUTLINE = np.array([[-0.045, -0.028], [-0.033, -0.040], [0.028, -0.040], [0.040, -0.028],
+                          [0.040, 0.028], [0.028, 0.040], [-0.033, 0.040], [-0.045, 0.028]])
+_CURLED = [_finger((0.030, yb), (xe, yb), 0.016) for yb, xe in ((0.003, 0.052), (-0.015, 0.050),
+                                                                 (-0.031, 0.045))]
+
+
+def glove_outline(aperture_m: float) -> list[np.ndarray]:
+    """2D polygons (hand-frame x, y) of the yellow glove: palm, curled fingers, index, thumb."""
+    half = aperture_m / 2
+    return [_PALM_OUTLINE, *_CURLED,
+            _finger((0.030, 0.022), (TIP_X_M, half), 0.018),
+            _finger((-0.010, -0.034), (TIP_X_M, -half), 0.020)]
+
+
+def _min_jerk(s: np.ndarray | float) -> np.ndarray | float:
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2)
+
+
+NEUTRAL_ORIENTATION = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+"""Fingers up (hand x = −y of the camera), marked face towards the camera (hand z = −z)."""
+
+
+class _Sines:
+    """Sum of sinusoids per axis: bounded by ``amplitude`` and smooth (seeded)."""
+
+    def __init__(self, rng: np.random.Generator, amplitude, f_lo: float, f_hi: float, n: int = 3) -> None:
+        amplitude = np.asarray(amplitude, dtype=float)
+        w = rng.uniform(0.3, 1.0, (amplitude.size, n))
+        self.amp = w / w.sum(axis=1, keepdims=True) * amplitude[:, None]
+        self.freq = rng.uniform(f_lo, f_hi, (amplitude.size, n))
+        self.phase = rng.uniform(0, 2 * np.pi, (amplitude.size, n))
+
+    def __call__(self, t: float) -> np.ndarray:
+        return (self.amp * np.sin(2 * np.pi * self.freq * t + self.phase)).sum(axis=1)
+
+
+class Scenario:
+    """A seeded operator motion: ``state(t_s)`` and ``occluded(t_s)`` for t ≥ 0.
+
+    Position: centre + sums of sinusoids; orientation: neutral · exp(rotation vector in the
+    hand frame, sums of sinusoids); aperture: open with a slow wobble, minimum-jerk pinches.
+    """
+
+    duration_s = 30.0
+    horizon_s = 3600.0
+
+    def __init__(self, seed: int, *, center_m, amplitude_m, f_hi_hz: float, angles_deg,
+                 pinch_every_s: tuple[float, float], occlusions: bool) -> None:
+        rng = np.random.default_rng(seed)
+        self.center = np.asarray(center_m, dtype=float)
+        self.position = _Sines(rng, amplitude_m, 0.03, f_hi_hz)
+        self.rotation = _Sines(rng, np.radians(angles_deg), 0.03, f_hi_hz * 0.8)
+        self.wobble = _Sines(rng, [0.006], 0.1, 0.4, n=2)
+        starts, t = [], rng.uniform(1.0, 3.0)
+        while t < self.horizon_s:
+            close_s, hold_s, open_s = rng.uniform(0.2, 0.35), rng.uniform(0.6, 2.0), rng.uniform(0.2, 0.35)
+            starts.append((t, close_s, hold_s, open_s))
+            t += close_s + hold_s + open_s + rng.uniform(*pinch_every_s)
+        self.pinches = np.array(starts)
+        events, t = [], rng.uniform(0.8, 1.5)
+        while occlusions and t < self.horizon_s:
+            hidden = rng.choice(3, size=1 if rng.random() < 0.7 else 2, replace=False)
+            length = rng.uniform(0.2, 1.0)
+            events.append((t, t + length, sum(1 << int(h) for h in hidden)))
+            t += length + rng.uniform(0.8, 1.8)
+        self.occlusions = np.array(events).reshape(-1, 3)
+
+    def aperture(self, t: float) -> float:
+        a = APERTURE_OPEN_M + float(self.wobble(t)[0])
+        k = int(np.searchsorted(self.pinches[:, 0], t, side="right")) - 1
+        if k >= 0:
+            t0, c, h, o = self.pinches[k]
+            closing = _min_jerk((t - t0) / c) - _min_jerk((t - t0 - c - h) / o)
+            a += (APERTURE_CLOSED_M - a) * closing
+        return a
+
+    def state(self, t: float) -> GloveState:
+        R = NEUTRAL_ORIENTATION @ matrix_from_rotation_vector(self.rotation(t))
+        return GloveState(self.center + self.position(t), R, self.aperture(t))
+
+    def occluded(self, t: float) -> frozenset[str]:
+        k = int(np.searchsorted(self.occlusions[:, 0], t, side="right")) - 1 if len(self.occlusions) else -1
+        if k < 0 or t >= self.occlusions[k, 1]:
+            return frozenset()
+        bits = int(self.occlusions[k, 2])
+        return frozenset(name for i, name in enumerate(MARKER_NAMES) if bits >> i & 1)
+
+    def occlusion_events(self, until_s: float) -> list[tuple[float, float, frozenset[str]]]:
+        """(start_s, end_s, hidden marker names) of the occlusions starting before ``until_s``."""
+        return [(s, e, frozenset(n for i, n in enumerate(MARKER_NAMES) if int(b) >> i & 1))
+                for s, e, b in self.occlusions if s < until_s]
+
+
+def wave(seed: int) -> Scenario:
+    """Free motion over the workspace (z 0.83–1.47 m, ±0.22 m across, ±0.13 m up-down,
+    rotations up to ±40°/±30°/±35° about hand x/y/z) with a pinch every 2–4 s."""
+    return Scenario(seed, center_m=(0.0, 0.02, 1.15), amplitude_m=(0.22, 0.13, 0.32), f_hi_hz=0.22,
+                    angles_deg=(40, 30, 35), pinch_every_s=(2.0, 4.0), occlusions=False)
+
+
+def occlusion(seed: int) -> Scenario:
+    """Gentler motion (z 0.9–1.4 m) while one (70 %) or two markers are hidden for
+    0.2–1.0 s, every 0.8–1.8 s; a pinch every 4–7 s."""
+    return Scenario(seed, center_m=(0.0, 0.02, 1.15), amplitude_m=(0.15, 0.09, 0.22), f_hi_hz=0.15,
+                    angles_deg=(25, 20, 25), pinch_every_s=(4.0, 7.0), occlusions=True)
+
+
+SCENARIOS: dict[str, Callable[[int], Scenario]] = {"wave": wave, "occlusion": occlusion}
+
+
+def _background(rng: np.random.Generator, intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """A static room: wall at 3 m, the operator's torso at 1.9 m, a red and a blue object
+    near the image borders (distractors for the colour thresholds)."""
+    h, w = intr.height, intr.width
+    color = np.empty((h, w, 3), np.float32)
+    color[:] = (150, 165, 182)
+    color *= np.linspace(1.1, 0.8, h, dtype=np.float32)[:, None, None]
+    small = rng.normal(0, 14, (h // 40, w // 40, 1)) + rng.normal(0, 4, (h // 40, w // 40, 3))
+    color += cv2.resize(small.astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+    depth = np.full((h, w), 3.0, np.float32)
+    torso = cv2.ellipse2Poly((w // 2, h + 60), (210, 260), 0, 0, 360, 5)
+    regions = [(torso, (72, 88, 80), 1.9), (np.array([[30, 140], [95, 140], [95, 330], [30, 330]]), (35, 35, 185), 2.8),
+               (np.array([[555, 300], [625, 300], [615, 430], [565, 430]]), (185, 95, 30), 2.6)]
+    for poly, bgr, z in regions:
+        mask = np.zeros((h, w), np.uint8)
+        cv2.fillPoly(mask, [poly.astype(np.int32)], 255)
+        color[mask > 0] = bgr
+        depth[mask > 0] = z
+    color = cv2.GaussianBlur(color, (3, 3), 0.8)
+    return np.clip(color, 0, 255).astype(np.uint8), depth
+
+
+def _fill(image: np.ndarray, polygons: list[np.ndarray], value, line_type: int) -> None:
+    """Fill each convex polygon (pixel coordinates × 16) on its own: their union, not the
+    even-odd combination ``cv2.fillPoly`` makes of overlapping contours."""
+    value = np.asarray(value, dtype=float).tolist() if np.ndim(value) else value
+    for poly in polygons:
+        cv2.fillConvexPoly(image, poly, value, lineType=line_type, shift=4)
+
+
+class GloveRenderer:
+    """Renders a :class:`GloveState` into a noisy Kinect-like :class:`Frame` (≤ 15 ms)."""
+
+    def __init__(self, intrinsics: CameraIntrinsics | None = None, seed: int = 0) -> None:
+        self.intr = intrinsics or CameraIntrinsics()
+        self.rng = np.random.default_rng(seed)
+        self.background_bgr, self.background_depth_m = _background(self.rng, self.intr)
+        cv2.setRNGSeed(int(seed))
+        h, w = self.intr.height, self.intr.width
+        self._white = np.empty((h, w), np.float32)
+        self._small = np.empty((h // CORRELATION_PX + 1, w // CORRELATION_PX + 1), np.float32)
+        self._holes = np.empty((h, w), np.uint8)
+        self._colour_noise = np.empty((h, w * 3), np.float32)
+        self._corr_gain = self._correlated_gain()
+        self._light_steps = np.cumsum(self.rng.uniform(6.0, 12.0, 600))
+        self._light_levels = self.rng.uniform(0.82, 1.12, 601)
+        self._light_phase = self.rng.uniform(0, 2 * np.pi, 2)
+        rays_u = (np.arange(w, dtype=np.float32) - self.intr.cx) / self.intr.fx
+        rays_v = (np.arange(h, dtype=np.float32) - self.intr.cy) / self.intr.fy
+        self._rays = (rays_u, rays_v)
+
+    def _correlated_field(self) -> np.ndarray:
+        cv2.randn(self._small, 0.0, 1.0)
+        return cv2.resize(self._small, (self.intr.width, self.intr.height), interpolation=cv2.INTER_LINEAR)
+
+    def _correlated_gain(self) -> float:
+        """Gain that makes the upsampled correlated field unit-variance."""
+        return float(1.0 / np.std(np.concatenate([self._correlated_field().ravel() for _ in range(4)])))
+
+    def lighting(self, t_s: float) -> np.ndarray:
+        """Per-channel (B, G, R) gain at time ``t_s``: drift, switched lights, colour temperature."""
+        level = self._light_levels[int(np.searchsorted(self._light_steps, t_s))]
+        drift = 1.0 + 0.18 * math.sin(2 * math.pi * t_s / 9.0 + self._light_phase[0])
+        warm = 0.06 * math.sin(2 * math.pi * t_s / 23.0 + self._light_phase[1])
+        return level * drift * np.array([1.0 - warm, 1.0, 1.0 + warm])
+
+    def render(self, state: GloveState, t_s: float, index: int, occluded=frozenset()) -> Frame:
+        intr = self.intr
+        R = np.asarray(state.orientation, dtype=float)
+        p = np.asarray(state.palm_position_m, dtype=float)
+        normal = R[:, 2]
+        markers = glove_markers(state)
+        facing = float(normal @ p) < 0.0
+        hidden = np.array([name in occluded for name in MARKER_NAMES])
+        color = self.background_bgr.copy()
+        depth = self.background_depth_m.copy()
+        pixels = project(markers, intr)
+
+        polys_2d = glove_outline(state.aperture_m)
+        disc_2d = [_disc(m[:2], r) for m, r in zip(hand_markers(state.aperture_m),
+                                                    (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M))]
+        occl_2d = [_disc(m[:2], r * OCCLUDER_SCALE) for m, r, h in
+                   zip(hand_markers(state.aperture_m), (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M),
+                       hidden) if h]
+        all_2d = np.vstack(polys_2d)
+        pts3 = p + np.column_stack([all_2d, np.zeros(len(all_2d))]) @ R.T
+        in_front = np.all(pts3[:, 2] > 0.2)
+        bbox = None
+        if in_front:
+            px = project(pts3, intr)
+            shadow_px = self._shadow_px(p[2])
+            x0 = int(max(0, math.floor(px[:, 0].min()) - 3 - shadow_px))
+            x1 = int(min(intr.width, math.ceil(px[:, 0].max()) + 4))
+            y0 = int(max(0, math.floor(px[:, 1].min()) - 3))
+            y1 = int(min(intr.height, math.ceil(px[:, 1].max()) + 4))
+            if x1 - x0 > 2 and y1 - y0 > 2:
+                bbox = (x0, y0, x1, y1)
+        if bbox is not None:
+            self._draw_glove(color, depth, bbox, state, polys_2d, disc_2d if facing else [], occl_2d, hidden)
+        self._colour_effects(color, t_s)
+        depth = self._depth_noise(depth, bbox, state)
+        in_image = ((pixels[:, 0] >= 0) & (pixels[:, 0] < intr.width) & (pixels[:, 1] >= 0)
+                    & (pixels[:, 1] < intr.height) & in_front)
+        truth = GloveTruth(state=state, t_s=t_s, markers_m=markers, pixels=pixels,
+                           visible=in_image & facing & ~hidden, occluded=hidden)
+        return Frame(index=index, t_capture_s=t_s, color_bgr=color, depth_m=depth, truth=truth)
+
+    def _shadow_px(self, z_m: float) -> int:
+        return int(round(self.intr.fx * PROJECTOR_BASELINE_M * max(0.0, 1.0 / max(z_m, 0.3) - 1.0 / 2.5)))
+
+    def _to_px(self, state: GloveState, polys_2d, offset_px, lift_m=0.0) -> list[np.ndarray]:
+        R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
+        out = []
+        for poly in polys_2d:
+            pts = p + lift_m * R[:, 2] + np.column_stack([poly, np.zeros(len(poly))]) @ R.T
+            px = project(pts, self.intr) - offset_px
+            out.append(np.round(px * 16).astype(np.int32))
+        return out
+
+    def _draw_glove(self, color, depth, bbox, state, polys_2d, disc_2d, occl_2d, hidden) -> None:
+        x0, y0, x1, y1 = bbox
+        R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
+        n = R[:, 2]
+        shade = 0.55 + 0.45 * max(0.0, float(n @ LIGHT_DIR))
+        roi = color[y0:y1, x0:x1]
+        off = np.array([x0, y0], dtype=float)
+        glove_px = self._to_px(state, polys_2d, off)
+        occl_px = self._to_px(state, occl_2d, off, OCCLUDER_OFFSET_M)
+        _fill(roi, glove_px, YELLOW * shade, cv2.LINE_AA)
+        disc_px = self._to_px(state, disc_2d, off)
+        for i, poly in enumerate(disc_px):
+            if not hidden[i]:
+                _fill(roi, [poly], (RED if i == PALM else BLUE) * shade, cv2.LINE_AA)
+        _fill(roi, occl_px, YELLOW * shade * 0.95, cv2.LINE_AA)
+        roi[:] = cv2.GaussianBlur(roi, (3, 3), 0.7)
+
+        h, w = y1 - y0, x1 - x0
+        mask = np.zeros((h, w), np.uint8)
+        _fill(mask, glove_px, 1, cv2.LINE_8)
+        occl_mask = np.zeros((h, w), np.uint8)
+        _fill(occl_mask, occl_px, 1, cv2.LINE_8)
+        ru, rv = self._rays
+        n_dot_r = (n[0] * ru[None, x0:x1] + n[1] * rv[y0:y1, None] + n[2]).astype(np.float32)
+        d = float(n @ p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            plane = d / n_dot_r
+            lifted = (d + OCCLUDER_OFFSET_M) / n_dot_r
+        ray_norm = np.sqrt(ru[None, x0:x1] ** 2 + rv[y0:y1, None] ** 2 + 1.0)
+        grazing = np.abs(n_dot_r) < GRAZING_COS * ray_norm
+        bg = depth[y0:y1, x0:x1]
+        z = np.where(occl_mask > 0, lifted, np.where(mask > 0, plane, bg))
+        fg = (mask | occl_mask) > 0
+        # silhouette: flying pixels (mixed depth) and edge holes
+        fg8 = fg.astype(np.uint8)
+        ring = (cv2.dilate(fg8, None) > 0) & (cv2.erode(fg8, None) == 0)
+        draw = self.rng.random(ring.shape, dtype=np.float32)
+        fly = ring & (draw < FLYING_P)
+        near = np.where(fg, z, plane)
+        z = np.where(fly, near + self.rng.random(ring.shape, dtype=np.float32) * (bg - near), z)
+        holes = (ring & (draw >= FLYING_P) & (draw < FLYING_P + EDGE_HOLE_P)) | (fg & grazing)
+        # projector shadow: background just left of the glove sees no projected pattern
+        shadow_px = self._shadow_px(float(p[2]))
+        if shadow_px > 0:
+            kernel = np.ones((1, shadow_px + 1), np.uint8)
+            reach = cv2.dilate(fg8, kernel, anchor=(0, 0))
+            holes |= (reach > 0) & ~fg & ~fly
+        z[holes] = np.nan
+        depth[y0:y1, x0:x1] = z
+
+    def _colour_effects(self, color: np.ndarray, t_s: float) -> None:
+        gain = self.lighting(t_s)
+        color[:] = cv2.transform(color, np.diag(gain).astype(np.float32))
+        cv2.randn(self._colour_noise, 0.0, COLOUR_NOISE_SIGMA)
+        cv2.add(color, self._colour_noise.reshape(color.shape), dst=color, dtype=cv2.CV_8U)
+
+    def _depth_noise(self, depth: np.ndarray, bbox, state: GloveState) -> np.ndarray:
+        z = depth
+        sigma = SIGMA_Z0_M + SIGMA_Z2_M * (z - 0.4) ** 2
+        cv2.randn(self._white, 0.0, 1.0)
+        noise = self._correlated_field()
+        noise *= self._corr_gain * math.sqrt(CORRELATED_VARIANCE)
+        noise += self._white * math.sqrt(1.0 - CORRELATED_VARIANCE)
+        zn = z + sigma * noise
+        raw = np.rint((1.0 / zn - DISPARITY_B) / DISPARITY_A)
+        zq = 1.0 / (raw * DISPARITY_A + DISPARITY_B)
+        cv2.randu(self._holes, 0, 256)
+        zq[self._holes < RANDOM_HOLE_LEVEL] = np.nan
+        return zq.astype(np.float32, copy=False)
+
+
+class SyntheticSource:
+    """Frames of a scenario at 30 fps with ground truth (``Frame.truth``).
+
+    ``pose_input(t_s) -> GloveState`` (e.g. a simulated operator) replaces the scenario's
+    motion; the scenario still decides occlusions. ``t_capture_s = t0_s + t_s`` with
+    ``t0_s`` the UNIX time at start unless given. ``realtime`` paces frames at 30 fps.
+    The stream ends after ``duration_s`` (default: the scenario's 30 s, or never with a
+    ``pose_input``).
+    """
+
+    def __init__(self, scenario: str = "wave", seed: int = 0, intrinsics: CameraIntrinsics | None = None,
+                 realtime: bool = False, duration_s: float | None = None,
+                 pose_input: Callable[[float], GloveState] | None = None, t0_s: float | None = None) -> None:
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}; scenarios: {', '.join(SCENARIOS)}")
+        self.name = scenario
+        self.scenario = SCENARIOS[scenario](seed)
+        self.renderer = GloveRenderer(intrinsics, seed)
+        self.pose_input = pose_input
+        self.realtime = realtime
+        if duration_s is None:
+            duration_s = math.inf if pose_input is not None else self.scenario.duration_s
+        self.duration_s = duration_s
+        self.t0_s = time.time() if t0_s is None else t0_s
+        self._wall0 = time.monotonic()
+        self.index = 0
+
+    def read(self) -> Frame:
+        t_s = self.index / FPS
+        if t_s >= self.duration_s:
+            raise EndOfStream(f"synthetic:{self.name}: end of the {self.duration_s:g} s scenario")
+        if self.realtime:
+            delay = self._wall0 + t_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        state = self.pose_input(t_s) if self.pose_input is not None else self.scenario.state(t_s)
+        frame = self.renderer.render(state, t_s, self.index, self.scenario.occluded(t_s))
+        frame.t_capture_s = self.t0_s + t_s
+        self.index += 1
+        return frame
+
+    def close(self) -> None:
+        pass
+

@@ -1,0 +1,130 @@
+"""The synthetic RGB-D source: ground truth, the hand-frame convention and the noise model."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from operator_station.camera import depth_from_raw, raw_from_depth
+from operator_station.config import CameraIntrinsics, StationConfig
+from operator_station.pose import hand_pose
+from operator_station.synthetic import (APERTURE_CLOSED_M, NEUTRAL_ORIENTATION, GloveRenderer, GloveState,
+                                        SyntheticSource, glove_markers, occlusion, wave)
+from operator_station.tracker import hsv_mask
+from shared import config as shared_config
+from shared.geometry import matrix_from_rotation_vector
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _random_states(n: int, seed: int = 7) -> list[GloveState]:
+    rng = np.random.default_rng(seed)
+    return [GloveState(rng.uniform([-0.2, -0.15, 0.8], [0.2, 0.15, 1.5]),
+                       NEUTRAL_ORIENTATION @ matrix_from_rotation_vector(rng.uniform(-0.7, 0.7, 3)),
+                       float(rng.uniform(0.012, 0.09))) for _ in range(n)]
+
+
+def test_hand_pose_of_ideal_markers_is_the_commanded_pose():
+    for state in _random_states(200):
+        position, R = hand_pose(glove_markers(state))
+        np.testing.assert_allclose(position, state.palm_position_m, atol=1e-12)
+        np.testing.assert_allclose(R, state.orientation, atol=1e-12)
+
+
+def test_frame_and_truth():
+    renderer = GloveRenderer(CameraIntrinsics(), seed=3)
+    state = GloveState(np.array([0.05, -0.02, 1.1]), NEUTRAL_ORIENTATION, 0.08)
+    frame = renderer.render(state, 2.0, 60, occluded={"thumb"})
+    assert frame.color_bgr.shape == (480, 640, 3) and frame.color_bgr.dtype == np.uint8
+    assert frame.depth_m.shape == (480, 640) and frame.depth_m.dtype == np.float32
+    assert (frame.index, frame.t_capture_s) == (60, 2.0)
+    truth = frame.truth
+    np.testing.assert_allclose(truth.markers_m, glove_markers(state))
+    assert truth.visible.tolist() == [True, False, True] and truth.occluded.tolist() == [False, True, False]
+    # the true palm marker pixel is red in the image, the hidden thumb marker is not blue
+    hsv = cv2.cvtColor(frame.color_bgr, cv2.COLOR_BGR2HSV)
+    cfg = StationConfig().markers
+    u, v = np.round(truth.pixels).astype(int).T
+    assert hsv_mask(hsv, cfg.palm)[v[0], u[0]] and hsv_mask(hsv, cfg.tips)[v[2], u[2]]
+    assert not hsv_mask(hsv, cfg.tips)[v[1], u[1]]
+
+
+@pytest.mark.parametrize("z_m", [1.0, 1.45])
+def test_depth_noise_follows_the_kinect_model(z_m):
+    """Residual depth noise on the glove = axial σ_z(z) with 11-bit quantisation; ≥ 1 % holes."""
+    intr = CameraIntrinsics()
+    renderer = GloveRenderer(intr, seed=11)
+    state = GloveState(np.array([0.0, 0.0, z_m]), NEUTRAL_ORIENTATION @ matrix_from_rotation_vector([0.3, 0.2, 0]), 0.08)
+    residuals, holes = [], []
+    for i in range(8):
+        frame = renderer.render(state, i / 30, i)
+        glove = cv2.erode(hsv_mask(cv2.cvtColor(frame.color_bgr, cv2.COLOR_BGR2HSV), StationConfig().tracker.glove),
+                          np.ones((5, 5), np.uint8)) > 0
+        n = state.orientation[:, 2]
+        v, u = np.nonzero(glove)
+        rays = np.column_stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(len(u))])
+        plane = (n @ state.palm_position_m) / (rays @ n)
+        d = frame.depth_m[v, u]
+        ok = np.isfinite(d)
+        residuals.append(d[ok] - plane[ok])
+        holes.append(np.isnan(frame.depth_m).mean())
+        # every depth is a value of the 11-bit disparity grid
+        finite = frame.depth_m[np.isfinite(frame.depth_m)]
+        np.testing.assert_allclose(depth_from_raw(raw_from_depth(finite)), finite, rtol=1e-5)
+    r = np.concatenate(residuals)
+    sigma_z = 0.0012 + 0.0019 * (z_m - 0.4) ** 2
+    step = 0.0030711016 * z_m**2
+    expected = math.sqrt(sigma_z**2 + step**2 / 12)
+    inliers = np.abs(r) < 6 * expected  # a few mixed pixels where colour and depth edges differ
+    assert inliers.mean() > 0.99
+    assert 0.8 * expected < np.std(r[inliers]) < 1.25 * expected
+    assert abs(np.mean(r[inliers])) < 0.3 * expected
+    assert min(holes) >= 0.01
+
+
+def test_colour_noise_and_lighting_change():
+    renderer = GloveRenderer(seed=5)
+    state = GloveState(np.array([0.0, 0.0, 1.2]), NEUTRAL_ORIENTATION, 0.08)
+    a, b = renderer.render(state, 0.0, 0), renderer.render(state, 0.0, 1)
+    diff = a.color_bgr.astype(float) - b.color_bgr.astype(float)
+    assert 3.0 < np.std(diff) / math.sqrt(2) < 5.0  # σ = 4 levels per channel (less where clipped)
+    gains = np.array([renderer.lighting(t) for t in np.arange(0.0, 30.0, 0.5)])
+    assert gains.max() / gains.min() > 1.3
+
+
+def test_scenarios_are_seeded_and_cover_the_workspace():
+    for make in (wave, occlusion):
+        a, b, c = make(1), make(1), make(2)
+        times = np.arange(0.0, 30.0, 0.1)
+        za = np.array([a.state(t).palm_position_m[2] for t in times])
+        assert 0.8 <= za.min() and za.max() <= 1.5
+        assert np.array_equal(za, [b.state(t).palm_position_m[2] for t in times])
+        assert not np.array_equal(za, [c.state(t).palm_position_m[2] for t in times])
+        apertures = np.array([a.aperture(t) for t in times])
+        assert apertures.min() < APERTURE_CLOSED_M + 0.003 and apertures.max() > 0.08
+    w = wave(0)
+    z = np.array([w.state(t).palm_position_m[2] for t in np.arange(0.0, 30.0, 0.1)])
+    assert z.max() - z.min() > 0.45 and not w.occlusion_events(30.0)
+    events = occlusion(0).occlusion_events(30.0)
+    assert len(events) >= 10
+    assert all(0.2 <= end - start <= 1.0 and 1 <= len(hidden) <= 2 for start, end, hidden in events)
+
+
+def test_source_pose_input_and_end():
+    commanded = GloveState(np.array([0.0, 0.05, 1.0]), NEUTRAL_ORIENTATION, 0.05)
+    source = SyntheticSource("wave", seed=0, pose_input=lambda t: commanded, t0_s=100.0)
+    frame = source.read()
+    np.testing.assert_allclose(frame.truth.markers_m, glove_markers(commanded))
+    assert frame.t_capture_s == 100.0 and source.read().t_capture_s == pytest.approx(100.0 + 1 / 30)
+    short = SyntheticSource("wave", seed=0, duration_s=0.05)
+    short.read(), short.read()
+    with pytest.raises(Exception, match="end of the 0.05 s scenario"):
+        short.read()
+
+
+def test_default_station_toml_is_the_built_in_defaults():
+    assert shared_config.load(StationConfig, ROOT / "deploy" / "station.toml") == StationConfig()
