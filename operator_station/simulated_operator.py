@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.geometry import matrix_from_quat, matrix_from_rotation_vector
+from operator_station.synthetic import NEUTRAL_ORIENTATION, GloveState
+from shared.geometry import CONSOLE_TO_BASE, matrix_from_quat, matrix_from_rotation_vector
 from shared.messages import SceneState
 
 
@@ -80,15 +81,6 @@ class OperatorParameters:
 
 
 @dataclass
-class HandCommand:
-    """The hand pose the operator holds at one instant, console frame."""
-
-    palm_position_m: np.ndarray
-    orientation: np.ndarray  # 3×3, hand frame in the console frame
-    aperture_m: float
-
-
-@dataclass
 class _Submovement:
     t0_s: float
     duration_s: float
@@ -96,7 +88,6 @@ class _Submovement:
     delta_m: np.ndarray  # intended + motor noise, console frame
     start_yaw_rad: float
     delta_yaw_rad: float
-    intended_robot_m: np.ndarray  # what the operator expected the robot to do, base frame
 
     def progress(self, t_s: float) -> float:
         """Minimum-jerk profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ (Flash & Hogan 1985)."""
@@ -130,10 +121,18 @@ def _wrap_half_turn(angle_rad: float) -> float:
     return (angle_rad + math.pi / 2) % math.pi - math.pi / 2
 
 
-class SimulatedOperator:
-    """Closed-loop operator: ``observe`` scenes as they arrive, ``step`` once per camera frame."""
+#: Where the operator's hand starts, console frame: 1.1 m in front of the Kinect, centred, fingers
+#: up, the glove's marked face towards the camera, hand open.
+HOME = GloveState(palm_position_m=np.array([0.0, 0.0, 1.1]), orientation=NEUTRAL_ORIENTATION, aperture_m=0.09)
 
-    def __init__(self, console_to_base: np.ndarray, home: HandCommand, seed: int,
+
+class SimulatedOperator:
+    """Closed-loop operator: ``observe`` scenes as they arrive, ``step`` once per camera frame.
+
+    ``console_to_base`` is the hand-to-robot mapping the operator has learned (the site's).
+    """
+
+    def __init__(self, seed: int, console_to_base=CONSOLE_TO_BASE, home: GloveState = HOME,
                  params: OperatorParameters = OperatorParameters()):
         self.params = params
         self.R_cb = np.asarray(console_to_base, dtype=float)
@@ -228,7 +227,7 @@ class SimulatedOperator:
         return self.phase == "done"
 
     # -- acting ---------------------------------------------------------------------------------
-    def step(self, t_s: float) -> HandCommand:
+    def step(self, t_s: float) -> GloveState:
         """The hand pose at time ``t_s`` (call once per camera frame, in time order)."""
         scene = self._perceived(t_s)
         if self._move is not None and t_s >= self._move.t0_s + self._move.duration_s:
@@ -297,7 +296,6 @@ class SimulatedOperator:
         self._move = _Submovement(
             t0_s=t_s, duration_s=duration, start_m=self._hand_m.copy(), delta_m=hand_delta + noise,
             start_yaw_rad=self._hand_yaw_rad, delta_yaw_rad=yaw_delta + yaw_noise,
-            intended_robot_m=robot_err_m,
         )
         self._gain_probe = (np.asarray(scene.ee_position_m, dtype=float), robot_err_m)
 
@@ -321,7 +319,7 @@ class SimulatedOperator:
         if observed_gain > 0.02:
             self._gain = float(np.clip(math.sqrt(self._gain * observed_gain), 0.05, 20.0))
 
-    def _hand_at(self, t_s: float) -> HandCommand:
+    def _hand_at(self, t_s: float) -> GloveState:
         p_m, yaw = self._hand_m, self._hand_yaw_rad
         if self._move is not None:
             s = self._move.progress(t_s)
@@ -333,7 +331,7 @@ class SimulatedOperator:
             tau = min(max((t_s - t0) / self.params.pinch_time_s, 0.0), 1.0)
             aperture = a0 + (a1 - a0) * tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
         R = matrix_from_rotation_vector(self.yaw_axis_console * yaw) @ self.home.orientation
-        return HandCommand(palm_position_m=p_m + self._tremor(t_s), orientation=R, aperture_m=aperture)
+        return GloveState(palm_position_m=p_m + self._tremor(t_s), orientation=R, aperture_m=aperture)
 
 
 class _Tremor:

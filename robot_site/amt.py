@@ -39,15 +39,18 @@ Defaults and why:
 * ``max_sample_gap_s = 0.15``: a longer gap between samples re-references the hand (no twist from
   a jump across a dropout), matching the site's dropout timeout.
 
-Console → base rotation (default): the Kinect faces the operator, and the operator imagines
-standing behind the robot base, looking along the robot's +x. Console axes are the camera's
-OpenCV axes (x right in the image, y down, z from the camera toward the operator), so
+Console → base rotation (default ``shared.geometry.CONSOLE_TO_BASE``): console axes are the
+camera's OpenCV axes (x right in the image, y down, z from the camera toward the operator); the
+image is matched to the table as seen from above, behind the robot:
 
-    hand toward the camera → robot +x (forward),   −z_c → +x_b
-    hand to the operator's left (image right) → robot +y (left),   +x_c → +y_b
-    hand up → robot +z (up),   −y_c → +z_b
+    hand up in the image → robot +x (forward),   −y_c → +x_b
+    hand left in the image → robot +y (left),     −x_c → +y_b
+    hand toward the camera → robot +z (up),       −z_c → +z_b
 
-``R_bc = [[0, 0, −1], [1, 0, 0], [0, −1, 0]]`` (rows: base axes in console coordinates).
+``R_bc = [[0, −1, 0], [−1, 0, 0], [0, 0, −1]]`` (rows: base axes in console coordinates). Turning
+the hand in the image plane turns the tool about the vertical while the glove keeps facing the
+camera (with a mapping that needed a turn about the image's vertical axis for the tool's yaw,
+the markers would turn edge-on to the camera).
 """
 
 from __future__ import annotations
@@ -57,11 +60,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.geometry import matrix_from_quat, rotation_vector
+from shared.geometry import CONSOLE_TO_BASE, matrix_from_quat, rotation_vector
 from shared.messages import HandSample
 
 MAPPINGS = ("amt", "direct")
-DEFAULT_CONSOLE_TO_BASE = ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0), (0.0, -1.0, 0.0))
 
 
 @dataclass
@@ -84,7 +86,7 @@ class AMTConfig:
     velocity_window: int = 4
     max_sample_gap_s: float = 0.15
     #: rotation console → robot base (3×3, rows), a proper rotation
-    console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in DEFAULT_CONSOLE_TO_BASE])
+    console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in CONSOLE_TO_BASE])
 
     def validate(self) -> None:
         if self.mapping not in MAPPINGS:

@@ -8,6 +8,16 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Default rotation from the station's console frame (the Kinect's optical frame: x right, y down,
+#: z away from the camera, towards the operator) to the robot base frame (x forward, y left,
+#: z up), rows = base axes in console coordinates. The Kinect's image is matched to the table
+#: seen from above and behind the robot: image up → robot forward, image left → robot left,
+#: towards the camera → up. So moving the hand in the image plane moves the tool over the table,
+#: and turning the hand in the image plane (about the optical axis) turns the tool about the
+#: vertical, with the glove's marked face kept towards the camera. Station (simulated operator)
+#: and site (AMT) must agree on it.
+CONSOLE_TO_BASE = ((0.0, -1.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+
 
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w ≥ 0, of a rotation matrix (Shepperd's method)."""

@@ -43,9 +43,9 @@ def _twist(config, p0, p1, q0=(1, 0, 0, 0), q1=(1, 0, 0, 0), distance=None, dt=D
 
 
 @pytest.mark.parametrize("console_delta, base_direction", [
-    ((0, 0, -1), (1, 0, 0)),   # toward the Kinect (it faces the operator) → robot forward
-    ((1, 0, 0), (0, 1, 0)),    # image right = operator's left → robot left
-    ((0, -1, 0), (0, 0, 1)),   # up (image y is down) → robot up
+    ((0, -1, 0), (1, 0, 0)),   # up in the image (image y is down) → robot forward
+    ((-1, 0, 0), (0, 1, 0)),   # left in the image → robot left
+    ((0, 0, -1), (0, 0, 1)),   # toward the Kinect (it faces the operator) → robot up
 ])
 def test_default_console_to_base_mapping(console_delta, base_direction):
     c = AMTConfig(mapping="direct")
@@ -74,8 +74,8 @@ def test_dead_band_and_saturation():
     assert np.linalg.norm(ok.linear_m_s) == pytest.approx(1.5 * c.v_min_m_s)
     jump = _twist(c, (0, 0, 1), (0.3, 0.2, 1))  # a 36 cm jump in one frame (marker swap)
     assert np.linalg.norm(jump.linear_m_s) == pytest.approx(c.v_max_m_s)
-    # console (0.3, 0.2, 0) is base (0, 0.3, -0.2): the direction is kept
-    np.testing.assert_allclose(jump.linear_m_s / c.v_max_m_s, np.array([0, 0.3, -0.2]) / np.hypot(0.3, 0.2),
+    # the direction is kept: console (0.3, 0.2, 0) is base (-0.2, -0.3, 0)
+    np.testing.assert_allclose(jump.linear_m_s / c.v_max_m_s, np.array([-0.2, -0.3, 0]) / np.hypot(0.3, 0.2),
                                atol=1e-12)
     spin = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 1.0)))  # 30 rad/s
     assert np.linalg.norm(spin.angular_rad_s) == pytest.approx(c.w_max_rad_s)
@@ -107,7 +107,7 @@ def test_reset_gap_and_out_of_order_give_zero_twist():
     # duplicate / older capture time: ignored, reference kept
     assert amt.update(hand_sample(3, 10.0 + DT + 0.5, (0.9, 0, 1)), None).duration_s == 0.0
     after = amt.update(hand_sample(4, 10.0 + 2 * DT + 0.5, (0.3 + 0.002, 0, 1)), None)
-    np.testing.assert_allclose(after.linear_m_s, [0, 0.002 / DT, 0], atol=1e-9)
+    np.testing.assert_allclose(after.linear_m_s, [0, -0.002 / DT, 0], atol=1e-9)  # console +x → base −y
     assert after.duration_s == pytest.approx(DT)
 
 

@@ -51,7 +51,7 @@ def test_amt_scales_each_sample_by_k_of_the_measured_distance():
     ratios, distances = [], []
     for k in range(45):  # hand down at 4 cm/s, 1.5 s
         before = rig.controller.virtual_pose[:3, 3]
-        step = np.array([0.0, 0.04 / 30, 0.0])  # console +y is down
+        step = np.array([0.0, 0.0, 0.04 / 30])  # console +z (away from the Kinect) is down
         hand = hand + step
         out = rig.step(rig.sample(hand))
         d = out.distance_m

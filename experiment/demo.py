@@ -1,0 +1,74 @@
+"""``hmi-demo``: the paper's pick-and-place experiment, AMT against direct mapping (§6).
+
+By default the distributed run: for each trial, a router, the robot site and the operator
+station start as separate processes on loopback, and the simulated operator does the task
+through the whole pipeline. ``--lockstep`` runs the same code in one process on a simulated
+clock (deterministic, faster than real time). Results go to ``--out``: ``results.json``,
+figures like the paper's Fig. 7 and Fig. 8 and Table 2, and the process logs; a table of
+means beside the paper's is printed at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from experiment import report, trial
+from shared.logs import setup_logging
+
+log = logging.getLogger("hmi.demo")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hmi-demo", description=__doc__.split("\n\n")[0],
+                                epilog="Example: hmi-demo --lockstep --trials 5 --mapping both --out out/exp")
+    p.add_argument("--trials", type=int, default=1, help="trials per method (default 1)")
+    p.add_argument("--mapping", choices=[*trial.MAPPINGS, "both"], default="both",
+                   help="amt, direct, or both (default)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default out/demo)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="one process, simulated clock, deterministic (default: separate processes, real time)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the first trial; trial i uses seed+i (default 1)")
+    p.add_argument("--max-trial-s", type=float, default=trial.MAX_TRIAL_S,
+                   help=f"stop a trial that has not finished after this long (default {trial.MAX_TRIAL_S:g} s)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not 1 <= args.trials <= 100:
+        parser.error("--trials must be within 1..100")
+    if args.max_trial_s <= 0:
+        parser.error("--max-trial-s must be > 0")
+    setup_logging(args.log_level)
+    mappings = list(trial.MAPPINGS) if args.mapping == "both" else [args.mapping]
+    runner = "lockstep" if args.lockstep else "distributed"
+    results = []
+    for i in range(args.trials):
+        for mapping in mappings:
+            seed = args.seed + i
+            log.info("trial %d/%d, %s, seed %d (%s)", i + 1, args.trials, mapping, seed, runner)
+            if args.lockstep:
+                from experiment import lockstep
+
+                r = lockstep.run_trial(mapping, seed, max_time_s=args.max_trial_s)
+            else:
+                from experiment import distributed
+
+                r = distributed.run_trial(mapping, seed, args.out / "logs", max_time_s=args.max_trial_s)
+            log.info("  %s: x %.2f mm, y %.2f mm, rotation %.2f deg, %.1f s, %d corrections%s",
+                     mapping, r.error_x_mm, r.error_y_mm, r.error_rotation_deg, r.time_s, r.corrections,
+                     "" if r.completed else " (NOT COMPLETED)")
+            results.append(r)
+    summary = report.write(results, args.out, extra={"runner": runner, "seed": args.seed})
+    print(report.table(summary))
+    print(f"results and figures in {args.out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""The distributed runner: router, site and station as separate processes over Zenoh, real time.
+
+Per trial: an ``hmi-router`` on a free loopback port; ``hmi-site`` (simulated arm and world,
+the trial's mapping and seed); ``hmi-station --source synthetic:operator`` whose frames are
+driven by the simulated operator watching ``hmi/<robot>/scene``. This process only watches: it
+records the scene and the telemetry for the trace, and the station exits when the operator is
+done. The site, station and router logs are kept in the output directory.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+
+from experiment import trial
+from experiment.processes import Process, Router, free_port
+from operator_station.simulated_operator import OperatorLog
+from shared import keys, messages, session
+
+log = logging.getLogger("hmi.distributed")
+
+
+class _Watcher:
+    """Keeps the newest scene and state, and the trace at the scene rate."""
+
+    def __init__(self, zsession, robot: str):
+        self.lock = threading.Lock()
+        self.scene: messages.SceneState | None = None
+        self.state: messages.RobotState | None = None
+        self.trace = trial.Trace()
+        self.t0 = time.monotonic()
+        self.subs = [
+            zsession.declare_subscriber(keys.scene(robot), self._on_scene),
+            zsession.declare_subscriber(keys.state(robot), self._on_state),
+        ]
+
+    def _on_scene(self, sample) -> None:
+        scene = messages.decode(sample.payload.to_bytes(), messages.SceneState)
+        with self.lock:
+            self.scene = scene
+            self.trace.add(time.monotonic() - self.t0, scene, self.state)
+
+    def _on_state(self, sample) -> None:
+        state = messages.decode(sample.payload.to_bytes(), messages.RobotState)
+        with self.lock:
+            self.state = state
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+
+
+def site_toml(mapping: str, seed: int, path: Path) -> Path:
+    """The site configuration of a trial, as a file for ``hmi-site --config``."""
+    path.write_text(f'[amt]\nmapping = "{mapping}"\n\n[world]\nseed = {seed}\n')
+    return path
+
+
+def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
+              max_time_s: float = trial.MAX_TRIAL_S) -> trial.TrialResult:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tag = f"{mapping}-{seed}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    connect = ["--connect", endpoint]
+    operator_log = out_dir / f"operator-{tag}.json"
+    operator_log.unlink(missing_ok=True)
+    with Router(listen=[endpoint], log_file=out_dir / f"router-{tag}.log"):
+        watcher_session = session.open_session(session.ZenohSettings(connect=[endpoint]))
+        watcher = _Watcher(watcher_session, robot)
+        site = Process("hmi-site", ["--config", str(site_toml(mapping, seed, out_dir / f"site-{tag}.toml")),
+                                    "--robot", robot, *connect], log_file=out_dir / f"site-{tag}.log")
+        station = Process("hmi-station", ["--source", "synthetic:operator", "--seed", str(seed), "--robot", robot,
+                                          "--operator-log", str(operator_log), *connect],
+                          log_file=out_dir / f"station-{tag}.log")
+        try:
+            site.start()
+            _wait(lambda: watcher.scene is not None, 30.0, "the site's first scene")
+            t_start = time.monotonic()
+            station.start()
+            while station.alive() and time.monotonic() - t_start < max_time_s:
+                time.sleep(0.1)
+            elapsed = time.monotonic() - t_start
+            time.sleep(0.2)  # the last scenes after the operator is done
+            with watcher.lock:
+                final, trace = watcher.scene, watcher.trace
+        finally:
+            station.stop()
+            site.stop()
+            watcher.close()
+            watcher_session.close()
+    if not operator_log.is_file():
+        raise RuntimeError(f"the station wrote no operator log; see {out_dir}/station-{tag}.log")
+    op = json.loads(operator_log.read_text())
+    olog = OperatorLog(corrections=op["corrections"], phase_start_s=op["phase_start_s"], gave_up=op["gave_up"])
+    t0 = trace.t_s[0] if trace.t_s else 0.0
+    trace.t_s = [round(t - t0, 4) for t in trace.t_s]
+    return trial.result(mapping, seed, "distributed", op["done"], op.get("time_s", elapsed), final, olog, trace)
+
+
+def _wait(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no {what} after {timeout_s:.0f} s")
+        time.sleep(0.05)
