@@ -135,6 +135,8 @@ class MarkerConfig:
     chirality_min_sin: float = 0.25
     palm_normal_radius_m: float = 0.035
     min_normal_px: int = 40
+    #: a marker whose blob depth is within this of the palm plane takes its depth from the plane
+    on_plane_m: float = 0.012
 
     def validate(self) -> None:
         if self.min_area_px < 1 or self.min_depth_px < 1 or self.min_normal_px < 3:
@@ -143,7 +145,7 @@ class MarkerConfig:
             raise ValueError(f"tip_area_ratio: expected (0, 4], got {self.tip_area_ratio}")
         if not 0 <= self.chirality_min_sin < 1:
             raise ValueError("chirality_min_sin: expected [0, 1)")
-        _require_positive(self, "max_depth_gap_m", "palm_normal_radius_m")
+        _require_positive(self, "max_depth_gap_m", "palm_normal_radius_m", "on_plane_m")
 
 
 @dataclass

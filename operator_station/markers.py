@@ -111,12 +111,14 @@ class MarkerDetector:
         predicted = np.full((3, 2), np.nan) if predicted_px is None else np.asarray(predicted_px, float)
 
         palm = self._pick_palm(palms, predicted[PALM])
-        if palm is not None:
-            self._store(out, PALM, palm.centroid, palm.z_m)
-        palm_px = out.pixels[PALM] if palm is not None else predicted[PALM]
+        palm_px = palm.centroid if palm is not None else predicted[PALM]
+        plane = None
         if np.all(np.isfinite(palm_px)):
-            out.palm_normal = self._palm_normal(glove | (palm_mask > 0), depth, palm_px - (x0, y0),
-                                                palm.z_m if palm is not None else z_ref, (x0, y0))
+            plane = self._palm_plane(glove | (palm_mask > 0), depth, palm_px - (x0, y0),
+                                     palm.z_m if palm is not None else z_ref, (x0, y0))
+            out.palm_normal = None if plane is None else plane[0]
+        if palm is not None:
+            self._store(out, PALM, palm.centroid, self._depth_on_plane(palm.centroid, palm.z_m, plane))
         for slot, (uv, z) in self._assign_tips(tips, palm, palm_px, predicted).items():
             self._store(out, slot, uv, z)
         return out
@@ -237,9 +239,27 @@ class MarkerDetector:
                 halves.append((pts[part].mean(axis=0), _median(z)))
         return halves if len(halves) == 2 else [(blob.centroid, blob.z_m)]
 
-    def _palm_normal(self, surface: np.ndarray, depth: np.ndarray, centre_px: np.ndarray, z_m: float,
-                     offset) -> np.ndarray | None:
-        """Unit normal (towards the camera) of a plane fitted to the glove's depth pixels
+    def _depth_on_plane(self, uv, z_blob_m: float, plane: tuple[np.ndarray, np.ndarray] | None) -> float:
+        """Depth of the palm marker's pixel ``uv``: where its ray meets the fitted palm plane.
+
+        The plane is fitted to hundreds of glove pixels around the palm, so its depth is far less
+        noisy than the median of the marker blob's few pixels (Kinect depth noise is correlated over
+        ~8 px). No plane, or one more than ``on_plane_m`` from the blob's median depth
+        ``z_blob_m``: the blob's median. (Not for the tips: they lie ~95 mm from the fitted patch,
+        where the plane's tilt error would make their depth worse, not better.)"""
+        if plane is None:
+            return z_blob_m
+        normal, centre = plane
+        ray = np.array([(uv[0] - self.intr.cx) / self.intr.fx, (uv[1] - self.intr.cy) / self.intr.fy, 1.0])
+        along = float(normal @ ray)
+        if abs(along) < 0.2:  # grazing view: the intersection is ill-conditioned
+            return z_blob_m
+        z = float(normal @ centre) / along
+        return z if abs(z - z_blob_m) < self.config.on_plane_m else z_blob_m
+
+    def _palm_plane(self, surface: np.ndarray, depth: np.ndarray, centre_px: np.ndarray, z_m: float,
+                    offset) -> tuple[np.ndarray, np.ndarray] | None:
+        """Plane (unit normal towards the camera, a point on it) fitted to the glove's depth pixels
         within ``palm_normal_radius_m`` of the palm (``centre_px`` in ROI pixels, depth ``z_m``)."""
         radius_px = self.config.palm_normal_radius_m * self.intr.fx / z_m
         h, w = depth.shape
@@ -267,7 +287,8 @@ class MarkerDetector:
             if keep.sum() < 3:
                 break
             pts = pts[keep]
-        return -normal if normal @ pts.mean(axis=0) > 0 else normal
+        centre = pts.mean(axis=0)
+        return (-normal if normal @ centre > 0 else normal), centre
 
     def _point(self, uv, z_m: float) -> np.ndarray:
         """The 3D point of pixel ``uv`` at depth ``z_m`` (``camera.back_project`` for one point)."""

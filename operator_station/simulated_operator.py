@@ -306,18 +306,23 @@ class SimulatedOperator:
         self._move = None
 
     def _update_gain(self, scene: SceneState) -> None:
-        """Adapt the internal hand-to-robot gain from what the last submovement achieved."""
+        """Adapt the internal hand-to-robot gain from what the last submovement achieved.
+
+        The new estimate is the geometric mean of the old one and the gain just observed (the
+        robot's displacement along the intended direction over the one intended), so that a
+        movement the robot did not follow (e.g. one too slow to pass a dead band) makes the next
+        hand movement larger, as a person would.
+        """
         if self._gain_probe is None:
             return
         start, intended = self._gain_probe
         self._gain_probe = None
         intended_norm = float(np.linalg.norm(intended))
-        if intended_norm < 5 * self.params.travel_tolerance_m:
+        if intended_norm < 5 * self.params.perception_floor_m:
             return  # too small a movement to judge the gain by
         achieved = float(np.dot(np.asarray(scene.ee_position_m) - start, intended) / intended_norm)
-        observed_gain = self._gain * achieved / intended_norm
-        if observed_gain > 0.02:
-            self._gain = float(np.clip(math.sqrt(self._gain * observed_gain), 0.05, 20.0))
+        observed_gain = float(np.clip(self._gain * achieved / intended_norm, 0.05, 20.0))
+        self._gain = float(np.clip(math.sqrt(self._gain * observed_gain), 0.05, 20.0))
 
     def _hand_at(self, t_s: float) -> GloveState:
         p_m, yaw = self._hand_m, self._hand_yaw_rad

@@ -34,8 +34,15 @@ Defaults and why:
 * ``v_min = 0.01 m/s``: about the RMS velocity of 0.15 mm RMS tremor at 10 Hz (2π·10 Hz·0.15 mm
   = 9.4 mm/s); ``v_max = 0.4 m/s``: a brisk hand reach; a marker swap or tracking jump that
   implies more is clipped. ``ω_min = 0.05 rad/s``, ``ω_max = 2.0 rad/s`` likewise;
-* ``velocity_window = 4``: a 0.1 s baseline at 30 Hz, about the duration of the fastest
-  voluntary corrections, so deliberate motion passes and per-frame jitter is averaged;
+* ``velocity_window = 6``: a 0.17 s baseline at 30 Hz, shorter than a voluntary correction
+  (≥ 0.2 s), so deliberate motion passes and per-frame jitter is averaged;
+* dead band per console axis, sized to what the Kinect measures (the station's filtered palm
+  position jitters ~0.1 mm in the image plane but ~0.7 mm along the optical axis, its orientation
+  ~1° out of the image plane but ~0.1° within it): ``v_min_depth = 0.025 m/s`` along the optical
+  axis and ``ω_min_tilt = 0.5 rad/s`` about the image-plane axes, about 2.5× the noise of the
+  windowed velocity; so the arm holds still under a still hand. Deliberate motion toward the
+  camera passes (a reach is ≥ 0.1 m/s); slow tilts of the tool do not (the pick-and-place task
+  keeps the tool vertical);
 * ``max_sample_gap_s = 0.15``: a longer gap between samples re-references the hand (no twist from
   a jump across a dropout), matching the site's dropout timeout.
 
@@ -81,9 +88,11 @@ class AMTConfig:
     distance_far_m: float = 0.45
     v_min_m_s: float = 0.01
     v_max_m_s: float = 0.4
+    v_min_depth_m_s: float = 0.025
     w_min_rad_s: float = 0.05
+    w_min_tilt_rad_s: float = 0.5
     w_max_rad_s: float = 2.0
-    velocity_window: int = 4
+    velocity_window: int = 6
     max_sample_gap_s: float = 0.15
     #: rotation console → robot base (3×3, rows), a proper rotation
     console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in CONSOLE_TO_BASE])
@@ -101,8 +110,10 @@ class AMTConfig:
             raise ValueError(f"velocity_window: expected 2..30 samples, got {self.velocity_window}")
         if not 0 <= self.distance_near_m < self.distance_far_m:
             raise ValueError("distance_near_m must be >= 0 and < distance_far_m")
-        if not (0 <= self.v_min_m_s < self.v_max_m_s and 0 <= self.w_min_rad_s < self.w_max_rad_s):
-            raise ValueError("thresholds: need 0 <= v_min < v_max and 0 <= w_min < w_max")
+        if not all(0 <= lo < hi for lo, hi in ((self.v_min_m_s, self.v_max_m_s), (self.v_min_depth_m_s, self.v_max_m_s),
+                                               (self.w_min_rad_s, self.w_max_rad_s),
+                                               (self.w_min_tilt_rad_s, self.w_max_rad_s))):
+            raise ValueError("thresholds: need 0 <= v_min, v_min_depth < v_max and 0 <= w_min, w_min_tilt < w_max")
         R = np.asarray(self.console_to_base, float)
         if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
             raise ValueError("console_to_base: expected a 3×3 rotation matrix (orthonormal, det +1)")
@@ -132,10 +143,15 @@ def amt_rotation_scale(distance_m: float | None, config: AMTConfig) -> float:
     return _scale(distance_m, config.rot_scale_fine, config.rot_scale_coarse, config.rot_scale_neutral, config)
 
 
-def threshold(v: np.ndarray, v_min: float, v_max: float) -> np.ndarray:
-    """Paper §5.1: 0 below ``v_min`` (dead band), ``v`` in between, ``v_max · v/|v|`` above."""
+def threshold(v: np.ndarray, v_min: np.ndarray, v_max: float) -> np.ndarray:
+    """Paper §5.1: 0 inside the dead band, ``v`` in between, ``v_max · v/|v|`` above ``v_max``.
+
+    The dead band is an ellipsoid with half-axes ``v_min`` (per console axis): the Kinect
+    measures in the image plane far better than along its optical axis, so motion along (or
+    rotation out of) the image plane has its own, larger threshold.
+    """
     speed = float(np.linalg.norm(v))
-    if speed < v_min or speed == 0.0:
+    if speed == 0.0 or float(np.linalg.norm(v / v_min)) < 1.0:
         return np.zeros(3)
     return v * (v_max / speed) if speed > v_max else v
 
@@ -157,6 +173,10 @@ class AdaptiveMultispaceTransform:
     def __init__(self, config: AMTConfig | None = None):
         self.config = config or AMTConfig()
         self.R_bc = np.asarray(self.config.console_to_base, float)
+        c = self.config
+        # dead-band half-axes along console x, y (image plane) and z (optical axis)
+        self._v_min = np.array([c.v_min_m_s, c.v_min_m_s, c.v_min_depth_m_s]) + 1e-12
+        self._w_min = np.array([c.w_min_tilt_rad_s, c.w_min_tilt_rad_s, c.w_min_rad_s]) + 1e-12
         #: the last ``velocity_window`` samples: (t_capture_s, position_m, R)
         self._window: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=self.config.velocity_window)
 
@@ -181,6 +201,6 @@ class AdaptiveMultispaceTransform:
             return EETwist(np.zeros(3), np.zeros(3), 0.0, K, K_rot)
         t_old, p_old, R_old = window[0]
         span = sample.t_capture - t_old
-        v = threshold(self.R_bc @ ((p - p_old) / span), c.v_min_m_s, c.v_max_m_s)
-        w = threshold(self.R_bc @ (rotation_vector(R @ R_old.T) / span), c.w_min_rad_s, c.w_max_rad_s)
+        v = self.R_bc @ threshold((p - p_old) / span, self._v_min, c.v_max_m_s)
+        w = self.R_bc @ threshold(rotation_vector(R @ R_old.T) / span, self._w_min, c.w_max_rad_s)
         return EETwist(K * v, K_rot * w, dt, K, K_rot)

@@ -31,7 +31,11 @@ def test_direct_mapping_moves_the_tcp_by_the_rotated_hand_displacement():
     delta = np.array([0.04, -0.03, -0.06])  # console; 0.08 m in 1.2 s
     rig.run(3.0, _ramp(delta, 0.0, 1.2))
     end = rig.ee()
-    np.testing.assert_allclose(end[:3, 3] - start[:3, 3], rig.R_bc @ delta, atol=1e-5)
+    moved, expected = end[:3, 3] - start[:3, 3], rig.R_bc @ delta
+    # the direction exactly; the length but for what the dead band drops at the ramp's two ends,
+    # where the windowed hand velocity is still (or again) inside it: about 1 % here
+    assert moved @ expected / (np.linalg.norm(moved) * np.linalg.norm(expected)) > 1 - 1e-6
+    assert np.linalg.norm(moved) == pytest.approx(np.linalg.norm(expected), rel=0.02)
     np.testing.assert_allclose(end[:3, :3], start[:3, :3], atol=1e-5)
     assert rig.driver.violations == 0
 
@@ -103,7 +107,8 @@ def test_hold_stops_without_drift_and_resumes_without_a_jump():
     assert np.max(np.linalg.norm(trace - held, axis=1)) <= 1e-4  # and the still hand moves nothing
     # and it follows again from there
     rig.run(2.5, lambda t: jumped + [0.0, 0.0, -0.05 * min(t, 1.0)])
-    np.testing.assert_allclose(rig.ee()[:3, 3] - held, rig.R_bc @ [0, 0, -0.05], atol=1e-4)
+    # the hand's 5 cm, but for the ramp ends inside the dead band (module test above)
+    np.testing.assert_allclose(rig.ee()[:3, 3] - held, rig.R_bc @ [0, 0, -0.05], rtol=0.05, atol=1e-4)
     assert rig.driver.violations == 0
 
 

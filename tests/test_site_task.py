@@ -48,7 +48,10 @@ class ScriptedOperator:
             dist = np.linalg.norm(e)
             if dist < tol_m and abs(e_yaw) < tol_rad:
                 return True
-            v = np.zeros(3) if dist < tol_m else e / dist * np.clip(2.0 * dist, 1.5 * amt.v_min_m_s, 0.15)
+            # slowest speed that passes the dead band in this direction (an ellipsoid in the console frame)
+            u_console = self.rig.R_bc.T @ e / max(dist, 1e-12)
+            v_pass = 1.0 / np.linalg.norm(u_console / [amt.v_min_m_s, amt.v_min_m_s, amt.v_min_depth_m_s])
+            v = np.zeros(3) if dist < tol_m else e / dist * np.clip(2.0 * dist, 1.5 * v_pass, 0.15)
             w = 0.0 if abs(e_yaw) < tol_rad else math.copysign(np.clip(2.0 * abs(e_yaw), 1.5 * amt.w_min_rad_s, 1.0),
                                                                e_yaw)
             self._frame(v, w)
