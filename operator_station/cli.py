@@ -39,6 +39,7 @@ log = logging.getLogger("hmi.station")
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "station.toml"
 STATUS_EVERY_S = 5.0
+OPERATOR_SOURCE = "synthetic:operator"
 
 Consumer = Callable[[Frame, HandEstimate], None]
 
@@ -50,7 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "and gripper command (HandSample) for a robot over Zenoh.")
     zsession.add_arguments(p, config_flag="--zenoh-config")
     p.add_argument("--source", default="kinect",
-                   help=f"frame source: {', '.join(SPEC_FORMS)} (scenarios: wave, occlusion; default: kinect)")
+                   help=f"frame source: {', '.join(SPEC_FORMS)} (scenarios: wave, occlusion, and operator: "
+                        "the simulated operator doing the pick-and-place task, watching hmi/<robot>/scene; "
+                        "default: kinect)")
+    p.add_argument("--operator-log", metavar="FILE", default=None,
+                   help="with --source synthetic:operator: write the operator's log (corrections, phases) as JSON")
     p.add_argument("--robot", default=None, help=f"robot id: keys hmi/<robot>/… (default: {keys.DEFAULT_ROBOT})")
     p.add_argument("--frames", type=int, default=None, metavar="N", help="stop after N frames")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -192,10 +197,25 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             return _fail(f"bad connection settings: {exc}")
 
+    operator = args.source == OPERATOR_SOURCE
+    if operator and settings is None:
+        parser.error(f"--source {OPERATOR_SOURCE} watches the remote scene over Zenoh: it cannot run with --no-publish")
     closers: list[Callable[[], None]] = []
     consumers: list[Consumer] = []
     try:
-        source = open_source(args.source, config, seed=args.seed, realtime=not args.fast)
+        session = None
+        if settings is not None:
+            try:
+                session = zsession.open_session(settings)
+            except Exception as exc:  # zenoh.ZError and config errors
+                return _fail(f"cannot open the Zenoh session: {exc}")
+            closers.append(session.close)
+        if operator:
+            from operator_station.operator_source import OperatorDrivenSource
+
+            source = OperatorDrivenSource(session, config.robot, config, args.seed, args.operator_log)
+        else:
+            source = open_source(args.source, config, seed=args.seed, realtime=not args.fast)
         closers.append(source.close)
         if args.record:
             recorder = Recorder(args.record, config.camera)
@@ -208,14 +228,9 @@ def main(argv: list[str] | None = None) -> int:
                 return _fail(f"--jsonl {args.jsonl}: {exc.strerror}")
             closers.append(writer.close)
             consumers.append(writer)
-        if settings is not None:
+        if session is not None:
             from operator_station.publisher import HandPublisher
 
-            try:
-                session = zsession.open_session(settings)
-            except Exception as exc:  # zenoh.ZError and config errors
-                return _fail(f"cannot open the Zenoh session: {exc}")
-            closers.append(session.close)
             publisher = HandPublisher(session, config.robot)
             closers.append(publisher.close)
             consumers.append(lambda frame, estimate: publisher.publish(estimate))

@@ -161,8 +161,8 @@ class FilterConfig:
 
     kind: str = "pf"
     n_particles: int = 150
-    window_k: int = 3
-    accel_noise_m_s2: tuple[float, float, float] = (0.5, 2.0, 2.0)
+    window_k: int = 1
+    accel_noise_m_s2: tuple[float, float, float] = (3.0, 5.0, 5.0)
     initial_speed_m_s: float = 0.3
     sigma_lateral_m: float = 0.0004
     sigma_axial_m: float = 0.0010
