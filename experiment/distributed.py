@@ -55,7 +55,7 @@ class _Watcher:
 
 def site_toml(mapping: str, seed: int, path: Path) -> Path:
     """The site configuration of a trial, as a file for ``hmi-site --config``."""
-    path.write_text(f'[amt]\nmapping = "{mapping}"\n\n[world]\nseed = {seed}\n')
+    path.write_text(f'[amt]\nmapping = "{mapping}"\nrotation_axes = "vertical"\n\n[world]\nseed = {seed}\n')
     return path
 
 

@@ -29,11 +29,13 @@ from shared import config as shared_config
 log = logging.getLogger("hmi.lockstep")
 
 SCENE_RATE_HZ = 50.0
+#: Site settings of the table-top task: the tool stays vertical (only the hand's yaw is followed).
+TASK_SETTINGS = {"amt.rotation_axes": "vertical"}
 
 
 def site_config(mapping: str, seed: int, path=None) -> SiteConfig:
     """The site configuration of a trial: ``path`` (or defaults) with the experiment's overrides."""
-    return shared_config.load(SiteConfig, path, {"amt.mapping": mapping, "world.seed": seed})
+    return shared_config.load(SiteConfig, path, TASK_SETTINGS | {"amt.mapping": mapping, "world.seed": seed})
 
 
 def run_trial(mapping: str, seed: int, max_time_s: float = trial.MAX_TRIAL_S) -> trial.TrialResult:

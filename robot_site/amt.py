@@ -33,7 +33,8 @@ Defaults and why:
   block's edges must match the outline (paper Fig. 5); far away the hand's rotation is mirrored;
 * ``v_min = 0.01 m/s``: about the RMS velocity of 0.15 mm RMS tremor at 10 Hz (2π·10 Hz·0.15 mm
   = 9.4 mm/s); ``v_max = 0.4 m/s``: a brisk hand reach; a marker swap or tracking jump that
-  implies more is clipped. ``ω_min = 0.05 rad/s``, ``ω_max = 2.0 rad/s`` likewise;
+  implies more is clipped. ``ω_max = 2.0 rad/s`` likewise; ``ω_min = 0.15 rad/s`` about the optical
+  axis (the windowed yaw rate of a still glove is ~0.05 rad/s RMS off the image centre);
 * ``velocity_window = 6``: a 0.17 s baseline at 30 Hz, shorter than a voluntary correction
   (≥ 0.2 s), so deliberate motion passes and per-frame jitter is averaged;
 * dead band per console axis, sized to what the Kinect measures (the station's filtered palm
@@ -71,6 +72,7 @@ from shared.geometry import CONSOLE_TO_BASE, matrix_from_quat, rotation_vector
 from shared.messages import HandSample
 
 MAPPINGS = ("amt", "direct")
+ROTATION_AXES = ("all", "vertical")
 
 
 @dataclass
@@ -89,10 +91,13 @@ class AMTConfig:
     v_min_m_s: float = 0.01
     v_max_m_s: float = 0.4
     v_min_depth_m_s: float = 0.025
-    w_min_rad_s: float = 0.05
+    w_min_rad_s: float = 0.15
     w_min_tilt_rad_s: float = 0.5
     w_max_rad_s: float = 2.0
     velocity_window: int = 6
+    #: "all": the hand's full angular velocity; "vertical": only its component about the base z
+    #: axis (tool yaw), for table-top pick-and-place where the tool stays vertical
+    rotation_axes: str = "all"
     max_sample_gap_s: float = 0.15
     #: rotation console → robot base (3×3, rows), a proper rotation
     console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in CONSOLE_TO_BASE])
@@ -106,6 +111,8 @@ class AMTConfig:
                 raise ValueError(f"{key}: must be > 0")
         if not (self.scale_fine <= self.scale_coarse and self.rot_scale_fine <= self.rot_scale_coarse):
             raise ValueError("scale_fine must be <= scale_coarse (and rot_scale_fine <= rot_scale_coarse)")
+        if self.rotation_axes not in ROTATION_AXES:
+            raise ValueError(f"rotation_axes: expected one of {ROTATION_AXES}, got {self.rotation_axes!r}")
         if not 2 <= self.velocity_window <= 30:
             raise ValueError(f"velocity_window: expected 2..30 samples, got {self.velocity_window}")
         if not 0 <= self.distance_near_m < self.distance_far_m:
@@ -203,4 +210,6 @@ class AdaptiveMultispaceTransform:
         span = sample.t_capture - t_old
         v = self.R_bc @ threshold((p - p_old) / span, self._v_min, c.v_max_m_s)
         w = self.R_bc @ threshold(rotation_vector(R @ R_old.T) / span, self._w_min, c.w_max_rad_s)
+        if c.rotation_axes == "vertical":
+            w = np.array([0.0, 0.0, w[2]])
         return EETwist(K * v, K_rot * w, dt, K, K_rot)
