@@ -30,6 +30,8 @@ from operator_station.config import FILTER_KINDS, StationConfig
 from operator_station.pipeline import HandEstimate, StationPipeline
 from operator_station.recorder import Recorder, RecorderError
 from operator_station.source import SPEC_FORMS, EndOfStream, Frame, FrameSource, SourceError, open_source
+from operator_station.view import DEFAULT_ADDRESS as DEFAULT_VIEW
+from operator_station.view import open_view, parse_address
 from shared import config as shared_config
 from shared import keys
 from shared import session as zsession
@@ -70,6 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jsonl", metavar="FILE", default=None,
                    help="write each frame's estimate as a JSON line to FILE")
     p.add_argument("--no-publish", action="store_true", help="run without Zenoh (no session, nothing published)")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--view", nargs="?", metavar="HOST:PORT", type=parse_address, default=DEFAULT_VIEW,
+                      const=parse_address(DEFAULT_VIEW),
+                      help=f"serve the operator view (live annotated image, robot state, E-stop) on HOST:PORT "
+                           f"(default: on, {DEFAULT_VIEW}); a port in use only disables the view")
+    view.add_argument("--no-view", dest="view", action="store_const", const=None, help="no operator view")
     p.add_argument("--fast", action="store_true",
                    help="synthetic and replay sources: as fast as possible instead of at the recorded rate")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
@@ -235,6 +243,11 @@ def main(argv: list[str] | None = None) -> int:
             closers.append(publisher.close)
             consumers.append(lambda frame, estimate: publisher.publish(estimate))
             log.info("publishing HandSample on %s", publisher.key)
+        if args.view is not None:
+            operator_view = open_view(args.view, session, config.robot, config.camera.color)
+            if operator_view is not None:
+                closers.append(operator_view.close)
+                consumers.append(operator_view)
         log.info("station for robot %s: source %s, filter %s%s", config.robot, args.source, config.filter.kind,
                  "" if settings is not None else " (not publishing)")
         stop = threading.Event()

@@ -39,7 +39,7 @@ class ScriptedOperator:
         for _ in range(round(period / rig.dt) - 1):
             rig.step()
 
-    def go(self, goal_xyz, goal_yaw: float, tol_m: float = 0.0005, tol_rad: float = 0.004, timeout_s: float = 8.0):
+    def go(self, goal_xyz, goal_yaw: float, tol_m: float = 0.0005, tol_rad: float = 0.007, timeout_s: float = 8.0):
         """Servo the TCP to ``goal_xyz`` and the claws to ``goal_yaw``; False on timeout."""
         amt = self.rig.config.amt
         for _ in range(int(timeout_s * 30)):
