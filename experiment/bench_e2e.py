@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> dict:
         sub = zs.declare_subscriber(keys.state("arm0"), on_state)
         site = Process("hmi-site", ["--rate", str(args.rate), *connect]).start()
         station = Process("hmi-station", ["--source", "synthetic:wave", "--duration", str(args.seconds + 5.0),
-                                          *connect]).start()
+                                          "--no-view", *connect]).start()
         try:
             time.sleep(3.0)  # start-up: sessions, first frames, TRACK
             with lock:

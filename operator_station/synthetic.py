@@ -429,8 +429,9 @@ class SyntheticSource:
     """Frames of a scenario at 30 fps with ground truth (``Frame.truth``).
 
     ``pose_input(t_s) -> GloveState`` (e.g. a simulated operator) replaces the scenario's
-    motion; the scenario still decides occlusions. ``t_capture_s = t0_s + t_s`` with
-    ``t0_s`` the UNIX time at start unless given. ``realtime`` paces frames at 30 fps.
+    motion; the scenario still decides occlusions. ``t_capture_s`` is the UNIX time at which a
+    real-time frame is delivered, else ``t0_s + t_s`` with ``t0_s`` the UNIX time at start unless
+    given. ``realtime`` paces frames at 30 fps.
     The stream ends after ``duration_s`` (default: the scenario's 30 s, or never with a
     ``pose_input``).
     """
@@ -462,7 +463,9 @@ class SyntheticSource:
                 time.sleep(delay)
         state = self.pose_input(t_s) if self.pose_input is not None else self.scenario.state(t_s)
         frame = self.renderer.render(state, t_s, self.index, self.scenario.occluded(t_s))
-        frame.t_capture_s = self.t0_s + t_s
+        # In real time the frame is stamped when it is delivered, as a camera driver stamps it
+        # (the rendering stands for the exposure and transfer); otherwise on the scenario clock.
+        frame.t_capture_s = time.time() if self.realtime else self.t0_s + t_s
         self.index += 1
         return frame
 
