@@ -203,7 +203,7 @@ def make_topology() -> Topology:
 
 
 # ---------------------------------------------------------------------------
-# A deployment's files, made the way docs/across_networks.md tells an operator to
+# A deployment's files, made the way the README's "Across networks" section tells an operator to
 # ---------------------------------------------------------------------------
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
