@@ -134,8 +134,11 @@ def max_ee_travel_m(states: list[dict], window_s: float = 0.1) -> float:
 
 
 def assert_no_ee_jump(states: list[dict], window_s: float = 0.1) -> None:
+    # A jump would be the hand's travel during the gap (~K · 0.16 m here) at once. Following the
+    # moving hand after a resume, the jerk-limited arm first lags its virtual pose, then catches up
+    # at the hand's speed plus the IK's feedback on the lag: up to about twice the hand's speed.
     scale = max(s["amt_scale"] for s in states)
-    bound = 1.5 * scale * HAND_SPEED_M_S * window_s + 0.002
+    bound = 2.0 * scale * HAND_SPEED_M_S * window_s + 0.002
     travel = max_ee_travel_m(states, window_s)
     print(f"largest TCP travel in {window_s} s: {travel * 1e3:.1f} mm (bound {bound * 1e3:.1f} mm)")
     assert travel <= bound, f"TCP moved {travel * 1e3:.1f} mm in {window_s} s (bound {bound * 1e3:.1f} mm)"
@@ -241,7 +244,7 @@ def test_real_station_drives_the_site_across_the_namespaces(deployed):
     config = deployed.deploy.client_config("station", deployed.station_endpoint)
     with open(deployed.tmp / "station.log", "ab") as log:
         station = deployed.topo.popen(deployed.topo.station, str(VENV_BIN / "hmi-station"),
-                                      "--source", "synthetic:wave", "--duration", str(duration_s),
+                                      "--source", "synthetic:wave", "--duration", str(duration_s), "--no-view",
                                       "--zenoh-config", str(config), stdout=log, stderr=log)
     assert station.wait(timeout=60) == 0, deployed.logs()
     states = deployed.finish()
