@@ -147,6 +147,8 @@ def quaternion(name: str, value: Any) -> tuple[float, float, float, float]:
     norm = math.hypot(*q)
     if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
         raise ProtocolError(f"{name}: not a unit quaternion (norm {norm:.6f})")
+    if abs(norm - 1.0) <= 1e-12:  # already unit: keep it (renormalising is not idempotent in floats)
+        return q  # type: ignore[return-value]
     return tuple(c / norm for c in q)  # type: ignore[return-value]
 
 
