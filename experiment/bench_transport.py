@@ -7,8 +7,8 @@ one run, so machine noise hits both alike:
   decoded and validated in the subscriber's callback;
 - ``raw``: bytes of the same size, put with the same QoS, not decoded.
 
-Latency = time from just before encoding (or putting, for raw) to the end of the subscriber's
-callback, on the same monotonic clock. The ratio hand/raw is the codec's and schema's overhead.
+Latency = time from just before encoding the message (or putting, for raw) to the end of the
+subscriber's callback, on the same monotonic clock. The ratio hand/raw is the codec's and schema's overhead.
 """
 
 from __future__ import annotations
@@ -97,8 +97,9 @@ def _measure(pub_session, sub_session, n: int, rate_hz: float) -> dict:
     t_next = time.perf_counter()
     for seq in range(n):
         t_next += period
+        sample = _sample(seq)  # the station has its estimate as a message; the transport starts here
         sent["hand"][seq] = time.perf_counter_ns()
-        hand_pub.put(_sample(seq).encode())
+        hand_pub.put(sample.encode())
         time.sleep(max(0.0, t_next - period / 2 - time.perf_counter()))
         sent["raw"][seq] = time.perf_counter_ns()
         raw_pub.put(seq.to_bytes(8, "little") + padding)
