@@ -7,7 +7,7 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-APT_PKGS := libfreenect0.5 iproute2
+APT_PKGS := libfreenect0.5 iproute2 chromium chromium-driver
 
 .PHONY: demo test system-deps install clean
 
@@ -19,7 +19,8 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# libfreenect (and its fakenect replay library) for the Kinect path; iproute2 for network tests.
+# libfreenect (and its fakenect replay library) for the Kinect path; iproute2 for network tests;
+# chromium and its driver for the operator view test.
 system-deps:
 	@missing=""; for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \

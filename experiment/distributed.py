@@ -73,7 +73,7 @@ def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
         site = Process("hmi-site", ["--config", str(site_toml(mapping, seed, out_dir / f"site-{tag}.toml")),
                                     "--robot", robot, *connect], log_file=out_dir / f"site-{tag}.log")
         station = Process("hmi-station", ["--source", "synthetic:operator", "--seed", str(seed), "--robot", robot,
-                                          "--operator-log", str(operator_log), *connect],
+                                          "--operator-log", str(operator_log), "--no-view", *connect],
                           log_file=out_dir / f"station-{tag}.log")
         try:
             site.start()

@@ -19,7 +19,7 @@ from shared import keys, messages, session
 
 def test_no_publish_jsonl_run(tmp_path):
     out = tmp_path / "estimates.jsonl"
-    assert main(["--source", "synthetic:occlusion", "--fast", "--frames", "40", "--no-publish",
+    assert main(["--source", "synthetic:occlusion", "--fast", "--frames", "40", "--no-publish", "--no-view",
                  "--jsonl", str(out), "--filter", "kf", "--seed", "3"]) == 0
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     assert [r["frame"] for r in lines] == list(range(40))
@@ -31,9 +31,10 @@ def test_no_publish_jsonl_run(tmp_path):
 
 def test_record_then_replay(tmp_path):
     rec = tmp_path / "rec"
-    assert main(["--source", "synthetic:wave", "--fast", "--duration", "0.3", "--no-publish", "--record", str(rec)]) == 0
+    assert main(["--source", "synthetic:wave", "--fast", "--duration", "0.3", "--no-publish", "--no-view",
+                 "--record", str(rec)]) == 0
     out = tmp_path / "replayed.jsonl"
-    assert main(["--source", f"replay:{rec}", "--fast", "--no-publish", "--jsonl", str(out)]) == 0
+    assert main(["--source", f"replay:{rec}", "--fast", "--no-publish", "--no-view", "--jsonl", str(out)]) == 0
     assert len(out.read_text().splitlines()) == len((rec / "truth.jsonl").read_text().splitlines()) == 9
 
 
@@ -78,7 +79,7 @@ def test_station_publishes_hand_samples_through_a_router(router_endpoint, tmp_pa
             client.liveliness().declare_subscriber(keys.alive("arm7", "station"), on_alive)]
     station = subprocess.Popen(
         [sys.executable, "-c", "import sys; from operator_station.cli import main; sys.exit(main())",
-         "--source", "synthetic:wave", "--frames", "60", "--robot", "arm7", "--connect", router_endpoint],
+         "--source", "synthetic:wave", "--frames", "60", "--robot", "arm7", "--no-view", "--connect", router_endpoint],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
     try:
         deadline = time.monotonic() + 30.0
@@ -107,7 +108,7 @@ def test_sigint_stops_the_station_cleanly(tmp_path):
     out = tmp_path / "estimates.jsonl"
     station = subprocess.Popen(
         [sys.executable, "-c", "import sys; from operator_station.cli import main; sys.exit(main())",
-         "--source", "synthetic:wave", "--no-publish", "--jsonl", str(out)],
+         "--source", "synthetic:wave", "--no-publish", "--no-view", "--jsonl", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 20.0

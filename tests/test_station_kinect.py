@@ -32,7 +32,8 @@ N_FRAMES = 36
 
 def _station(args: list[str], env: dict[str, str], timeout_s: float = 60.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", "import sys; from operator_station.cli import main; sys.exit(main())",
-                           *args], env={**os.environ, **env}, capture_output=True, text=True, timeout=timeout_s)
+                           "--no-view", *args],
+                          env={**os.environ, **env}, capture_output=True, text=True, timeout=timeout_s)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,274 @@
+"""The operator view (``operator_station.view``): served by aiohttp, watched in a real headless
+Chromium (selenium), with a real router, site and station as subprocesses."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import shutil
+import socket
+import threading
+import time
+
+import aiohttp
+import cv2
+import numpy as np
+import pytest
+
+from experiment.processes import Process, Router, free_port, wait_for_port
+from operator_station.cli import main
+from operator_station.config import StationConfig
+from operator_station.pipeline import StationPipeline
+from operator_station.synthetic import SyntheticSource
+from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address, render
+from shared import keys, messages, session
+
+CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None or CHROMEDRIVER is None,
+    reason="Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--window-size=1300,1000")
+
+
+def test_address_argument():
+    assert parse_address("127.0.0.1:8080") == ("127.0.0.1", 8080)
+    assert parse_address("[::1]:9000") == ("::1", 9000)
+    for bad in ("8080", "host:", ":80", "h:99999", "h:-1"):
+        with pytest.raises(Exception, match="expected HOST:PORT"):
+            parse_address(bad)
+    with pytest.raises(SystemExit) as exc:
+        main(["--view", "nowhere", "--no-publish"])
+    assert exc.value.code == 2
+
+
+def test_port_in_use_disables_the_view_not_the_station(caplog):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert open_view(("127.0.0.1", port), None, "arm0", StationConfig().camera.color) is None
+        assert f"operator view disabled: cannot listen on 127.0.0.1:{port}" in caplog.text
+        caplog.clear()
+        with caplog.at_level(logging.INFO):
+            assert main(["--source", "synthetic:wave", "--fast", "--frames", "5", "--no-publish",
+                         "--view", f"127.0.0.1:{port}"]) == 0
+    assert "operator view disabled" in caplog.text and "done (5 frames done)" in caplog.text
+
+
+def test_speed_meter_is_the_secant_over_its_window():
+    meter = SpeedMeter(window_s=0.2)
+    speeds = [meter.update(i / 30, (0.5 * i / 30, 0.0, 1.0)) for i in range(20)]
+    assert speeds[0] is None and speeds[-1] == pytest.approx(0.5)
+    span_s = meter.samples[-1][0] - meter.samples[0][0]
+    assert 0.2 - 1e-9 <= span_s < 0.2 + 1 / 30  # the shortest span of at least the window
+    assert meter.update(0.1, (0.0, 0.0, 1.0)) is None  # time went back: start again
+
+
+def _frames(n: int):
+    config = StationConfig()
+    source, pipeline = SyntheticSource("wave", seed=1), StationPipeline(config)
+    return [(frame, pipeline.process(frame)) for frame in (source.read() for _ in range(n))]
+
+
+async def _watch(url: str, seconds: float, kind: str | None = None) -> tuple[list[bytes], list[dict]]:
+    """A browser-less client: the JPEGs and statuses received in ``seconds``."""
+    jpegs, statuses = [], []
+    async with aiohttp.ClientSession() as client, client.ws_connect(url + "ws") as ws:
+        await ws.send_str("not json")  # ignored
+        if kind is not None:
+            await ws.send_str(json.dumps({"type": "view", "kind": kind}))
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                msg = await ws.receive(timeout=left)
+            except asyncio.TimeoutError:
+                break
+            if msg.type == aiohttp.WSMsgType.BINARY:
+                jpegs.append(msg.data)
+            elif msg.type == aiohttp.WSMsgType.TEXT:
+                statuses.append(json.loads(msg.data))
+    return jpegs, statuses
+
+
+def test_encoder_keeps_only_the_newest_frame_at_most_15_fps():
+    """Frames offered at 100 Hz: at most 15 per second are encoded, the rest dropped; the
+    depth toggle switches that client to the colourised depth image."""
+    pairs = _frames(12)
+    intr = StationConfig().camera.color
+    view = OperatorView("127.0.0.1", 0, None, "arm0", intr, ViewConfig(max_fps=15.0))
+    assert view.start()
+    stop = threading.Event()
+
+    def feed():
+        i = 0
+        while not stop.is_set():
+            view(*pairs[i % len(pairs)])
+            i += 1
+            time.sleep(0.01)
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    try:
+        colour, statuses = asyncio.run(_watch(view.url, 2.0))
+        depth, _ = asyncio.run(_watch(view.url, 1.0, kind="depth"))
+    finally:
+        stop.set()
+        feeder.join()
+        view.close()
+    assert 10 <= len(colour) <= 15 * 2.0 + 2
+    assert view.frames_in >= 150 and view.frames_dropped >= 0.7 * view.frames_in
+    last = statuses[-1]
+    assert last["link"] == "none" and "camera only" in last["note"] and last["robot"] is None
+    assert last["hand"]["tracking"] and last["view"]["max_fps"] == 15.0
+
+    def nearest_kind(jpeg: bytes) -> str:
+        image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR).astype(float)
+        errors = {kind: min(np.abs(image - render(f, e, kind, intr, view.config)).mean() for f, e in pairs)
+                  for kind in ("color", "depth")}
+        return min(errors, key=errors.get)
+
+    assert nearest_kind(colour[-1]) == "color" and nearest_kind(depth[-1]) == "depth"
+
+
+def _state(mode: str, seq: int, x_m: float) -> messages.RobotState:
+    return messages.RobotState(seq=seq, t=time.time(), mode=mode, reason="test", q_rad=(0.0,) * 6,
+                               dq_rad_s=(0.0,) * 6, ee_position_m=(x_m, 0.0, 0.5),
+                               ee_orientation_wxyz=(1.0, 0.0, 0.0, 0.0), distance_m=0.3, amt_scale=0.8,
+                               gripper_closed=True, hand_age_s=0.02, overruns=0, rejected=0)
+
+
+def test_telemetry_bad_payloads_dropped_and_link_timeout(router_endpoint):
+    zs = session.open_session(session.ZenohSettings(connect=[router_endpoint]))
+    view = OperatorView("127.0.0.1", 0, zs, "arm3", StationConfig().camera.color, ViewConfig(link_timeout_s=0.3))
+    try:
+        assert view.start()
+        pub = zs.declare_publisher(keys.state("arm3"))
+        time.sleep(0.3)
+        pub.put(b"\x93garbage")
+        pub.put(messages.HandSample(seq=1, t=time.time(), t_capture=time.time(), frame=0, tracking=True,
+                                    position_m=(0, 0, 1), orientation_wxyz=(1, 0, 0, 0), grip_closed=False,
+                                    aperture_m=0.05, markers_m=((0, 0, 1),) * 3).encode())  # wrong type
+        for i in range(6):
+            pub.put(_state("TRACK", i, 0.01 * i).encode())
+            time.sleep(0.02)
+        time.sleep(0.2)
+        status = view.status()
+        assert status["states_rejected"] == 2 and status["states_received"] == 6
+        assert status["link"] == "up" and status["robot"]["mode"] == "TRACK"
+        assert status["robot"]["amt_scale"] == 0.8 and status["robot"]["gripper_closed"] is True
+        assert 0.2 < status["robot"]["ee_speed_m_s"] < 0.8  # 1 cm per ~20-25 ms
+        time.sleep(0.4)
+        assert view.status()["link"] == "down"
+        pub.undeclare()
+    finally:
+        view.close()
+        zs.close()
+
+
+# ---------------------------------------------------------------------------
+# The page in a real browser, against a real site
+# ---------------------------------------------------------------------------
+class _StateWatcher:
+    """The site's latest RobotState, read from Zenoh by the test itself."""
+
+    def __init__(self, zs, robot: str = "arm0"):
+        self.lock = threading.Lock()
+        self.state: messages.RobotState | None = None
+        self.sub = zs.declare_subscriber(keys.state(robot), self._on_state)
+
+    def _on_state(self, sample) -> None:
+        state = messages.decode(sample.payload.to_bytes(), messages.RobotState)
+        with self.lock:
+            self.state = state
+
+    @property
+    def mode(self) -> str | None:
+        with self.lock:
+            return None if self.state is None else self.state.mode
+
+
+def _until(predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if value := predicate():
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"not within {timeout_s:.0f} s: {what}")
+
+
+def _image(png: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(float)
+
+
+@pytest.fixture
+def browser(tmp_path):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in (*CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'chromium-profile'}"):
+        options.add_argument(flag)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver.set_page_load_timeout(20)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+@needs_chromium
+@pytest.mark.slow
+def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    view_port = free_port()
+    with Router(listen=[endpoint], log_file=tmp_path / "router.log"):
+        zs = session.open_session(session.ZenohSettings(connect=[endpoint]))
+        site = Process("hmi-site", ["--connect", endpoint], log_file=tmp_path / "site.log")
+        station = Process("hmi-station", ["--source", "synthetic:wave", "--view", f"127.0.0.1:{view_port}",
+                                          "--connect", endpoint], log_file=tmp_path / "station.log")
+        watcher = _StateWatcher(zs)
+        try:
+            site.start()
+            station.start()
+            wait_for_port(view_port, timeout_s=20.0)
+            browser.get(f"http://127.0.0.1:{view_port}/")
+            assert browser.title == "HMI operator view"
+            text = lambda element_id: browser.find_element("id", element_id).text  # noqa: E731
+            camera = browser.find_element("id", "camera")
+            _until(lambda: browser.execute_script("return arguments[0].naturalWidth", camera) == 640, 15,
+                   "a camera frame on the page")
+            first = _image(camera.screenshot_as_png)
+            time.sleep(0.6)
+            second = _image(camera.screenshot_as_png)
+            assert first.shape[:2] == second.shape[:2] and first.shape[1] >= 600
+            assert np.abs(first - second).mean() > 0.5, "the camera image did not change"
+
+            # the mode shown is the site's (the site tracks the synthetic hand)
+            _until(lambda: watcher.mode == "TRACK", 20, f"the site in TRACK (last mode {watcher.mode})")
+            _until(lambda: text("mode") == watcher.mode, 5, "the page showing the site's mode")
+            assert text("link") == "LINK UP" and text("tracking") == "TRACKING"
+            assert float(text("amt-scale")) > 0
+
+            browser.find_element("id", "estop").click()
+            _until(lambda: watcher.mode == "ESTOP", 5, f"the site in ESTOP (mode {watcher.mode})")
+            _until(lambda: text("mode") == "ESTOP", 5, "the page showing ESTOP")
+            assert "station-view" in text("reason")
+            browser.save_screenshot(str(tmp_path / "estop.png"))
+
+            browser.find_element("id", "release").click()
+            _until(lambda: watcher.mode in ("HOLD", "TRACK"), 5, f"the site released (mode {watcher.mode})")
+            _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, 5,
+                   "the page showing HOLD/TRACK")
+            assert station.alive() and site.alive()
+            assert station.stop() == 0, "the station did not stop cleanly with a browser connected"
+        finally:
+            station.stop()
+            site.stop()
+            watcher.sub.undeclare()
+            zs.close()
+    log = (tmp_path / "station.log").read_text()
+    assert "operator view on http://127.0.0.1:" in log and "e-stop ENGAGE published" in log
