@@ -22,6 +22,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "site": ("robot_site.bench_site", "site control-cycle compute time and deadline misses"),
     "e2e": ("experiment.bench_e2e", "frame capture to first joint command through the router"),
     "soak": ("experiment.bench_soak", "station, router and site for N minutes with link dropouts"),
+    "fuzz": ("experiment.bench_fuzz", "100,000 random and mutated payloads at a running site, a station interleaved"),
+    "flood": ("experiment.bench_flood", "20,000 hand samples per second at a running site: misses, newest only, RSS"),
 }
 
 

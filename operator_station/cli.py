@@ -5,7 +5,9 @@ gripper) and publishes one ``HandSample`` per frame on ``hmi/<robot>/hand`` with
 liveliness token, at the source's rate (30 Hz for the Kinect and, unless ``--fast``,
 for synthetic and replayed sources). ``--record DIR`` also writes the source's frames as a
 fakenect directory, ``--jsonl FILE`` each frame's estimate. Exit status: 0 done, 2 bad
-arguments, configuration or source.
+arguments, configuration or source. A Kinect that goes away mid-stream does not end the station:
+it is logged, ``tracking = false`` is published and the camera is reopened with back-off
+(:mod:`operator_station.retrying_source`).
 
 The loop is :func:`run`; anything that wants each (frame, estimate) — a recorder, a JSONL
 writer, the publisher, an operator view — is a consumer callable passed to it.
@@ -29,6 +31,7 @@ import numpy as np
 from operator_station.config import FILTER_KINDS, StationConfig
 from operator_station.pipeline import HandEstimate, StationPipeline
 from operator_station.recorder import Recorder, RecorderError
+from operator_station.retrying_source import LIVE_SOURCES, NotTrackingReporter, RetryingSource
 from operator_station.source import SPEC_FORMS, EndOfStream, Frame, FrameSource, SourceError, open_source
 from operator_station.view import DEFAULT_ADDRESS as DEFAULT_VIEW
 from operator_station.view import open_view, parse_address
@@ -210,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--source {OPERATOR_SOURCE} watches the remote scene over Zenoh: it cannot run with --no-publish")
     closers: list[Callable[[], None]] = []
     consumers: list[Consumer] = []
+    stop = threading.Event()
     try:
         session = None
         if settings is not None:
@@ -223,7 +227,11 @@ def main(argv: list[str] | None = None) -> int:
 
             source = OperatorDrivenSource(session, config.robot, config, args.seed, args.operator_log)
         else:
-            source = open_source(args.source, config, seed=args.seed, realtime=not args.fast)
+            def reopen() -> FrameSource:
+                return open_source(args.source, config, seed=args.seed, realtime=not args.fast)
+
+            # a live camera that goes away is reported (tracking = false) and retried with back-off
+            source = RetryingSource(reopen, stop) if args.source in LIVE_SOURCES else reopen()
         closers.append(source.close)
         if args.record:
             recorder = Recorder(args.record, config.camera)
@@ -242,6 +250,10 @@ def main(argv: list[str] | None = None) -> int:
             publisher = HandPublisher(session, config.robot)
             closers.append(publisher.close)
             consumers.append(lambda frame, estimate: publisher.publish(estimate))
+            if isinstance(source, RetryingSource):
+                reporter = NotTrackingReporter(publisher.publish)
+                consumers.append(reporter)
+                source.on_outage.append(reporter.report)
             log.info("publishing HandSample on %s", publisher.key)
         if args.view is not None:
             operator_view = open_view(args.view, session, config.robot, config.camera.color)
@@ -250,7 +262,6 @@ def main(argv: list[str] | None = None) -> int:
                 consumers.append(operator_view)
         log.info("station for robot %s: source %s, filter %s%s", config.robot, args.source, config.filter.kind,
                  "" if settings is not None else " (not publishing)")
-        stop = threading.Event()
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous = signal.signal(sig, lambda signum, frame: stop.set())

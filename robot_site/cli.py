@@ -5,7 +5,11 @@ hand sample from Zenoh (:class:`~robot_site.link.HandLink`), the station's livel
 e-stop; it declares the site's liveliness token ``hmi/<robot>/alive/site`` and publishes
 ``RobotState`` on ``hmi/<robot>/state`` and, with the simulated driver, ``SceneState`` on
 ``hmi/<robot>/scene`` (both at ``telemetry_rate_hz``, default 50 Hz). ``--jsonl`` logs the same
-telemetry, one JSON object per line (``{"state": {...}, "scene": {...}}``).
+telemetry, one JSON object per line (``{"state": {...}, "scene": {...}, "counters": {...}}``);
+``counters`` are the site's own: loop cycles, overruns and skipped cycles, hand samples accepted
+and superseded, payloads rejected (total and per reason), driver commands and limit violations.
+A control cycle that raises (a bug, a driver's I/O error) latches FAULT: no further command, the
+reason in the telemetry and the log; the process keeps running and reporting.
 
 Scheduling: cycle k is released at ``t0 + k·T`` on ``time.perf_counter`` (sleep until the
 release). A cycle that ends after the next release is an *overrun* (a deadline miss); when the
@@ -28,7 +32,7 @@ from typing import Callable
 
 from robot_site.amt import MAPPINGS
 from robot_site.control import SiteConfig, build_simulated_site
-from robot_site.link import HandLink
+from robot_site.link import FAULT, HandLink
 from robot_site.model import available_robots
 from shared import config as cfg
 from shared import keys
@@ -117,10 +121,11 @@ def _split_configs(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
     return Path(site[0]) if site else None
 
 
-def _telemetry_line(state: RobotState, scene: SceneState | None) -> str:
+def _telemetry_line(state: RobotState, scene: SceneState | None, counters: dict) -> str:
     doc = {"state": dataclasses.asdict(state)}
     if scene is not None:
         doc["scene"] = dataclasses.asdict(scene)
+    doc["counters"] = counters
     return json.dumps(doc)
 
 
@@ -137,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         config = cfg.load(SiteConfig, site_toml, overrides)
         settings = zsession.settings_from_args(args)
         controller, world = build_simulated_site(config)
-        jsonl = open(args.jsonl, "w") if args.jsonl else None
+        jsonl = open(args.jsonl, "w", buffering=1) if args.jsonl else None  # line-buffered: readable while running
     except (cfg.ConfigError, ValueError, OSError) as exc:
         log.error("%s", exc)
         return 2
@@ -169,7 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     def cycle() -> None:
         nonlocal seq, jsonl
         now = wall0 + (time.perf_counter() - mono0)
-        controller.step(now, link.take(), link.station_alive, link.take_estop())
+        try:
+            controller.step(now, link.take(), link.station_alive, link.take_estop())
+        except Exception as exc:  # the arm stops (FAULT), the site stays up and says why
+            if controller.watchdog.mode != FAULT:
+                log.exception("control cycle failed")
+            controller.watchdog.fault(f"control cycle failed: {type(exc).__name__}: {exc}")
         if loop.cycles % telemetry_every == 0:
             controller.overruns, controller.rejected = loop.overruns, link.rejected
             state = controller.state_message(seq, now)
@@ -178,11 +188,17 @@ def main(argv: list[str] | None = None) -> int:
             pub_scene.put(scene.encode())
             if jsonl is not None:
                 try:
-                    jsonl.write(_telemetry_line(state, scene) + "\n")
+                    jsonl.write(_telemetry_line(state, scene, counters()) + "\n")
                 except OSError as exc:
                     log.error("telemetry log %s: %s; no longer written", args.jsonl, exc)
                     jsonl = None
             seq += 1
+
+    def counters() -> dict:
+        return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped,
+                "accepted": link.accepted, "superseded": link.superseded, "rejected": link.rejected,
+                "rejected_by_reason": dict(link.rejected_by_reason),
+                "commands": getattr(driver, "commands", None), "violations": getattr(driver, "violations", None)}
 
     try:
         loop.run(cycle, stop, args.duration)

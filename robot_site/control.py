@@ -86,9 +86,15 @@ class ControlConfig:
 
 @dataclass
 class WorldConfig:
-    """The simulated world (sim driver)."""
+    """The simulated world (sim driver). ``drive_fault_after_s`` > 0: a drill, the simulated drive
+    reports a fault after that many seconds of commands (0: never)."""
 
     seed: int = 0
+    drive_fault_after_s: float = 0.0
+
+    def validate(self) -> None:
+        if not self.drive_fault_after_s >= 0:
+            raise ValueError(f"drive_fault_after_s: {self.drive_fault_after_s} must be >= 0 (0: no drill)")
 
 
 @dataclass
@@ -261,6 +267,7 @@ class SiteController:
             hand_age_s=None if sample is None else max(0.0, t - sample.t_capture),
             overruns=self.overruns,
             rejected=self.rejected,
+            violations=getattr(self.driver, "violations", None),
             hand_seq=self.hand_seq,
             hand_latency_s=self.hand_latency_s,
         )
@@ -277,7 +284,7 @@ def build_simulated_site(config: SiteConfig) -> tuple[SiteController, SimWorld]:
     ``config.camera.source``. Raises ``ConfigError``/``ValueError`` for unusable settings."""
     model = load_robot(config.robot.model, config.robot.limits or None)
     world = SimWorld(model.cell, seed=config.world.seed)
-    driver = SimDriver(model, world, config.control.rate_hz)
+    driver = SimDriver(model, world, config.control.rate_hz, fault_after_s=config.world.drive_fault_after_s or None)
     camera = (SimulatedEECamera(world, config.camera) if config.camera.source == "sim"
               else VideoCaptureCamera(config.camera))
     return SiteController(config, model, driver, camera), world

@@ -12,7 +12,10 @@ these four methods over its own interface (position streaming at the control rat
 on its own against the model's limits, from the positions alone (finite differences over the
 cycle ``Δt``: ``|Δq| ≤ q̇_max Δt``, ``|Δ²q| ≤ q̈_max Δt²``, ``|Δ³q| ≤ j_max Δt³``, which hold
 for every sampled trajectory within those limits). A command that breaks one is refused (the
-arm stays), counted in ``violations`` and reported by ``fault()``.
+arm stays), counted in ``violations`` and reported by ``fault()``. A driver that counts refused
+commands exposes ``violations``; the site reports it in its telemetry. ``fault_after_s`` (a
+drill) makes the simulated drive report a fault after that much commanded time, as a real
+drive's over-temperature or lost encoder would.
 
 :class:`SimWorld` is the paper's pick-and-place cell (§6.1): a table, a 180 × 90 × 50 mm block
 lying flat, an outlined target of the same footprint, and a parallel gripper whose claws close
@@ -182,7 +185,7 @@ class SimDriver:
     RTOL = 1e-6
 
     def __init__(self, model: RobotModel, world: SimWorld | None = None, rate_hz: float = 500.0,
-                 q0: np.ndarray | None = None):
+                 q0: np.ndarray | None = None, fault_after_s: float | None = None):
         self.model, self.world = model, world
         self.dt_s = 1.0 / rate_hz
         q0 = np.array(model.q_home if q0 is None else q0, float)
@@ -198,6 +201,8 @@ class SimDriver:
         self.commands = 0
         self.violations = 0
         self._fault: str | None = None
+        self._fault_after_commands = None if fault_after_s is None else max(1, round(fault_after_s * rate_hz))
+        self._fault_after_s = fault_after_s
         self.gripper_closed = False
         if world is not None:
             world.update(model.fk(q0), False)
@@ -218,6 +223,8 @@ class SimDriver:
         self.gripper_closed = bool(gripper_closed)
         if self.world is not None:
             self.world.update(self.model.fk(q), self.gripper_closed)
+        if self.commands == self._fault_after_commands and self._fault is None:
+            self._fault = f"simulated drive fault (drill) after {self._fault_after_s:g} s of commands"
 
     def _check(self, q: np.ndarray, dq: np.ndarray) -> str | None:
         """None if the set-point is within the limits (one ``<=`` conjunction: NaN fails it)."""

@@ -22,7 +22,11 @@ counted: not a valid ``HandSample`` (``shared.messages.decode``), replayed or ou
 the future (more than ``max_future_s`` ahead: the clocks of station and site must agree to that,
 e.g. by NTP). A station that restarts (its token reappears, or its ``seq`` starts again with a
 capture time ``restart_after_s`` newer than the last) is followed. E-stop messages are checked the
-same way per source and queued in order, so an engage is never lost behind a release.
+same way per source and queued in order, so an engage is never lost behind a release: a release
+right behind a pending release changes nothing and is not queued again, so a flood of releases
+cannot push an engage out of the bounded queue. The order of at most ``MAX_ESTOP_SOURCES``
+sources is remembered (the ones accepted last; a rejected message from an unknown source adds
+nothing), so random source names cannot grow the site's memory.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ log = logging.getLogger(__name__)
 
 TRACK, HOLD, ESTOP, FAULT = "TRACK", "HOLD", "ESTOP", "FAULT"
 MAX_PENDING_ESTOPS = 64
+MAX_ESTOP_SOURCES = 64
 
 
 @dataclass
@@ -206,13 +211,21 @@ class HandLink:
             if cls is HandSample:
                 order, t = self._hand_order, msg.t_capture
             else:
-                order, t = self._estop_order.setdefault(msg.source, _Admission(self.config)), msg.t
+                order, t = self._estop_order.pop(msg.source, None) or _Admission(self.config), msg.t
             problem = order.check(msg.seq, t, self._clock())
+            if cls is EStop and (problem is None or order.last_seq is not None):
+                self._remember_estop_source(msg.source, order)
             if problem is not None:
                 self._reject(problem, f"{cls.TYPE} seq {msg.seq} stamped {t:.3f}")
                 return False
             accept(msg)
         return True
+
+    def _remember_estop_source(self, source: str, order: _Admission) -> None:
+        """Keep ``source``'s order as the most recent one, forgetting the oldest beyond the bound."""
+        self._estop_order[source] = order
+        if len(self._estop_order) > MAX_ESTOP_SOURCES:
+            del self._estop_order[next(iter(self._estop_order))]
 
     def _set_newest(self, sample: HandSample) -> None:
         if self._newest is not None:
@@ -221,6 +234,8 @@ class HandLink:
         self.accepted += 1
 
     def _queue_estop(self, estop: EStop) -> None:
+        if not estop.engage and self._estops and not self._estops[-1].engage:
+            return  # behind a pending release, a release changes nothing
         self._estops.append(estop)
         log.warning("e-stop %s from %s%s", "ENGAGE" if estop.engage else "release", estop.source,
                     f": {estop.reason}" if estop.reason else "")

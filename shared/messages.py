@@ -224,6 +224,7 @@ class RobotState(Message):
     rejected: int = wire(integer(0, 2**63 - 1))
     hand_seq: int | None = wire(optional(_SEQ), None)
     hand_latency_s: float | None = wire(optional(real(0.0, 1e9)), None)
+    violations: int | None = wire(optional(integer(0, 2**63 - 1)), None)
 
 
 @dataclass(frozen=True)

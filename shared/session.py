@@ -108,7 +108,9 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         try:
             cfg = zenoh.Config.from_file(str(path))
         except Exception as exc:  # zenoh.ZError; message says what is wrong
-            raise ValueError(f"{path}: not a usable Zenoh config: {exc}") from None
+            key = _refused_key(_file_keys(str(path)))
+            where = f" (key '{key}')" if key else ""
+            raise ValueError(f"{path}: not a usable Zenoh config{where}: {exc}") from None
     else:
         cfg = zenoh.Config()
         # No multicast scouting unless asked for: the topology is explicit (clients → router).
@@ -137,6 +139,22 @@ def _file_keys(path: str | None) -> dict:
     except Exception:
         return {}
     return data if isinstance(data, dict) else {}
+
+
+def _refused_key(data: dict, prefix: str = "") -> str | None:
+    """The first (deepest) key of a parsed Zenoh config file that Zenoh refuses, e.g.
+    ``listen/endpoints``: Zenoh's own message gives only a line and column for a bad value."""
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        try:
+            zenoh.Config().insert_json5(path, json.dumps(value))
+        except Exception:  # zenoh.ZError: an unknown key, or a bad value somewhere below a known one
+            try:
+                zenoh.Config().get_json(path)
+            except Exception:
+                return path
+            return (_refused_key(value, path + "/") if isinstance(value, dict) else None) or path
+    return None
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:

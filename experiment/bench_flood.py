@@ -1,0 +1,42 @@
+"""``hmi-bench flood``: ≥ 20,000 hand samples per second for 10 s at a running ``hmi-site`` through a
+real router (``experiment.flood``).
+
+Router and site (simulated arm) run as subprocesses on a free loopback port. The JSON has the
+rate achieved, the site's deadline misses during the flood and during a 30 Hz baseline, how many
+samples it accepted, superseded and actually stepped with, how far the sample it used lagged the
+newest one sent (median, p99, first and last second), the site's CPU, the site's and router's
+RSS every second and their growth, and ``failures`` against the targets (≤ 1 % misses, newest
+sample only, no memory growth beyond 5 %).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from experiment import flood
+from experiment.live import LiveSite
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rate", type=float, default=20_000.0, help="hand samples per second (default 20000)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="flood duration (default 10 s)")
+    parser.add_argument("--baseline", type=float, default=3.0, help="30 Hz baseline before the flood (default 3 s)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="keep the site's and router's logs and telemetry in DIR (default: a temporary directory)")
+
+
+def run(args: argparse.Namespace) -> dict:
+    if not 30.0 <= args.rate <= 200_000.0 or not 1.0 <= args.seconds <= 3600.0 or not 0.0 < args.baseline <= 600.0:
+        raise SystemExit("hmi-bench flood: --rate within 30..200000, --seconds within 1..3600, --baseline within (0, 600]")
+    with tempfile.TemporaryDirectory(prefix="hmi-flood-") as tmp:
+        out = Path(args.out or tmp)
+        with LiveSite(out, "flood0") as live:
+            result = flood.run_flood(live, flood.FloodConfig(args.rate, args.seconds, args.baseline))
+        result["failures"] = flood.failures(result)
+        result["passed"] = not result["failures"]
+        result["targets"] = {"deadline_miss_pct_max": flood.MAX_MISS_PCT, "rss_growth_pct_max": flood.MAX_RSS_GROWTH_PCT,
+                             "used_sample_lag_p99_ms_max": flood.MAX_LAG_P99_MS}
+        result["logs"] = str(out) if args.out else "(temporary, removed)"
+    return result

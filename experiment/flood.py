@@ -1,0 +1,217 @@
+"""Flooding a running robot site with hand samples (issue 7).
+
+:func:`run_flood` publishes valid ``HandSample`` s at ``rate_hz`` (default 20,000 per second) for
+``seconds`` (default 10 s) through the real router at a running ``hmi-site`` (a
+:class:`~experiment.live.LiveSite`), with the station's liveliness token, each sample the newest
+(``seq`` + 1, captured now) and the palm on a slow 5 cm circle, after ``baseline_s`` of an
+ordinary 30 Hz stream on the same path. :func:`failures` checks the result; the test suite
+(short) and ``hmi-bench flood`` (long) both use the two.
+
+Measured, from the site's own counters (its ``--jsonl`` log) and telemetry:
+
+* deadline misses: control cycles that overran, over the cycles run, during the flood and during
+  the baseline (target ≤ 1 % during the flood);
+* acting only on the newest sample: the site steps with at most one sample per cycle (``taken`` =
+  accepted − superseded ≤ cycles), the sample a command used lags the newest one sent by a
+  bounded time that does not grow over the flood (``hand_seq`` in the telemetry against this
+  module's send log: median, p99, first and last second), and the very last sample sent is the
+  one used after the flood;
+* memory: the site's and the router's RSS every second; growth from 1 s into the flood to its
+  end (target: none beyond 5 %);
+* TRACK throughout, 0 limit violations, and the site's CPU time per second.
+
+The samples go out with the station's QoS (real-time, express, dropped under congestion): a
+sample that the router or the site's transport drops is one fewer to supersede.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+
+from experiment.live import Checklist, LiveSite, cpu_s
+from shared import keys, messages
+from shared import session as zsession
+
+P0_M = (0.0, 0.0, 0.8)
+CIRCLE_M, CIRCLE_S = 0.05, 4.0
+BATCH_S = 0.001
+MAX_MISS_PCT = 1.0
+MAX_RSS_GROWTH_PCT = 5.0
+#: a sample is "the newest" if the one used lags the newest sent by less than this (ms): the
+#: transport's latency plus one control period, with room for the machine's noise
+MAX_LAG_P99_MS = 20.0
+
+
+@dataclass
+class FloodConfig:
+    rate_hz: float = 20_000.0
+    seconds: float = 10.0
+    baseline_s: float = 3.0
+
+
+def circle(t_s: float) -> list[float]:
+    """Palm position (console frame, m) on the 5 cm circle ``t_s`` into the run."""
+    phase = 2.0 * math.pi * t_s / CIRCLE_S
+    return [P0_M[0] + CIRCLE_M * math.cos(phase), P0_M[1] + CIRCLE_M * math.sin(phase), P0_M[2]]
+
+
+class Flooder:
+    """Station token and a HandSample publisher with the station's QoS; ``send`` stamps the next."""
+
+    def __init__(self, zs, robot: str):
+        self.token = zs.liveliness().declare_token(keys.alive(robot, "station"))
+        self.pub = zsession.declare_publisher(zs, keys.hand(robot), messages.HandSample)
+        self.seq = -1
+        body = messages.HandSample(seq=0, t=1.0, t_capture=1.0, frame=0, tracking=True, position_m=P0_M,
+                                   orientation_wxyz=(1.0, 0.0, 0.0, 0.0), grip_closed=False, aperture_m=0.08,
+                                   markers_m=(P0_M, P0_M, P0_M))
+        self._body = {**body.__dict__, "v": list(messages.SCHEMA_VERSION), "type": body.TYPE}
+
+    def send(self, now: float, position: list[float]) -> None:
+        """Publish the next sample, captured ``now`` (or 1 µs after the previous one, whichever is later)."""
+        self.seq += 1
+        b = self._body
+        b["seq"] = b["frame"] = self.seq
+        b["t"] = b["t_capture"] = max(now, b["t_capture"] + 1e-6)
+        b["position_m"] = position
+        b["markers_m"] = (position, position, position)
+        self.pub.put(msgpack.packb(b))
+
+    def stream(self, t_start: float, seconds: float) -> None:
+        """An ordinary 30 Hz stream on the circle for ``seconds``."""
+        end = time.time() + seconds
+        while (now := time.time()) < end:
+            self.send(now, circle(now - t_start))
+            time.sleep(1.0 / 30.0)
+
+    def close(self) -> None:
+        self.token.undeclare()
+        self.pub.undeclare()
+
+
+def _miss_pct(c0: dict, c1: dict) -> float | None:
+    cycles = c1["cycles"] - c0["cycles"]
+    return round(100.0 * (c1["overruns"] - c0["overruns"]) / cycles, 3) if cycles > 0 else None
+
+
+def run_flood(live: LiveSite, config: FloodConfig) -> dict:
+    """Baseline at 30 Hz, then the flood; the measured figures (module docstring)."""
+    tel = live.telemetry
+    flooder = Flooder(live.session, live.robot)
+    site_pid = live.site.proc.pid
+    try:
+        t_start = time.time()
+        flooder.stream(t_start, max(1.0, config.baseline_s))  # the site starts tracking here
+        c_base0 = live.counters()
+        flooder.stream(t_start, config.baseline_s)
+        c0, cpu0 = live.counters(), cpu_s(site_pid)
+        # the flood: batches of rate·BATCH_S samples every BATCH_S
+        batch = max(1, round(config.rate_hz * BATCH_S))
+        sent_log_t, sent_log_seq, rss = [], [], []
+        seq0 = flooder.seq + 1
+        t0 = time.time()
+        mono0 = time.perf_counter()
+        k = 0
+        next_rss = 0.0
+        while (elapsed := time.perf_counter() - mono0) < config.seconds:
+            position = circle(time.time() - t_start)
+            for _ in range(batch):
+                flooder.send(time.time(), position)
+            sent_log_t.append(time.time())
+            sent_log_seq.append(flooder.seq)
+            if elapsed >= next_rss:
+                rss.append((round(elapsed, 2), live.rss_kib()))
+                next_rss += 1.0
+            k += 1
+            delay = mono0 + k * BATCH_S - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+        t1 = time.time()
+        c1, cpu1 = live.counters(), cpu_s(site_pid)
+        rss.append((round(time.perf_counter() - mono0, 2), live.rss_kib()))
+        sent = flooder.seq + 1 - seq0
+        flooder.stream(t_start, 0.15)  # after the flood: the last sample sent must be the one used
+        last_seq = flooder.seq
+        used_last = tel.wait_for(lambda s: s.hand_seq == last_seq, 1.0, start=0) is not None
+        states = tel.between(t0, t1)
+    finally:
+        flooder.close()
+    alive = live.site.alive()
+    code = live.stop_site()
+    lag_ms = _lags_ms(states, np.array(sent_log_t), np.array(sent_log_seq), config.rate_hz)
+    growth = {name: _growth_pct(rss, name) for name in ("site", "router")}
+    taken = (c1["accepted"] - c0["accepted"]) - (c1["superseded"] - c0["superseded"])
+    return {
+        "config": {"rate_hz": config.rate_hz, "seconds": config.seconds, "baseline_s": config.baseline_s},
+        "samples_sent": sent,
+        "rate_achieved_hz": round(sent / (t1 - t0), 1),
+        "site_accepted": c1["accepted"] - c0["accepted"],
+        "site_superseded": c1["superseded"] - c0["superseded"],
+        "site_taken": taken,
+        "site_cycles": c1["cycles"] - c0["cycles"],
+        "site_rejected": c1["rejected"] - c0["rejected"],
+        "deadline_miss_pct": _miss_pct(c0, c1),
+        "deadline_miss_baseline_pct": _miss_pct(c_base0, c0),
+        "overruns": c1["overruns"] - c0["overruns"],
+        "site_cpu_pct": None if cpu0 is None or cpu1 is None else round(100.0 * (cpu1 - cpu0) / (t1 - t0), 1),
+        "used_sample_lag_median_ms": _pct(lag_ms, 50),
+        "used_sample_lag_p99_ms": _pct(lag_ms, 99),
+        "used_sample_lag_first_second_median_ms": _pct(lag_ms[: len(lag_ms) // max(1, round(config.seconds))], 50),
+        "used_sample_lag_last_second_median_ms": _pct(lag_ms[-(len(lag_ms) // max(1, round(config.seconds))):], 50),
+        "last_sample_used_after_flood": used_last,
+        "modes": dict(collections.Counter(s.mode for s in states)),
+        "violations": max((s.violations or 0) for s in states) if states else None,
+        "rss_kib_every_1_s": [{"t_s": t, **r} for t, r in rss],
+        "rss_growth_pct": growth,
+        "site_alive_at_end": alive,
+        "site_exit_code": code,
+    }
+
+
+def _lags_ms(states, sent_t: np.ndarray, sent_seq: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Per telemetry state: how far (ms at ``rate_hz``) the sample the last command used was
+    behind the newest sample sent by then."""
+    lags = []
+    for s in states:
+        i = int(np.searchsorted(sent_t, s.t, side="right")) - 1
+        if i >= 0 and s.hand_seq is not None:
+            lags.append(max(0, int(sent_seq[i]) - s.hand_seq) / rate_hz * 1e3)
+    return np.array(lags)
+
+
+def _pct(values: np.ndarray, q: float) -> float | None:
+    return round(float(np.percentile(values, q)), 3) if len(values) else None
+
+
+def _growth_pct(rss: list[tuple[float, dict]], name: str) -> float | None:
+    """RSS growth of process ``name`` from the first sample at least 1 s into the flood to the last."""
+    later = [r[name] for t, r in rss if t >= 1.0 and r[name]]
+    return round(100.0 * (later[-1] - later[0]) / later[0], 2) if len(later) >= 2 else None
+
+
+def failures(result: dict, targets: bool = True) -> list[str]:
+    """What the flood's result breaks (empty: all pass); ``targets=False`` leaves out the timing
+    and rate targets that only a benchmark on a quiet machine can judge."""
+    r, checks = result, Checklist()
+    need = checks.need
+    checks.site_survived(r)
+    need(set(r["modes"]) == {"TRACK"}, f"modes during the flood: {r['modes']}")
+    need(r["site_rejected"] == 0, f"{r['site_rejected']} valid samples rejected")
+    need(r["site_taken"] <= r["site_cycles"], f"{r['site_taken']} samples stepped in {r['site_cycles']} cycles")
+    need(r["site_accepted"] >= 0.5 * r["samples_sent"], f"only {r['site_accepted']} of {r['samples_sent']} arrived")
+    need(r["last_sample_used_after_flood"], "the last sample sent was not the one used")
+    growth = r["rss_growth_pct"]["site"]
+    need(growth is not None and growth <= MAX_RSS_GROWTH_PCT, f"site RSS grew {growth} % during the flood")
+    if targets:
+        need(r["rate_achieved_hz"] >= 0.98 * r["config"]["rate_hz"], f"flood rate only {r['rate_achieved_hz']} Hz")
+        need(r["deadline_miss_pct"] is not None and r["deadline_miss_pct"] <= MAX_MISS_PCT,
+             f"deadline misses {r['deadline_miss_pct']} % > {MAX_MISS_PCT} %")
+        need(r["used_sample_lag_p99_ms"] is not None and r["used_sample_lag_p99_ms"] <= MAX_LAG_P99_MS,
+             f"used sample lags the newest by {r['used_sample_lag_p99_ms']} ms (p99)")
+    return checks.failed

@@ -1,0 +1,23 @@
+"""Flood (issue 7): 20,000 hand samples per second at a running ``hmi-site`` through a real router
+(``experiment.flood``; the 10 s run with its timing targets is ``hmi-bench flood``)."""
+
+from __future__ import annotations
+
+import pytest
+
+from experiment import flood
+from experiment.live import LiveSite
+
+
+@pytest.mark.slow
+def test_a_flooded_site_steps_only_with_the_newest_sample_and_keeps_its_memory(tmp_path):
+    with LiveSite(tmp_path, "floodt") as live:
+        result = flood.run_flood(live, flood.FloodConfig(rate_hz=20_000.0, seconds=3.0, baseline_s=1.5))
+    problems = flood.failures(result, targets=False)  # timing is judged by the benchmark, not here
+    assert problems == [], f"{problems}\n{result}"
+    # the flood really was one: most samples were superseded without being stepped with
+    assert result["site_superseded"] >= 0.9 * result["site_accepted"] > 0
+    print(f"{result['samples_sent']} samples at {result['rate_achieved_hz']} Hz: {result['site_taken']} stepped in "
+          f"{result['site_cycles']} cycles, misses {result['deadline_miss_pct']} % (baseline "
+          f"{result['deadline_miss_baseline_pct']} %), lag p99 {result['used_sample_lag_p99_ms']} ms, "
+          f"site RSS growth {result['rss_growth_pct']['site']} %")
