@@ -1,7 +1,7 @@
 """``hmi-bench``: benchmark commands. Each prints one JSON document on stdout; logs go to stderr.
 
 Every benchmark is a module with ``configure(parser)`` (its flags) and ``run(args) -> dict``.
-Modules are imported only when their benchmark runs.
+``--help`` imports every module to list its flags.
 """
 
 from __future__ import annotations
@@ -34,21 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, summary) in BENCHMARKS.items():
         sp = sub.add_parser(name, help=summary, description=summary)
         sp.set_defaults(_module=module)
-        try:
-            importlib.import_module(module).configure(sp)
-        except ModuleNotFoundError as exc:
-            sp.set_defaults(_missing=str(exc))
+        importlib.import_module(module).configure(sp)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
-    missing = getattr(args, "_missing", None)
-    if missing:
-        print(f"hmi-bench: benchmark '{args.benchmark}' is not available in this build ({missing})",
-              file=sys.stderr)
-        return 2
     result = importlib.import_module(args._module).run(args)
     print(json.dumps(result, indent=2))
     return 0
