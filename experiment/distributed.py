@@ -54,8 +54,12 @@ class _Watcher:
 
 
 def site_toml(mapping: str, seed: int, path: Path) -> Path:
-    """The site configuration of a trial, as a file for ``hmi-site --config``."""
-    path.write_text(f'[amt]\nmapping = "{mapping}"\nrotation_axes = "vertical"\n\n[world]\nseed = {seed}\n')
+    """The site configuration of a trial (``trial.site_settings``), as a file for ``hmi-site --config``."""
+    sections: dict[str, list[str]] = {}
+    for dotted, value in trial.site_settings(mapping, seed).items():
+        section, key = dotted.split(".")
+        sections.setdefault(section, []).append(f"{key} = {json.dumps(value)}")
+    path.write_text("".join(f"[{name}]\n" + "\n".join(lines) + "\n\n" for name, lines in sections.items()))
     return path
 
 

@@ -20,31 +20,23 @@ from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline, to_message
 from operator_station.simulated_operator import SimulatedOperator
 from operator_station.synthetic import FPS, GloveRenderer
-from robot_site.control import SiteConfig, SiteController
-from robot_site.driver import SimDriver, SimWorld
-from robot_site.ee_camera import SimulatedEECamera
-from robot_site.model import load_robot
+from robot_site.control import SiteConfig, build_simulated_site
 from shared import config as shared_config
 
 log = logging.getLogger("hmi.lockstep")
 
 SCENE_RATE_HZ = 50.0
-#: Site settings of the table-top task: the tool stays vertical (only the hand's yaw is followed).
-TASK_SETTINGS = {"amt.rotation_axes": "vertical"}
 
 
 def site_config(mapping: str, seed: int, path=None) -> SiteConfig:
     """The site configuration of a trial: ``path`` (or defaults) with the experiment's overrides."""
-    return shared_config.load(SiteConfig, path, TASK_SETTINGS | {"amt.mapping": mapping, "world.seed": seed})
+    return shared_config.load(SiteConfig, path, trial.site_settings(mapping, seed))
 
 
 def run_trial(mapping: str, seed: int, max_time_s: float = trial.MAX_TRIAL_S) -> trial.TrialResult:
     """Run one trial on the simulated clock and return its result."""
     cfg = site_config(mapping, seed)
-    model = load_robot(cfg.robot.model)
-    world = SimWorld(model.cell, seed=seed)
-    driver = SimDriver(model, world, rate_hz=cfg.control.rate_hz)
-    site = SiteController(cfg, model, driver, SimulatedEECamera(world, cfg.camera))
+    site, world = build_simulated_site(cfg)
     station_cfg = StationConfig()
     renderer = GloveRenderer(station_cfg.camera.color, seed=seed)
     station = StationPipeline(station_cfg)

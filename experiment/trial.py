@@ -23,6 +23,12 @@ from shared.messages import RobotState, SceneState
 
 MAPPINGS = ("amt", "direct")
 
+#: Site settings of a trial (dotted keys of ``deploy/site.toml``): the table-top task keeps the
+#: tool vertical, so only the hand's yaw is followed.
+def site_settings(mapping: str, seed: int) -> dict:
+    return {"amt.mapping": mapping, "amt.rotation_axes": "vertical", "world.seed": seed}
+
+
 #: A trial that has not finished after this long (s) is stopped and reported as such.
 MAX_TRIAL_S = 240.0
 
