@@ -23,9 +23,9 @@ from shared.messages import RobotState, SceneState
 
 MAPPINGS = ("amt", "direct")
 
-#: Site settings of a trial (dotted keys of ``deploy/site.toml``): the table-top task keeps the
-#: tool vertical, so only the hand's yaw is followed.
 def site_settings(mapping: str, seed: int) -> dict:
+    """Site settings of a trial (dotted keys of ``deploy/site.toml``): the table-top task keeps
+    the tool vertical, so only the hand's yaw is followed."""
     return {"amt.mapping": mapping, "amt.rotation_axes": "vertical", "world.seed": seed}
 
 
