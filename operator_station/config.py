@@ -12,15 +12,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared import keys
+from shared.config import require_positive
 from shared.geometry import rpy_matrix
 
 FILTER_KINDS = ("pf", "kf", "none")
-
-
-def _require_positive(obj, *names: str) -> None:
-    for name in names:
-        if not getattr(obj, name) > 0:
-            raise ValueError(f"{name}: must be > 0, got {getattr(obj, name)}")
 
 
 @dataclass
@@ -35,7 +30,7 @@ class CameraIntrinsics:
     height: int = 480
 
     def validate(self) -> None:
-        _require_positive(self, "fx", "fy")
+        require_positive(self, "fx", "fy")
         if self.width != 640 or self.height != 480:
             raise ValueError(f"width × height: only 640 × 480 (Kinect v1) is supported, "
                              f"got {self.width} × {self.height}")
@@ -145,7 +140,7 @@ class MarkerConfig:
             raise ValueError(f"tip_area_ratio: expected (0, 4], got {self.tip_area_ratio}")
         if not 0 <= self.chirality_min_sin < 1:
             raise ValueError("chirality_min_sin: expected [0, 1)")
-        _require_positive(self, "max_depth_gap_m", "palm_normal_radius_m", "on_plane_m")
+        require_positive(self, "max_depth_gap_m", "palm_normal_radius_m", "on_plane_m")
 
 
 @dataclass
@@ -180,7 +175,7 @@ class FilterConfig:
             raise ValueError(f"n_particles: expected 10..100000, got {self.n_particles}")
         if not 1 <= self.window_k <= 30:
             raise ValueError(f"window_k: expected 1..30, got {self.window_k}")
-        _require_positive(self, "sigma_lateral_m", "sigma_axial_m", "sigma_bridge_m", "lost_after_s",
+        require_positive(self, "sigma_lateral_m", "sigma_axial_m", "sigma_bridge_m", "lost_after_s",
                           "reinit_distance_m")
         if len(self.accel_noise_m_s2) != 3 or not all(a > 0 for a in self.accel_noise_m_s2):
             raise ValueError(f"accel_noise_m_s2: expected 3 values > 0 (palm, thumb, index), "
@@ -204,7 +199,7 @@ class PoseConfig:
     bridge_pinch_speed_m_s: float = 0.4
 
     def validate(self) -> None:
-        _require_positive(self, "sigma_tip_m", "sigma_palm_normal_rad", "sigma_carry_rad", "sigma_glove_m",
+        require_positive(self, "sigma_tip_m", "sigma_palm_normal_rad", "sigma_carry_rad", "sigma_glove_m",
                           "bridge_speed_m_s", "bridge_rotation_rate_rad_s", "bridge_pinch_speed_m_s")
 
 

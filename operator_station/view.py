@@ -57,6 +57,7 @@ from operator_station.config import CameraIntrinsics
 from operator_station.pipeline import HandEstimate, check_frame
 from operator_station.source import Frame
 from shared import keys, messages
+from shared.config import require_positive
 from shared.session import declare_publisher
 
 log = logging.getLogger("hmi.station.view")
@@ -91,9 +92,7 @@ class ViewConfig:
             raise ValueError("max_fps: must be in (0, 60]")
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError("jpeg_quality: must be in 1..100")
-        for key in ("status_period_s", "history_s", "speed_window_s", "link_timeout_s", "axis_length_m"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key}: must be > 0")
+        require_positive(self, "status_period_s", "history_s", "speed_window_s", "link_timeout_s", "axis_length_m")
         near, far = self.depth_range_m
         if not 0 <= near < far:
             raise ValueError("depth_range_m: expected [near, far] with 0 ≤ near < far")

@@ -68,6 +68,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.config import require_positive
 from shared.geometry import CONSOLE_TO_BASE, matrix_from_quat, rotation_vector
 from shared.messages import HandSample
 
@@ -105,10 +106,8 @@ class AMTConfig:
     def validate(self) -> None:
         if self.mapping not in MAPPINGS:
             raise ValueError(f"mapping: expected one of {MAPPINGS}, got {self.mapping!r}")
-        for key in ("scale_fine", "scale_coarse", "scale_neutral", "rot_scale_fine", "rot_scale_coarse",
-                    "rot_scale_neutral", "v_max_m_s", "w_max_rad_s", "max_sample_gap_s"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key}: must be > 0")
+        require_positive(self, "scale_fine", "scale_coarse", "scale_neutral", "rot_scale_fine", "rot_scale_coarse",
+                    "rot_scale_neutral", "v_max_m_s", "w_max_rad_s", "max_sample_gap_s")
         if not (self.scale_fine <= self.scale_coarse and self.rot_scale_fine <= self.rot_scale_coarse):
             raise ValueError("scale_fine must be <= scale_coarse (and rot_scale_fine <= rot_scale_coarse)")
         if self.rotation_axes not in ROTATION_AXES:

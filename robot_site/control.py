@@ -43,6 +43,7 @@ from robot_site.link import FAULT, TRACK, HoldOnDropout, LinkConfig
 from robot_site.model import RobotModel, load_robot
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
 from shared import keys
+from shared.config import require_positive
 from shared.geometry import quat_from_matrix
 from shared.messages import MAX_TEXT, EStop, HandSample, RobotState
 
@@ -79,9 +80,7 @@ class ControlConfig:
             raise ValueError(f"rate_hz: {self.rate_hz} outside [10, 10000]")
         if not 0 < self.telemetry_rate_hz <= self.rate_hz:
             raise ValueError("telemetry_rate_hz: must be > 0 and <= rate_hz")
-        for key in ("max_lag_m", "max_lag_rad"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key}: must be > 0")
+        require_positive(self, "max_lag_m", "max_lag_rad")
 
 
 @dataclass

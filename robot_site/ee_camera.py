@@ -39,6 +39,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from shared.config import require_positive
 from shared.geometry import rpy_matrix
 
 log = logging.getLogger(__name__)
@@ -64,9 +65,8 @@ class CameraConfig:
     def validate(self) -> None:
         if self.source not in ("sim", "video"):
             raise ValueError(f"source: expected 'sim' or 'video', got {self.source!r}")
-        for key in ("rate_hz", "width_px", "height_px", "fx_px", "fy_px", "marker_size_m", "min_marker_area_px"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key}: must be > 0")
+        require_positive(self, "rate_hz", "width_px", "height_px", "fx_px", "fy_px", "marker_size_m",
+                         "min_marker_area_px")
 
 
 class EECamera(Protocol):

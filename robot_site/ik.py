@@ -36,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from robot_site.model import RobotModel
+from shared.config import require_positive
 
 #: The pose-error feedback never asks a joint for more than this fraction of its deceleration
 #: limit to stop at the goal (the rest is margin for the jerk-limited ramp).
@@ -58,9 +59,7 @@ class IKConfig:
     joint_margin_deg: float = 5.0
 
     def validate(self) -> None:
-        for key in ("gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key}: must be > 0")
+        require_positive(self, "gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg")
 
 
 def pose_error(T_current: np.ndarray, T_desired: np.ndarray) -> np.ndarray:

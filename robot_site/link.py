@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from shared import keys
+from shared.config import require_positive
 from shared.messages import EStop, HandSample, Message, ProtocolError, decode
 
 log = logging.getLogger(__name__)
@@ -59,9 +60,7 @@ class LinkConfig:
     restart_after_s: float = 1.0
 
     def validate(self) -> None:
-        for key in ("timeout_s", "max_age_s", "max_future_s", "restart_after_s"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key}: must be > 0")
+        require_positive(self, "timeout_s", "max_age_s", "max_future_s", "restart_after_s")
         if self.resume_samples < 1:
             raise ValueError("resume_samples: must be >= 1")
 

@@ -72,6 +72,13 @@ def load(cls: type[T], path: str | Path | None, overrides: dict[str, Any] | None
     return from_dict(cls, data, origin)
 
 
+def require_positive(obj: Any, *names: str) -> None:
+    """For a dataclass's ``validate()``: raise ValueError naming the first field not > 0."""
+    for name in names:
+        if not getattr(obj, name) > 0:
+            raise ValueError(f"{name}: must be > 0, got {getattr(obj, name)}")
+
+
 def _refuse_unknown_keys(cls: type, data: Any, origin: str, prefix: str = "") -> None:
     """Name the first key that ``cls`` (or a nested dataclass of it) does not have."""
     if not isinstance(data, dict):
