@@ -27,7 +27,10 @@ sample that the router or the site's transport drops is one fewer to supersede.
 from __future__ import annotations
 
 import collections
+import json
 import math
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
 
@@ -45,7 +48,11 @@ MAX_MISS_PCT = 1.0
 MAX_RSS_GROWTH_PCT = 5.0
 #: a sample is "the newest" if the one used lags the newest sent by less than this (ms): the
 #: transport's latency plus one control period, with room for the machine's noise
-MAX_LAG_P99_MS = 20.0
+MAX_LAG_P99_MS = 10.0
+#: an e-stop sent into the flood shows as ESTOP in the telemetry within this (ms)
+MAX_ESTOP_LATENCY_MS = 20.0
+#: the site's deadline misses during the flood against a bare loop's in the same run
+MAX_MISS_TO_IDLE = 2.0
 
 
 @dataclass
@@ -53,6 +60,53 @@ class FloodConfig:
     rate_hz: float = 20_000.0
     seconds: float = 10.0
     baseline_s: float = 3.0
+    #: e-stops (each then released) sent into the flood after ``seconds``
+    estop_probes: int = 5
+
+
+class EStopProbes:
+    """Engage, wait for ESTOP in the telemetry (its latency), release, wait for TRACK; ``n`` times,
+    one step per ``poll()`` so that the caller keeps flooding meanwhile."""
+
+    def __init__(self, live: LiveSite, n: int, timeout_s: float = 2.0):
+        self.tel, self.n, self.timeout_s = live.telemetry, n, timeout_s
+        self.pub = zsession.declare_publisher(live.session, keys.estop(live.robot), messages.EStop)
+        self.seq = 0
+        self.latencies: list[float | None] = []
+        self._sent_at: float | None = None
+        self._start = 0
+        self._waiting_for: str | None = None
+
+    @property
+    def done(self) -> bool:
+        return len(self.latencies) >= self.n and self._waiting_for is None
+
+    def _send(self, engage: bool) -> None:
+        self.seq += 1
+        self._start, self._sent_at = self.tel.count(), time.time()
+        self.pub.put(messages.EStop(seq=self.seq, t=self._sent_at, engage=engage, source="flood-probe").encode())
+        self._waiting_for = "ESTOP" if engage else "TRACK"
+
+    def poll(self) -> None:
+        if self._waiting_for is None:
+            if len(self.latencies) < self.n:
+                self._send(engage=True)
+            return
+        seen = self.tel.wait_for(lambda s: s.mode == self._waiting_for, 0.0, self._start)
+        late = time.time() - self._sent_at > self.timeout_s
+        if seen is None and not late:
+            return
+        if self._waiting_for == "ESTOP":
+            self.latencies.append(None if seen is None else round((time.time() - self._sent_at) * 1e3, 2))
+            self._send(engage=False)
+        else:
+            self._waiting_for = None
+
+    def latencies_ms(self) -> list[float | None]:
+        return list(self.latencies)
+
+    def close(self) -> None:
+        self.pub.undeclare()
 
 
 def circle(t_s: float) -> list[float]:
@@ -71,7 +125,7 @@ class Flooder:
         body = messages.HandSample(seq=0, t=1.0, t_capture=1.0, frame=0, tracking=True, position_m=P0_M,
                                    orientation_wxyz=(1.0, 0.0, 0.0, 0.0), grip_closed=False, aperture_m=0.08,
                                    markers_m=(P0_M, P0_M, P0_M))
-        self._body = {**body.__dict__, "v": list(messages.SCHEMA_VERSION), "type": body.TYPE}
+        self._body = messages.to_dict(body)
 
     def send(self, now: float, position: list[float]) -> None:
         """Publish the next sample, captured ``now`` (or 1 µs after the previous one, whichever is later)."""
@@ -104,6 +158,7 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
     """Baseline at 30 Hz, then the flood; the measured figures (module docstring)."""
     tel = live.telemetry
     flooder = Flooder(live.session, live.robot)
+    probes = None
     site_pid = live.site.proc.pid
     try:
         t_start = time.time()
@@ -114,50 +169,70 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         # the flood: batches of rate·BATCH_S samples every BATCH_S
         batch = max(1, round(config.rate_hz * BATCH_S))
         sent_log_t, sent_log_seq, rss = [], [], []
+        t1 = c1 = cpu1 = sent = None
         seq0 = flooder.seq + 1
+        idle = subprocess.Popen([sys.executable, "-m", "experiment.idle_loop", "--rate", str(live.rate_hz),
+                                 "--seconds", str(config.seconds)], stdout=subprocess.PIPE, text=True)
         t0 = time.time()
         mono0 = time.perf_counter()
         k = 0
         next_rss = 0.0
-        while (elapsed := time.perf_counter() - mono0) < config.seconds:
+        probes = EStopProbes(live, config.estop_probes)
+        while (elapsed := time.perf_counter() - mono0) < config.seconds or not probes.done:
             position = circle(time.time() - t_start)
             for _ in range(batch):
                 flooder.send(time.time(), position)
             sent_log_t.append(time.time())
             sent_log_seq.append(flooder.seq)
-            if elapsed >= next_rss:
+            if elapsed < config.seconds and elapsed >= next_rss:
                 rss.append((round(elapsed, 2), live.rss_kib()))
                 next_rss += 1.0
+            if elapsed >= config.seconds:
+                if t1 is None:  # the flood's measured part ends; e-stops sent into the going flood
+                    t1 = time.time()
+                    c1, cpu1 = live.counters(), cpu_s(site_pid)
+                    rss.append((round(elapsed, 2), live.rss_kib()))
+                    sent = flooder.seq + 1 - seq0
+                probes.poll()
             k += 1
             delay = mono0 + k * BATCH_S - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-        t1 = time.time()
-        c1, cpu1 = live.counters(), cpu_s(site_pid)
-        rss.append((round(time.perf_counter() - mono0, 2), live.rss_kib()))
-        sent = flooder.seq + 1 - seq0
+        idle_result = json.loads(idle.communicate(timeout=30)[0])
         flooder.stream(t_start, 0.15)  # after the flood: the last sample sent must be the one used
         last_seq = flooder.seq
         used_last = tel.wait_for(lambda s: s.hand_seq == last_seq, 1.0, start=0) is not None
         states = tel.between(t0, t1)
     finally:
         flooder.close()
+        if probes is not None:
+            probes.close()
     alive = live.site.alive()
     code = live.stop_site()
     lag_ms = _lags_ms(states, np.array(sent_log_t), np.array(sent_log_seq), config.rate_hz)
     growth = {name: _growth_pct(rss, name) for name in ("site", "router")}
-    taken = (c1["accepted"] - c0["accepted"]) - (c1["superseded"] - c0["superseded"])
+    delta = {name: c1[name] - c0[name] for name in ("accepted", "superseded", "unexamined", "rejected", "cycles")}
+    miss_pct = _miss_pct(c0, c1)
     return {
-        "config": {"rate_hz": config.rate_hz, "seconds": config.seconds, "baseline_s": config.baseline_s},
+        "config": {"rate_hz": config.rate_hz, "seconds": config.seconds, "baseline_s": config.baseline_s,
+                   "estop_probes": config.estop_probes},
         "samples_sent": sent,
         "rate_achieved_hz": round(sent / (t1 - t0), 1),
-        "site_accepted": c1["accepted"] - c0["accepted"],
-        "site_superseded": c1["superseded"] - c0["superseded"],
-        "site_taken": taken,
-        "site_cycles": c1["cycles"] - c0["cycles"],
-        "site_rejected": c1["rejected"] - c0["rejected"],
-        "deadline_miss_pct": _miss_pct(c0, c1),
+        "site_received": c1["received"]["hand"] - c0["received"]["hand"],
+        "site_accepted": delta["accepted"],
+        "site_superseded": delta["superseded"],
+        "site_unexamined": delta["unexamined"],
+        "site_cycles": delta["cycles"],
+        "site_rejected": delta["rejected"],
+        "deadline_miss_pct": miss_pct,
         "deadline_miss_baseline_pct": _miss_pct(c_base0, c0),
+        "idle_loop_miss_pct": idle_result["miss_pct"],
+        "idle_loop": idle_result,
+        "deadline_miss_to_idle_ratio": None if miss_pct is None or not idle_result["miss_pct"]
+        else round(miss_pct / idle_result["miss_pct"], 2),
+        "estop_latency_ms": probes.latencies_ms(),
+        "estop_latency_median_ms": _pct(np.array([x for x in probes.latencies_ms() if x is not None]), 50),
+        "estop_latency_max_ms": None if None in probes.latencies_ms() else max(probes.latencies_ms(), default=None),
         "overruns": c1["overruns"] - c0["overruns"],
         "site_cpu_pct": None if cpu0 is None or cpu1 is None else round(100.0 * (cpu1 - cpu0) / (t1 - t0), 1),
         "used_sample_lag_median_ms": _pct(lag_ms, 50),
@@ -203,8 +278,10 @@ def failures(result: dict, targets: bool = True) -> list[str]:
     checks.site_survived(r)
     need(set(r["modes"]) == {"TRACK"}, f"modes during the flood: {r['modes']}")
     need(r["site_rejected"] == 0, f"{r['site_rejected']} valid samples rejected")
-    need(r["site_taken"] <= r["site_cycles"], f"{r['site_taken']} samples stepped in {r['site_cycles']} cycles")
-    need(r["site_accepted"] >= 0.5 * r["samples_sent"], f"only {r['site_accepted']} of {r['samples_sent']} arrived")
+    need(r["site_accepted"] <= r["site_cycles"], f"{r['site_accepted']} samples stepped in {r['site_cycles']} cycles")
+    need(r["site_received"] >= 0.5 * r["samples_sent"], f"only {r['site_received']} of {r['samples_sent']} arrived")
+    need(len(r["estop_latency_ms"]) == r["config"]["estop_probes"] and None not in r["estop_latency_ms"],
+         f"e-stops sent into the flood did not all show ESTOP: {r['estop_latency_ms']}")
     need(r["last_sample_used_after_flood"], "the last sample sent was not the one used")
     growth = r["rss_growth_pct"]["site"]
     need(growth is not None and growth <= MAX_RSS_GROWTH_PCT, f"site RSS grew {growth} % during the flood")
@@ -214,4 +291,8 @@ def failures(result: dict, targets: bool = True) -> list[str]:
              f"deadline misses {r['deadline_miss_pct']} % > {MAX_MISS_PCT} %")
         need(r["used_sample_lag_p99_ms"] is not None and r["used_sample_lag_p99_ms"] <= MAX_LAG_P99_MS,
              f"used sample lags the newest by {r['used_sample_lag_p99_ms']} ms (p99)")
+        need(r["estop_latency_max_ms"] is not None and r["estop_latency_max_ms"] <= MAX_ESTOP_LATENCY_MS,
+             f"e-stop latency up to {r['estop_latency_max_ms']} ms > {MAX_ESTOP_LATENCY_MS} ms")
+        need(r["deadline_miss_pct"] is not None and r["deadline_miss_pct"] <= MAX_MISS_TO_IDLE * r["idle_loop_miss_pct"],
+             f"deadline misses {r['deadline_miss_pct']} % > {MAX_MISS_TO_IDLE} × the idle loop's {r['idle_loop_miss_pct']} %")
     return checks.failed

@@ -41,9 +41,13 @@ nothing; those are admitted and counted as such). After the campaign one real en
 that the site still stops (ESTOP, joint velocities 0) and one release that it resumes.
 
 Checks (:func:`failures`): the site never dies and exits 0 on SIGTERM; no telemetry in FAULT;
-0 limit violations; the site's ``rejected`` count equals the number of payloads this module
-expected to be rejected (and the ``invalid`` share exactly); every legitimate sample was
-accepted; TRACK throughout the campaign and the EE follows each 3 cm move of the hand (direct
+0 limit violations; every payload sent reached the site (its ``received`` count per key equals
+what was sent: none lost or overwritten in its hand ring) and is accounted for (accepted,
+rejected, passed over unexamined, or an admitted e-stop); no more payloads were rejected for a
+reason than were sent with it, and every ``invalid`` payload the site examined was rejected (the
+site decodes newest first, so the invalid ones older than a good sample in the same cycle are
+passed over, not examined); it admitted no hand samples but the station's (or exact replays
+standing in for them); TRACK throughout the campaign and the EE follows each 3 cm move of the hand (direct
 mapping: ``R_console→base · Δhand``) within 1 mm; e-stop engage and release work afterwards.
 """
 
@@ -76,6 +80,8 @@ DELIVERY_MARGIN_S = 0.2
 FUZZ_SOURCE = "fuzz"
 RELEASE_EVERY_S = 0.25
 ESTOP_SHARE = 0.2
+#: the engage and the release of the e-stop check after the campaign
+ESTOP_CHECK_MESSAGES = 2
 P0_M = (0.0, 0.0, 0.8)
 MOVES_M = ((0.03, 0.0, 0.0), (0.0, 0.03, 0.0), (-0.03, 0.0, 0.0), (0.0, -0.03, 0.0))
 MOVE_S, STILL_S, SETTLED_WINDOW_S = 1.0, 1.2, 0.25
@@ -116,10 +122,17 @@ def order_verdict(seq: int, t: float, last_seq: int | None, last_t: float | None
 
 @dataclass
 class SenderOrder:
-    """The newest ``seq`` and time the site accepted from one sender (as that sender knows it)."""
+    """The newest ``seq`` and time one sender sent, and the ones before (as that sender knows
+    them): the site may not have used the newest yet when a fuzzed payload overtakes it."""
 
     seq: int | None = None
     t: float | None = None
+    previous_seq: int | None = None
+    previous_t: float | None = None
+
+    def sent(self, seq: int, t: float) -> None:
+        self.previous_seq, self.previous_t = self.seq, self.t
+        self.seq, self.t = seq, t
 
 
 class Verdicts:
@@ -133,8 +146,11 @@ class Verdicts:
             msg = decode(payload, expect=HandSample if key == "hand" else EStop)
         except ProtocolError:
             return INVALID
-        if key == "hand":
-            return order_verdict(msg.seq, msg.t_capture, self.hand.seq, self.hand.t, now, self.cfg)
+        if key == "hand":  # the site decodes its hand ring newest first: the newest legitimate
+            # sample may still wait behind this payload, then the one before is its reference
+            verdict = order_verdict(msg.seq, msg.t_capture, self.hand.seq, self.hand.t, now, self.cfg)
+            before = order_verdict(msg.seq, msg.t_capture, self.hand.previous_seq, self.hand.previous_t, now, self.cfg)
+            return verdict if before == verdict else None
         known = self.estop if msg.source == FUZZ_SOURCE else SenderOrder()
         return order_verdict(msg.seq, msg.t, known.seq, known.t, now, self.cfg)
 
@@ -424,7 +440,7 @@ class Sender:
 
     def _put(self, payload: bytes, seq: int, now: float) -> None:
         self.pub.put(payload)
-        self.order.seq, self.order.t = seq, now
+        self.order.sent(seq, now)
         self.sent += 1
         self._recent.append((now, payload))
         while self._recent[0][0] < now - 1.0:
@@ -554,6 +570,13 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
     result.update({
         "legit_samples_sent": station.sent,
         "site_accepted": counters.get("accepted"),
+        "site_superseded": counters.get("superseded"),
+        "site_unexamined": counters.get("unexamined"),
+        "site_rejected_total": counters.get("rejected"),
+        "site_received": counters.get("received"),
+        "payloads_sent_by_key": {"hand": station.sent + result["fuzz_by_key"]["hand"],
+                                 "estop": estops.sent + result["fuzz_by_key"]["estop"] + ESTOP_CHECK_MESSAGES},
+        "estop_admitted": estops.sent + ESTOP_CHECK_MESSAGES,
         "expected_rejected": sum(fuzzer.expected.values()),
         "site_rejected": final.rejected - base.rejected,
         "expected_rejected_by_reason": dict(fuzzer.expected),
@@ -656,13 +679,20 @@ def failures(result: dict) -> list[str]:
     checks.site_survived(r)
     need(r["fuzz_messages_sent"] >= r["config"]["messages"], f"only {r['fuzz_messages_sent']} payloads sent")
     need(r["fault_states"] == 0, f"{r['fault_states']} telemetry states in FAULT")
-    need(r["site_rejected"] == r["expected_rejected"],
-         f"site rejected {r['site_rejected']}, expected {r['expected_rejected']}")
-    need(r["site_rejected_by_reason"].get(INVALID, 0) == r["expected_rejected_by_reason"].get(INVALID, 0),
-         f"invalid: site {r['site_rejected_by_reason'].get(INVALID)}, expected "
-         f"{r['expected_rejected_by_reason'].get(INVALID)}")
-    need(r["site_accepted"] == r["legit_samples_sent"],
-         f"site accepted {r['site_accepted']} hand samples, the station sent {r['legit_samples_sent']}")
+    received, sent = r["site_received"], r["payloads_sent_by_key"]
+    need(received == sent, f"site received {received} payloads, sent {sent}: some were lost or overwritten")
+    examined = r["site_accepted"] + r["site_rejected_total"] + r["site_unexamined"] + r["estop_admitted"]
+    need(examined == sum(received.values()), f"{sum(received.values())} payloads received, {examined} accounted for")
+    for reason, n in r["site_rejected_by_reason"].items():
+        expected = r["expected_rejected_by_reason"].get(reason, 0)
+        need(n <= expected, f"{n} payloads rejected as {reason}, only {expected} sent")
+    invalid, invalid_sent = r["site_rejected_by_reason"].get(INVALID, 0), r["expected_rejected_by_reason"].get(INVALID, 0)
+    need(invalid >= invalid_sent - r["site_unexamined"],
+         f"only {invalid} of {invalid_sent} invalid payloads rejected ({r['site_unexamined']} passed over)")
+    # only the station's own samples, or an exact replay standing in for one, can be admitted
+    replays = r["expected_rejected_by_reason"].get(REPLAYED, 0)
+    need(r["site_accepted"] <= r["legit_samples_sent"] + replays,
+         f"site accepted {r['site_accepted']} hand samples: the station sent {r['legit_samples_sent']}")
     modes = r["campaign_modes"]
     need(set(modes) == {"TRACK"}, f"modes during the campaign: {modes}")
     need(r["moves_checked"] >= 1 and r["ee_follow_error_max_mm"] <= MAX_FOLLOW_ERROR_MM,

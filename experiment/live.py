@@ -109,15 +109,17 @@ class Telemetry:
 class LiveSite:
     """Router and site subprocesses plus a watching Zenoh session (module docstring)."""
 
-    def __init__(self, out_dir: Path, robot: str = "hard0", site_args: list[str] | None = None):
+    def __init__(self, out_dir: Path, robot: str = "hard0", site_args: list[str] | None = None,
+                 rate_hz: float = 500.0):
         self.out_dir = Path(out_dir)
+        self.rate_hz = rate_hz
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.robot = robot
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.jsonl = self.out_dir / "site.jsonl"
         self.router = Router(listen=[self.endpoint], log_file=self.out_dir / "router.log")
         self.site = Process("hmi-site", ["--connect", self.endpoint, "--robot", robot, "--jsonl", str(self.jsonl),
-                                         *(site_args or [])], log_file=self.out_dir / "site.log")
+                                         "--rate", str(rate_hz), *(site_args or [])], log_file=self.out_dir / "site.log")
         self.session = None
         self.telemetry: Telemetry | None = None
         self.site_exit_code: int | None = None

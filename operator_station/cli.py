@@ -215,24 +215,14 @@ def main(argv: list[str] | None = None) -> int:
     consumers: list[Consumer] = []
     stop = threading.Event()
     try:
-        session = None
-        if settings is not None:
-            try:
-                session = zsession.open_session(settings)
-            except Exception as exc:  # zenoh.ZError and config errors
-                return _fail(f"cannot open the Zenoh session: {exc}")
-            closers.append(session.close)
-        if operator:
-            from operator_station.operator_source import OperatorDrivenSource
-
-            source = OperatorDrivenSource(session, config.robot, config, args.seed, args.operator_log)
-        else:
+        # everything that can be refused is opened before Zenoh (a client waits for its router)
+        if not operator:
             def reopen() -> FrameSource:
                 return open_source(args.source, config, seed=args.seed, realtime=not args.fast)
 
             # a live camera that goes away is reported (tracking = false) and retried with back-off
             source = RetryingSource(reopen, stop) if args.source in LIVE_SOURCES else reopen()
-        closers.append(source.close)
+            closers.append(source.close)
         if args.record:
             recorder = Recorder(args.record, config.camera)
             closers.append(recorder.close)
@@ -244,6 +234,18 @@ def main(argv: list[str] | None = None) -> int:
                 return _fail(f"--jsonl {args.jsonl}: {exc.strerror}")
             closers.append(writer.close)
             consumers.append(writer)
+        session = None
+        if settings is not None:
+            try:
+                session = zsession.open_session(settings)
+            except Exception as exc:  # zenoh.ZError and config errors
+                return _fail(f"cannot open the Zenoh session: {exc}")
+            closers.append(session.close)
+        if operator:
+            from operator_station.operator_source import OperatorDrivenSource
+
+            source = OperatorDrivenSource(session, config.robot, config, args.seed, args.operator_log)
+            closers.append(source.close)
         if session is not None:
             from operator_station.publisher import HandPublisher
 

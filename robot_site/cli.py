@@ -6,8 +6,10 @@ e-stop; it declares the site's liveliness token ``hmi/<robot>/alive/site`` and p
 ``RobotState`` on ``hmi/<robot>/state`` and, with the simulated driver, ``SceneState`` on
 ``hmi/<robot>/scene`` (both at ``telemetry_rate_hz``, default 50 Hz). ``--jsonl`` logs the same
 telemetry, one JSON object per line (``{"state": {...}, "scene": {...}, "counters": {...}}``);
-``counters`` are the site's own: loop cycles, overruns and skipped cycles, hand samples accepted
-and superseded, payloads rejected (total and per reason), driver commands and limit violations.
+``counters`` are the site's own: loop cycles, overruns and skipped cycles, payloads received per
+key, hand samples accepted, superseded and passed over unexamined, payloads rejected (total and
+per reason), driver commands and limit violations. Telemetry also goes out at once on every mode
+change (an e-stop shows in the telemetry within one control period).
 A control cycle that raises (a bug, a driver's I/O error) latches FAULT: no further command, the
 reason in the telemetry and the log; the process keeps running and reporting.
 
@@ -20,7 +22,6 @@ SIGINT/SIGTERM (or ``--duration``) end the loop cleanly; bad arguments or config
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import signal
@@ -38,7 +39,7 @@ from shared import config as cfg
 from shared import keys
 from shared import session as zsession
 from shared.logs import setup_logging
-from shared.messages import RobotState, SceneState
+from shared.messages import RobotState, SceneState, to_dict
 
 log = logging.getLogger("hmi.site")
 
@@ -122,9 +123,9 @@ def _split_configs(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
 
 
 def _telemetry_line(state: RobotState, scene: SceneState | None, counters: dict) -> str:
-    doc = {"state": dataclasses.asdict(state)}
+    doc = {"state": to_dict(state)}
     if scene is not None:
-        doc["scene"] = dataclasses.asdict(scene)
+        doc["scene"] = to_dict(scene)
     doc["counters"] = counters
     return json.dumps(doc)
 
@@ -166,13 +167,14 @@ def main(argv: list[str] | None = None) -> int:
     loop = FixedRateLoop(config.control.rate_hz)
     telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
     seq = 0
+    reported_mode = None
 
     # the controller's clock: wall-clock time (comparable with the station's capture stamps)
     # that cannot jump, so that a clock step never hides a dropout
     wall0, mono0 = time.time(), time.perf_counter()
 
     def cycle() -> None:
-        nonlocal seq, jsonl
+        nonlocal seq, jsonl, reported_mode
         now = wall0 + (time.perf_counter() - mono0)
         try:
             controller.step(now, link.take(), link.station_alive, link.take_estop())
@@ -180,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
             if controller.watchdog.mode != FAULT:
                 log.exception("control cycle failed")
             controller.watchdog.fault(f"control cycle failed: {type(exc).__name__}: {exc}")
-        if loop.cycles % telemetry_every == 0:
+        if loop.cycles % telemetry_every == 0 or controller.watchdog.mode != reported_mode:
+            reported_mode = controller.watchdog.mode  # a mode change is reported at once
             controller.overruns, controller.rejected = loop.overruns, link.rejected
             state = controller.state_message(seq, now)
             scene = world.scene(seq, now)
@@ -195,9 +198,7 @@ def main(argv: list[str] | None = None) -> int:
             seq += 1
 
     def counters() -> dict:
-        return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped,
-                "accepted": link.accepted, "superseded": link.superseded, "rejected": link.rejected,
-                "rejected_by_reason": dict(link.rejected_by_reason),
+        return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped, **link.counters(),
                 "commands": getattr(driver, "commands", None), "violations": getattr(driver, "violations", None)}
 
     try:

@@ -61,6 +61,9 @@ class RobotConfig:
 
     def validate(self) -> None:
         keys.check_robot_id(self.id)
+        if self.limits and not self.model.endswith(".urdf"):
+            raise ValueError(f"limits: a limits file ({self.limits}) goes with a .urdf model, not {self.model!r} "
+                             "(a robot .toml has its limits)")
 
 
 @dataclass

@@ -14,19 +14,30 @@
 * ``EStop(engage=True)`` → ``ESTOP``, latched until an ``EStop(engage=False)``, then ``HOLD``.
 * ``FAULT`` (driver fault, a command that failed its limit check) latches until restart.
 
-:class:`HandLink` is the Zenoh side: it subscribes ``hmi/<robot>/hand`` and ``hmi/<robot>/estop``,
-watches the station's liveliness token ``hmi/<robot>/alive/station``, and keeps ONLY the newest
-valid hand sample for the control loop (``take()``). Every rejected payload is dropped and
-counted: not a valid ``HandSample`` (``shared.messages.decode``), replayed or out of order
-(``seq`` not above the last accepted one), stale (captured more than ``max_age_s`` ago) or from
-the future (more than ``max_future_s`` ahead: the clocks of station and site must agree to that,
-e.g. by NTP). A station that restarts (its token reappears, or its ``seq`` starts again with a
-capture time ``restart_after_s`` newer than the last) is followed. E-stop messages are checked the
-same way per source and queued in order, so an engage is never lost behind a release: a release
-right behind a pending release changes nothing and is not queued again, so a flood of releases
-cannot push an engage out of the bounded queue. The order of at most ``MAX_ESTOP_SOURCES``
-sources is remembered (the ones accepted last; a rejected message from an unknown source adds
-nothing), so random source names cannot grow the site's memory.
+:class:`HandLink` is the Zenoh side. Hand samples never run Python per sample: they wait in a
+bounded ring in Zenoh's native layer (``zenoh.handlers.RingChannel``, the newest
+``HAND_RING_CAPACITY`` kept, older ones overwritten), and the control loop drains it once per
+cycle (``take()``) and decodes newest first until one passes admission; the older ones of that
+drain are passed over unexamined. So however fast samples come, the site decodes about one per
+cycle and always acts on the newest, and a flood cannot queue work in Python. ``superseded``
+counts the station's samples that were never used, from the gaps in ``seq`` between the samples
+used (overwritten in the ring, passed over, or lost on the way). E-stops have their own lossless
+FIFO (``zenoh.handlers.FifoChannel``: when full, Zenoh waits rather than drop), drained and
+decoded completely every cycle (``take_estop()``), so a hand flood cannot delay an e-stop by
+more than one control period. The station's liveliness token ``hmi/<robot>/alive/station`` is
+watched with a callback (rare events).
+
+Admission: every rejected payload is dropped and counted: not a valid ``HandSample``
+(``shared.messages.decode``), replayed or out of order (``seq`` not above the last accepted one),
+stale (captured more than ``max_age_s`` ago) or from the future (more than ``max_future_s``
+ahead: the clocks of station and site must agree to that, e.g. by NTP). A station that restarts
+(its token reappears, or its ``seq`` starts again with a capture time ``restart_after_s`` newer
+than the last) is followed. E-stop messages are checked the same way per source and queued in
+order, so an engage is never lost behind a release: a release right behind a pending release
+changes nothing and is not queued again, so a flood of releases cannot push an engage out of the
+bounded queue. The order of at most ``MAX_ESTOP_SOURCES`` sources is remembered (the ones
+accepted last; a rejected message from an unknown source adds nothing), so random source names
+cannot grow the site's memory.
 """
 
 from __future__ import annotations
@@ -46,6 +57,14 @@ log = logging.getLogger(__name__)
 
 TRACK, HOLD, ESTOP, FAULT = "TRACK", "HOLD", "ESTOP", "FAULT"
 MAX_PENDING_ESTOPS = 64
+#: hand payloads kept in Zenoh's native ring between two control cycles (the newest kept): a
+#: stall of 50 ms at 5,000 payloads/s, or one 2 ms cycle of a 128,000/s flood
+HAND_RING_CAPACITY = 256
+#: at most this many hand payloads are decoded per cycle (newest first): a flood of invalid
+#: payloads costs the loop a bounded time (≈ 4 µs each)
+MAX_HAND_DECODES_PER_CYCLE = 64
+#: e-stop payloads waiting in their lossless FIFO (Zenoh waits when it is full)
+ESTOP_FIFO_CAPACITY = 256
 MAX_ESTOP_SOURCES = 64
 
 
@@ -143,8 +162,8 @@ class _Admission:
 class HandLink:
     """Newest valid hand sample, pending e-stops and the station's presence (module docstring).
 
-    ``session=None`` builds the admission logic without Zenoh (``receive_hand`` /
-    ``receive_estop`` are what the subscribers call).
+    ``session=None`` builds the admission logic without Zenoh: ``receive_hand`` /
+    ``receive_estop`` admit one payload each (what draining the Zenoh channels calls).
     """
 
     def __init__(self, session, robot: str = keys.DEFAULT_ROBOT, config: LinkConfig | None = None,
@@ -152,33 +171,31 @@ class HandLink:
         self.config = config or LinkConfig()
         self.robot = keys.check_robot_id(robot)
         self._clock = clock
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the liveliness callback against the control loop
         self._newest: HandSample | None = None
+        self._last_used_seq: int | None = None
         self._hand_order = _Admission(self.config)
         self._estops: collections.deque[EStop] = collections.deque(maxlen=MAX_PENDING_ESTOPS)
         self._estop_order: dict[str, _Admission] = {}
         self.station_alive = False
+        #: payloads taken out of the Zenoh channels (hand, e-stop)
+        self.received = {"hand": 0, "estop": 0}
         self.accepted = 0
         self.superseded = 0
+        self.unexamined = 0
         self.rejected = 0
         self.rejected_by_reason: collections.Counter[str] = collections.Counter()
+        self._hand_channel = self._estop_channel = None
         self._declared = []
         if session is not None:
+            import zenoh
+
+            self._hand_channel = session.declare_subscriber(keys.hand(robot), zenoh.handlers.RingChannel(HAND_RING_CAPACITY))
+            self._estop_channel = session.declare_subscriber(keys.estop(robot), zenoh.handlers.FifoChannel(ESTOP_FIFO_CAPACITY))
             self._declared = [
-                session.declare_subscriber(keys.hand(robot), self._guarded(self.receive_hand)),
-                session.declare_subscriber(keys.estop(robot), self._guarded(self.receive_estop)),
+                self._hand_channel, self._estop_channel,
                 session.liveliness().declare_subscriber(keys.alive(robot, "station"), self._on_alive, history=True),
             ]
-
-    @staticmethod
-    def _guarded(receive: Callable[[bytes], object]) -> Callable:
-        def callback(sample) -> None:
-            try:
-                receive(sample.payload.to_bytes())
-            except Exception:  # a callback must never take the subscriber down
-                log.exception("error while receiving a message")
-
-        return callback
 
     def _on_alive(self, sample) -> None:
         import zenoh
@@ -198,13 +215,11 @@ class HandLink:
             log.warning("rejected payload #%d (%s): %s", n, reason, detail)
 
     def _admit(self, payload: bytes, cls: type[Message], accept: Callable[[Message], None]) -> bool:
-        """Decode (outside the lock, which the control loop takes every cycle), check order and
-        freshness, and ``accept`` the message under the lock; False if it was rejected."""
+        """Decode, check order and freshness, and ``accept`` the message; False if it was rejected."""
         try:
             msg = decode(payload, expect=cls)
         except ProtocolError as exc:
-            with self._lock:
-                self._reject("invalid", str(exc))
+            self._reject("invalid", str(exc))
             return False
         with self._lock:
             if cls is HandSample:
@@ -212,12 +227,12 @@ class HandLink:
             else:
                 order, t = self._estop_order.pop(msg.source, None) or _Admission(self.config), msg.t
             problem = order.check(msg.seq, t, self._clock())
-            if cls is EStop and (problem is None or order.last_seq is not None):
-                self._remember_estop_source(msg.source, order)
-            if problem is not None:
-                self._reject(problem, f"{cls.TYPE} seq {msg.seq} stamped {t:.3f}")
-                return False
-            accept(msg)
+        if cls is EStop and (problem is None or order.last_seq is not None):
+            self._remember_estop_source(msg.source, order)
+        if problem is not None:
+            self._reject(problem, f"{cls.TYPE} seq {msg.seq} stamped {t:.3f}")
+            return False
+        accept(msg)
         return True
 
     def _remember_estop_source(self, source: str, order: _Admission) -> None:
@@ -227,8 +242,6 @@ class HandLink:
             del self._estop_order[next(iter(self._estop_order))]
 
     def _set_newest(self, sample: HandSample) -> None:
-        if self._newest is not None:
-            self.superseded += 1
         self._newest = sample
         self.accepted += 1
 
@@ -247,16 +260,50 @@ class HandLink:
         """Admit one e-stop payload; True if it was queued."""
         return self._admit(payload, EStop, self._queue_estop)
 
+    def _drain(self, channel, key: str, limit: int) -> list[bytes]:
+        """At most ``limit`` payloads waiting in ``channel``, oldest first."""
+        payloads = []
+        while len(payloads) < limit and (sample := channel.try_recv()) is not None:
+            payloads.append(sample.payload.to_bytes())
+        self.received[key] += len(payloads)
+        return payloads
+
     def take(self) -> HandSample | None:
-        """The newest sample not taken yet (older ones were dropped), or None."""
-        with self._lock:
-            sample, self._newest = self._newest, None
+        """The newest admissible sample not taken yet, or None (once per control cycle).
+
+        Drains the hand ring and admits newest first until one passes (at most
+        ``MAX_HAND_DECODES_PER_CYCLE`` tried); the older payloads of the drain are passed over
+        (``unexamined``). ``superseded`` grows by the ``seq`` gap to the
+        sample used before."""
+        if self._hand_channel is not None:
+            payloads = self._drain(self._hand_channel, "hand", HAND_RING_CAPACITY)
+            oldest = max(0, len(payloads) - MAX_HAND_DECODES_PER_CYCLE)
+            self.unexamined += oldest
+            for i in range(len(payloads) - 1, oldest - 1, -1):
+                if self.receive_hand(payloads[i]):
+                    self.unexamined += i - oldest
+                    break
+        sample, self._newest = self._newest, None
+        if sample is not None:
+            if self._last_used_seq is not None and sample.seq > self._last_used_seq:
+                self.superseded += sample.seq - self._last_used_seq - 1
+            self._last_used_seq = sample.seq
         return sample
 
     def take_estop(self) -> EStop | None:
-        """The oldest pending e-stop message, or None."""
-        with self._lock:
-            return self._estops.popleft() if self._estops else None
+        """The oldest pending e-stop message, or None, after admitting the e-stop payloads that
+        came, as many as the pending queue has room for (the rest wait, in order, in the FIFO).
+        Once per control cycle."""
+        if self._estop_channel is not None:
+            for payload in self._drain(self._estop_channel, "estop", MAX_PENDING_ESTOPS - len(self._estops)):
+                self.receive_estop(payload)
+        return self._estops.popleft() if self._estops else None
+
+    def counters(self) -> dict:
+        """What the link has done since start (for the site's log and telemetry)."""
+        return {"received": dict(self.received), "accepted": self.accepted, "superseded": self.superseded,
+                "unexamined": self.unexamined, "rejected": self.rejected,
+                "rejected_by_reason": dict(self.rejected_by_reason)}
 
     def close(self) -> None:
         for entity in self._declared:

@@ -1,4 +1,4 @@
-"""Wire messages and their msgpack codec (DESIGN.md §2).
+"""Wire messages and their msgpack codec (DESIGN.md §2; the field tables are ``docs/protocol.md``).
 
 Every message is a msgpack map with an envelope and a body:
 
@@ -10,24 +10,29 @@ Every message is a msgpack map with an envelope and a body:
 ``t``      sender's wall-clock time when the message was stamped, UNIX s
 =========  ==============================================================
 
-The body fields of each message type are the dataclass fields below; their
-wire names, types, units and ranges are listed in ``docs/protocol.md``.
+The messages are `msgspec <https://jcristharif.com/msgspec/>`_ structs: each field's type carries
+its wire rule (``Annotated[float, Meta(ge=…, le=…)]`` for a bounded finite number, fixed-length
+tuples for vectors, ``Literal`` for enumerations, ``max_length`` for strings and joint arrays), and
+msgspec's compiled validator checks them all in one pass. Decoding is two compiled steps:
+``msgpack.unpackb`` with the protocol's size limits (no ``bin``/``ext``, ≤ 64 array elements and map
+keys, short strings), then ``msgspec.convert`` into the struct of the message's ``type``; unit
+quaternions are checked (and renormalised) in ``__post_init__``. Encoding packs with msgspec and
+validates what it wrote with the same schema, so a sender can never put a message that a receiver
+refuses.
 
-:func:`decode` validates everything (types, finite numbers, unit quaternions,
-ranges, sizes) and raises :class:`ProtocolError` -- and nothing else -- for any
-payload that is not a valid message. A receiver drops and counts such payloads.
+:func:`decode` raises :class:`ProtocolError` -- and nothing else -- for any payload that is not a
+valid message, with the offending field named. A receiver drops and counts such payloads.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import numbers
-from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar
+import re
+from typing import Annotated, Any, ClassVar, Literal
 
 import msgpack
-import numpy as np
+import msgspec
+from msgspec import Meta
 
 SCHEMA_VERSION: tuple[int, int] = (1, 0)
 MAX_PAYLOAD_BYTES = 64 * 1024
@@ -43,150 +48,50 @@ class ProtocolError(ValueError):
 
 
 # ---------------------------------------------------------------------------
-# Field validators: each takes the wire value and returns the Python value, or
-# raises ProtocolError. The same validators check values before encoding.
+# Field types: the wire rules of docs/protocol.md. A bounded float is finite (NaN and ±inf fail
+# the bounds); ints are accepted where floats are expected, bools are not numbers.
 # ---------------------------------------------------------------------------
-Validator = Callable[[str, Any], Any]
-_NUMBER_TYPES = frozenset((float, int))
-_SEQUENCE_TYPES = frozenset((list, tuple))
+def Real(lo: float, hi: float) -> Any:  # noqa: N802 (a type constructor)
+    return Annotated[float, Meta(ge=lo, le=hi)]
 
 
-def _real(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf) -> float:
-    if type(value) not in _NUMBER_TYPES and (isinstance(value, bool) or not isinstance(value, numbers.Real)):
-        raise ProtocolError(f"{name}: expected a number, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ProtocolError(f"{name}: not finite ({value})")
-    if not lo <= value <= hi:
-        raise ProtocolError(f"{name}: {value} outside [{lo}, {hi}]")
-    return value
+Seq = Annotated[int, Meta(ge=0, le=2**63 - 1)]
+TimeS = Real(0.0, 1e11)
+Coordinate = Real(-MAX_POSITION_M, MAX_POSITION_M)
+Vector3 = tuple[Coordinate, Coordinate, Coordinate]
+_QC = Real(-1.0 - UNIT_QUATERNION_TOLERANCE, 1.0 + UNIT_QUATERNION_TOLERANCE)
+Quaternion = tuple[_QC, _QC, _QC, _QC]
+Joints = Annotated[tuple[Real(-1e6, 1e6), ...], Meta(max_length=MAX_JOINTS)]
+Text = Annotated[str, Meta(max_length=MAX_TEXT)]
+Count = Annotated[int, Meta(ge=0, le=2**63 - 1)]
 
 
-def real(lo: float = -math.inf, hi: float = math.inf) -> Validator:
-    return lambda name, value: _real(name, value, lo, hi)
-
-
-def integer(lo: int, hi: int) -> Validator:
-    def check(name: str, value: Any) -> int:
-        if type(value) is not int and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
-            raise ProtocolError(f"{name}: expected an integer, got {type(value).__name__}")
-        if not lo <= value <= hi:
-            raise ProtocolError(f"{name}: {value} outside [{lo}, {hi}]")
-        return int(value)
-
-    return check
-
-
-def boolean(name: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ProtocolError(f"{name}: expected a boolean, got {type(value).__name__}")
-    return bool(value)
-
-
-def text(name: str, value: Any) -> str:
-    if not isinstance(value, str):
-        raise ProtocolError(f"{name}: expected a string, got {type(value).__name__}")
-    if len(value) > MAX_TEXT:
-        raise ProtocolError(f"{name}: longer than {MAX_TEXT} characters")
-    return value
-
-
-def one_of(*choices: str) -> Validator:
-    def check(name: str, value: Any) -> str:
-        if value not in choices:
-            raise ProtocolError(f"{name}: expected one of {choices}, got {value!r}")
-        return value
-
-    return check
-
-
-def _sequence(name: str, value: Any, min_len: int, max_len: int) -> list | tuple:
-    if type(value) not in _SEQUENCE_TYPES and hasattr(value, "tolist"):  # numpy, when encoding
-        value = value.tolist()
-    if not isinstance(value, (list, tuple)):
-        raise ProtocolError(f"{name}: expected an array, got {type(value).__name__}")
-    if not min_len <= len(value) <= max_len:
-        want = str(min_len) if min_len == max_len else f"{min_len}..{max_len}"
-        raise ProtocolError(f"{name}: expected {want} elements, got {len(value)}")
-    return value
-
-
-def _reals(name: str, items: list, bound: float) -> tuple[float, ...]:
-    """Finite numbers within ±bound. Fast path for well-formed input; the slow path names the culprit."""
-    if (
-        set(map(type, items)) <= _NUMBER_TYPES
-        and math.isfinite(math.fsum(items))
-        and (not items or -bound <= min(items) and max(items) <= bound)
-    ):
-        return tuple(map(float, items))
-    return tuple(_real(f"{name}[{i}]", x, -bound, bound) for i, x in enumerate(items))
-
-
-def vector(n: int, bound: float = MAX_POSITION_M) -> Validator:
-    return lambda name, value: _reals(name, _sequence(name, value, n, n), bound)
-
-
-def reals(max_len: int = MAX_JOINTS, bound: float = 1e6) -> Validator:
-    return lambda name, value: _reals(name, _sequence(name, value, 0, max_len), bound)
-
-
-def points(n: int, bound: float = MAX_POSITION_M) -> Validator:
-    """``n`` points of 3 coordinates each, checked as one flat array."""
-
-    def check(name: str, value: Any) -> tuple[tuple[float, float, float], ...]:
-        items = [_sequence(f"{name}[{i}]", p, 3, 3) for i, p in enumerate(_sequence(name, value, n, n))]
-        flat = _reals(name, [x for p in items for x in p], bound)
-        return tuple(flat[i : i + 3] for i in range(0, 3 * n, 3))  # type: ignore[misc]
-
-    return check
-
-
-def quaternion(name: str, value: Any) -> tuple[float, float, float, float]:
-    """Unit quaternion ``(w, x, y, z)``; renormalised after the unit check."""
-    q = vector(4, 1.0 + UNIT_QUATERNION_TOLERANCE)(name, value)
-    norm = math.hypot(*q)
-    if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
-        raise ProtocolError(f"{name}: not a unit quaternion (norm {norm:.6f})")
-    if abs(norm - 1.0) <= 1e-12:  # already unit: keep it (renormalising is not idempotent in floats)
-        return q  # type: ignore[return-value]
-    return tuple(c / norm for c in q)  # type: ignore[return-value]
-
-
-def optional(inner: Validator) -> Validator:
-    def check(name: str, value: Any) -> Any:
-        return None if value is None else inner(name, value)
-
-    return check
-
-
-def wire(validator: Validator, default: Any = dataclasses.MISSING) -> Any:
-    """A dataclass field carrying its wire validator in the metadata."""
-    if default is dataclasses.MISSING:
-        return field(metadata={"validate": validator})
-    return field(default=default, metadata={"validate": validator})
-
-
-# ---------------------------------------------------------------------------
-# Messages
-# ---------------------------------------------------------------------------
-_SEQ = integer(0, 2**63 - 1)
-_TIME = real(0.0, 1e11)
-
-
-@dataclass(frozen=True)
-class Message:
-    """Envelope shared by all messages: sequence number and stamp time (UNIX s)."""
+class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):
+    """Envelope shared by all messages: schema version, sequence number, stamp time (UNIX s)."""
 
     TYPE: ClassVar[str] = ""
-    seq: int = wire(_SEQ)
-    t: float = wire(_TIME)
+    #: fields that hold a unit quaternion (w, x, y, z): checked and renormalised
+    QUATERNIONS: ClassVar[tuple[str, ...]] = ()
+    seq: Seq
+    t: TimeS
+    v: tuple[int, int] = SCHEMA_VERSION
+
+    def __post_init__(self) -> None:
+        if self.v[0] != SCHEMA_VERSION[0]:
+            raise ProtocolError(f"unsupported schema major version {self.v[0]} (speak {SCHEMA_VERSION[0]})")
+        for name in self.QUATERNIONS:
+            q = getattr(self, name)
+            norm = math.hypot(*q)
+            if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+                raise ProtocolError(f"{name}: not a unit quaternion (norm {norm:.6f})")
+            if abs(norm - 1.0) > 1e-12:  # already unit: kept as it is (renormalising is not idempotent)
+                msgspec.structs.force_setattr(self, name, tuple(float(c) / norm for c in q))
 
     def encode(self) -> bytes:
         return encode(self)
 
 
-@dataclass(frozen=True)
-class HandSample(Message):
+class HandSample(Message, tag="hand"):
     """One hand estimate per camera frame, station → site, in the console (camera) frame.
 
     Console frame: OpenCV camera axes of the station's RGB-D camera (x right, y down,
@@ -194,121 +99,128 @@ class HandSample(Message):
     (paper §4.3). ``markers_m`` holds palm, thumb tip and index tip.
     """
 
-    TYPE: ClassVar[str] = "hand"
-    t_capture: float = wire(_TIME)
-    frame: int = wire(integer(0, 2**63 - 1))
-    tracking: bool = wire(boolean)
-    position_m: tuple[float, float, float] = wire(vector(3))
-    orientation_wxyz: tuple[float, float, float, float] = wire(quaternion)
-    grip_closed: bool = wire(boolean)
-    aperture_m: float = wire(real(0.0, 1.0))
-    markers_m: tuple[tuple[float, float, float], ...] = wire(points(3))
+    QUATERNIONS: ClassVar[tuple[str, ...]] = ("orientation_wxyz",)
+    t_capture: TimeS
+    frame: Seq
+    tracking: bool
+    position_m: Vector3
+    orientation_wxyz: Quaternion
+    grip_closed: bool
+    aperture_m: Real(0.0, 1.0)
+    markers_m: tuple[Vector3, Vector3, Vector3]
 
 
-@dataclass(frozen=True)
-class RobotState(Message):
+class RobotState(Message, tag="state"):
     """Robot-site telemetry, site → any (default 50 Hz), in the robot base frame."""
 
-    TYPE: ClassVar[str] = "state"
-    mode: str = wire(one_of(*MODES))
-    reason: str = wire(text)
-    q_rad: tuple[float, ...] = wire(reals())
-    dq_rad_s: tuple[float, ...] = wire(reals())
-    ee_position_m: tuple[float, float, float] = wire(vector(3))
-    ee_orientation_wxyz: tuple[float, float, float, float] = wire(quaternion)
-    distance_m: float | None = wire(optional(real(0.0, 1e3)))
-    amt_scale: float = wire(real(0.0, 1e3))
-    gripper_closed: bool = wire(boolean)
-    hand_age_s: float | None = wire(optional(real(0.0, 1e9)))
-    overruns: int = wire(integer(0, 2**63 - 1))
-    rejected: int = wire(integer(0, 2**63 - 1))
-    hand_seq: int | None = wire(optional(_SEQ), None)
-    hand_latency_s: float | None = wire(optional(real(0.0, 1e9)), None)
-    violations: int | None = wire(optional(integer(0, 2**63 - 1)), None)
+    QUATERNIONS: ClassVar[tuple[str, ...]] = ("ee_orientation_wxyz",)
+    mode: Literal["TRACK", "HOLD", "ESTOP", "FAULT"]
+    reason: Text
+    q_rad: Joints
+    dq_rad_s: Joints
+    ee_position_m: Vector3
+    ee_orientation_wxyz: Quaternion
+    distance_m: Real(0.0, 1e3) | None
+    amt_scale: Real(0.0, 1e3)
+    gripper_closed: bool
+    hand_age_s: Real(0.0, 1e9) | None
+    overruns: Count
+    rejected: Count
+    hand_seq: Seq | None = None
+    hand_latency_s: Real(0.0, 1e9) | None = None
+    violations: Count | None = None
 
 
-@dataclass(frozen=True)
-class SceneState(Message):
+class SceneState(Message, tag="scene"):
     """What the operator's video would show, simulated world → simulated operator.
 
     Robot base frame, metres; yaw about the base z axis in radians.
     """
 
-    TYPE: ClassVar[str] = "scene"
-    ee_position_m: tuple[float, float, float] = wire(vector(3))
-    ee_orientation_wxyz: tuple[float, float, float, float] = wire(quaternion)
-    gripper_closed: bool = wire(boolean)
-    grasped: bool = wire(boolean)
-    block_position_m: tuple[float, float, float] = wire(vector(3))
-    block_yaw_rad: float = wire(real(-100.0, 100.0))
-    block_size_m: tuple[float, float, float] = wire(vector(3, 10.0))
-    target_position_m: tuple[float, float, float] = wire(vector(3))
-    target_yaw_rad: float = wire(real(-100.0, 100.0))
+    QUATERNIONS: ClassVar[tuple[str, ...]] = ("ee_orientation_wxyz",)
+    ee_position_m: Vector3
+    ee_orientation_wxyz: Quaternion
+    gripper_closed: bool
+    grasped: bool
+    block_position_m: Vector3
+    block_yaw_rad: Real(-100.0, 100.0)
+    block_size_m: tuple[Real(-10.0, 10.0), Real(-10.0, 10.0), Real(-10.0, 10.0)]
+    target_position_m: Vector3
+    target_yaw_rad: Real(-100.0, 100.0)
 
 
-@dataclass(frozen=True)
-class EStop(Message):
+class EStop(Message, tag="estop"):
     """Emergency stop (``engage``) or release (``not engage``), any authorised → site."""
 
-    TYPE: ClassVar[str] = "estop"
-    engage: bool = wire(boolean)
-    source: str = wire(text)
-    reason: str = wire(text, "")
+    engage: bool
+    source: Text
+    reason: Text = ""
 
 
-MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (HandSample, RobotState, SceneState, EStop)
-}
+MESSAGE_TYPES: dict[str, type[Message]] = {}
+for _cls in (HandSample, RobotState, SceneState, EStop):
+    _cls.TYPE = _cls.__struct_config__.tag
+    MESSAGE_TYPES[_cls.TYPE] = _cls
+
+
+def to_dict(message: Message) -> dict[str, Any]:
+    """The message's fields as a plain dict (tuples as lists), e.g. for a JSON log."""
+    return msgspec.to_builtins(message)
+
+
+def replace(message: Message, **changes: Any) -> Message:
+    """A copy of ``message`` with ``changes`` (not validated until encoded)."""
+    return msgspec.structs.replace(message, **changes)
 
 
 # ---------------------------------------------------------------------------
 # Codec
 # ---------------------------------------------------------------------------
-_NO_DEFAULT = dataclasses.MISSING
-_FIELDS: dict[type, tuple[tuple[str, Validator, Any], ...]] = {
-    cls: tuple((f.name, f.metadata["validate"], f.default) for f in dataclasses.fields(cls))
-    for cls in MESSAGE_TYPES.values()
-}
-
-
-def _validated_fields(cls: type[Message], values: dict[str, Any], prefix: str) -> dict[str, Any]:
-    out = {}
-    for name, check, default in _FIELDS[cls]:
-        if name in values:
-            out[name] = check(prefix + name, values[name])
-        elif default is not _NO_DEFAULT:
-            out[name] = default
-        else:
-            raise ProtocolError(f"{prefix}missing field '{name}'")
-    return out
-
-
-def validate(message: Message) -> Message:
-    """Return ``message`` with every field checked (and normalised), or raise ProtocolError."""
-    cls = type(message)
-    return cls(**_validated_fields(cls, message.__dict__, f"{cls.TYPE}."))
-
-
-def encode(message: Message) -> bytes:
-    """Validate and pack ``message``; raises ProtocolError for an invalid one.
-
-    Fields may hold numpy arrays and scalars; they go on the wire as msgpack arrays and numbers.
-    """
-    cls = type(message)
-    body = _validated_fields(cls, message.__dict__, f"{cls.TYPE}.")
-    body["v"] = SCHEMA_VERSION
-    body["type"] = cls.TYPE
-    payload = msgpack.packb(body)
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"encoded {cls.TYPE} is {len(payload)} B > {MAX_PAYLOAD_BYTES} B")
-    return payload
-
-
 #: msgpack limits: no binary or extension types, short strings, arrays and maps.
 _UNPACK_LIMITS = dict(
     raw=False, strict_map_key=True, max_str_len=4 * MAX_TEXT, max_bin_len=0, max_ext_len=0,
     max_array_len=4 * MAX_JOINTS, max_map_len=64,
 )
+_PATH = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
+_STEP = re.compile(r"\.(\w+)|\[(\d+)\]")
+
+
+def _to_builtin(obj: Any) -> Any:
+    """msgspec encoder hook: numpy arrays and scalars go on the wire as arrays and numbers."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_to_builtin)
+#: our own payloads hold no unknown keys, bin or ext: the typed decoder alone checks them
+_OWN_DECODERS = {cls: msgspec.msgpack.Decoder(cls) for cls in MESSAGE_TYPES.values()}
+
+
+def _explain(cls: type[Message], body: dict, exc: msgspec.ValidationError) -> ProtocolError:
+    """``exc`` as a ProtocolError naming the field (``hand.position_m[2]: not finite (nan)``)."""
+    m = _PATH.match(str(exc))
+    what, path = m["what"], m["path"] or ""
+    value: Any = body
+    for key, index in _STEP.findall(path):
+        try:
+            value = value[key] if key else value[int(index)]
+        except (KeyError, IndexError, TypeError):
+            value = None
+            break
+    if isinstance(value, float) and not math.isfinite(value):
+        what = f"not finite ({value})"
+    where = f"{cls.TYPE}{path}: " if path else f"{cls.TYPE}: "
+    return ProtocolError(where + what)
+
+
+def _unpack(payload: bytes | bytearray | memoryview) -> Any:
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"payload of {len(payload)} B exceeds {MAX_PAYLOAD_BYTES} B")
+    try:
+        return msgpack.unpackb(payload, **_UNPACK_LIMITS)
+    except Exception as exc:  # msgpack raises many types (ExtraData, ValueError, ...)
+        raise ProtocolError(f"not a msgpack message: {type(exc).__name__}: {exc}") from None
 
 
 def decode(payload: bytes | bytearray | memoryview, expect: type[Message] | None = None) -> Message:
@@ -316,27 +228,49 @@ def decode(payload: bytes | bytearray | memoryview, expect: type[Message] | None
 
     ``expect`` restricts the accepted type (a hand sample on the state key is refused).
     """
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"payload of {len(payload)} B exceeds {MAX_PAYLOAD_BYTES} B")
-    try:
-        body = msgpack.unpackb(payload, **_UNPACK_LIMITS)
-    except Exception as exc:  # msgpack raises many types (ExtraData, ValueError, ...)
-        raise ProtocolError(f"not a msgpack message: {type(exc).__name__}: {exc}") from None
+    body = _unpack(payload)
     if not isinstance(body, dict):
         raise ProtocolError(f"expected a msgpack map, got {type(body).__name__}")
     version = body.get("v")
     if (
-        not isinstance(version, list)
+        type(version) is not list
         or len(version) != 2
-        or not all(isinstance(x, int) and not isinstance(x, bool) for x in version)
+        or not all(type(x) is int for x in version)
     ):
         raise ProtocolError(f"bad schema version {version!r}; expected [major, minor]")
     if version[0] != SCHEMA_VERSION[0]:
         raise ProtocolError(f"unsupported schema major version {version[0]} (speak {SCHEMA_VERSION[0]})")
     kind = body.get("type")
-    cls = MESSAGE_TYPES.get(kind) if isinstance(kind, str) else None
+    cls = MESSAGE_TYPES.get(kind) if type(kind) is str else None
     if cls is None:
         raise ProtocolError(f"unknown message type {kind!r}")
     if expect is not None and cls is not expect:
         raise ProtocolError(f"expected a {expect.TYPE} message, got {cls.TYPE}")
-    return cls(**_validated_fields(cls, body, f"{cls.TYPE}."))
+    try:
+        return msgspec.convert(body, cls)
+    except msgspec.ValidationError as exc:
+        raise _explain(cls, body, exc) from None
+
+
+def encode(message: Message) -> bytes:
+    """Pack ``message`` and validate what was written; raises ProtocolError for an invalid one.
+
+    Fields may hold numpy arrays and scalars; they go on the wire as msgpack arrays and numbers.
+    """
+    cls = type(message)
+    try:
+        payload = _ENCODER.encode(message)
+    except (TypeError, ValueError, OverflowError, NotImplementedError) as exc:
+        raise ProtocolError(f"{cls.TYPE}: cannot encode: {exc}") from None
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"encoded {cls.TYPE} is {len(payload)} B > {MAX_PAYLOAD_BYTES} B")
+    try:
+        _OWN_DECODERS[cls].decode(payload)
+    except msgspec.ValidationError as exc:
+        raise _explain(cls, msgpack.unpackb(payload), exc) from None
+    return payload
+
+
+def validate(message: Message) -> Message:
+    """Return ``message`` with every field checked (and normalised), or raise ProtocolError."""
+    return _OWN_DECODERS[type(message)].decode(encode(message))

@@ -59,10 +59,11 @@ class QoS:
     express: bool
 
 
-#: Per-message-type QoS. Hand samples are real-time, express and dropped under congestion:
-#: a late sample is worth less than the next one. An E-stop is never dropped.
+#: Per-message-type QoS. Hand samples are express and dropped under congestion: a late sample is
+#: worth less than the next one. An E-stop is never dropped and has the one priority above the
+#: hand stream's, so that Zenoh's per-priority queues send it ahead of a backlog of hand samples.
 QOS: dict[str, QoS] = {
-    messages.HandSample.TYPE: QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, True),
+    messages.HandSample.TYPE: QoS(zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.DROP, True),
     messages.EStop.TYPE: QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True),
     messages.RobotState.TYPE: QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.DROP, False),
     messages.SceneState.TYPE: QoS(zenoh.Priority.DATA, zenoh.CongestionControl.DROP, False),

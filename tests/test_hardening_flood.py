@@ -1,5 +1,6 @@
-"""Flood (issue 7): 20,000 hand samples per second at a running ``hmi-site`` through a real router
-(``experiment.flood``; the 10 s run with its timing targets is ``hmi-bench flood``)."""
+"""Flood (issues 7, 11): 20,000 hand samples per second at a running ``hmi-site`` through a real
+router, and e-stops sent into it (``experiment.flood``; the 10 s run with its timing targets is
+``hmi-bench flood``)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ def test_a_flooded_site_steps_only_with_the_newest_sample_and_keeps_its_memory(t
     assert problems == [], f"{problems}\n{result}"
     # the flood really was one: most samples were superseded without being stepped with
     assert result["site_superseded"] >= 0.9 * result["site_accepted"] > 0
-    print(f"{result['samples_sent']} samples at {result['rate_achieved_hz']} Hz: {result['site_taken']} stepped in "
-          f"{result['site_cycles']} cycles, misses {result['deadline_miss_pct']} % (baseline "
-          f"{result['deadline_miss_baseline_pct']} %), lag p99 {result['used_sample_lag_p99_ms']} ms, "
-          f"site RSS growth {result['rss_growth_pct']['site']} %")
+    print(f"{result['samples_sent']} samples at {result['rate_achieved_hz']} Hz: {result['site_accepted']} stepped in "
+          f"{result['site_cycles']} cycles, misses {result['deadline_miss_pct']} % (idle loop "
+          f"{result['idle_loop_miss_pct']} %), lag p99 {result['used_sample_lag_p99_ms']} ms, e-stop "
+          f"{result['estop_latency_ms']} ms, site RSS growth {result['rss_growth_pct']['site']} %")

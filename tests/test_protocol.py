@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import msgpack
@@ -13,7 +12,7 @@ from hypothesis import strategies as st
 
 from shared import keys
 from shared.messages import (
-    MAX_PAYLOAD_BYTES, SCHEMA_VERSION, EStop, HandSample, ProtocolError, RobotState, SceneState, decode,
+    MAX_PAYLOAD_BYTES, SCHEMA_VERSION, EStop, HandSample, ProtocolError, RobotState, SceneState, decode, replace,
 )
 
 finite = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False)
@@ -67,8 +66,8 @@ def _close(a, b) -> bool:
 def test_every_valid_message_round_trips(msg):
     out = decode(msg.encode())
     assert type(out) is type(msg)
-    for f in dataclasses.fields(msg):
-        assert _close(getattr(out, f.name), getattr(msg, f.name)), f.name
+    for name in msg.__struct_fields__:
+        assert _close(getattr(out, name), getattr(msg, name)), name
 
 
 @given(any_message)
@@ -135,15 +134,15 @@ def _valid_hand(**changes) -> dict:
     ({"position_m": [float("nan"), 0, 0]}, "not finite"),
     ({"position_m": [float("inf"), 0, 0]}, "not finite"),
     ({"orientation_wxyz": [1, 1, 0, 0]}, "unit quaternion"),
-    ({"aperture_m": -0.1}, "outside"),
-    ({"seq": -1}, "outside"),
-    ({"tracking": 1}, "boolean"),
-    ({"frame": 1.5}, "integer"),
+    ({"aperture_m": -0.1}, r"aperture_m: Expected `float` >= 0.0"),
+    ({"seq": -1}, r"seq: Expected `int` >= 0"),
+    ({"tracking": 1}, r"tracking: Expected `bool`, got `int`"),
+    ({"frame": 1.5}, r"frame: Expected `int`, got `float`"),
     ({"v": [2, 0]}, "major version"),
     ({"v": "1.0"}, "schema version"),
     ({"type": "nope"}, "unknown message type"),
     ({"type": ["hand"]}, "unknown message type"),
-    ({"markers_m": [[0, 0, 1], [0, 0, 1]]}, "expected 3 elements"),
+    ({"markers_m": [[0, 0, 1], [0, 0, 1]]}, r"markers_m: Expected `array` of length 3, got 2"),
 ])
 def test_invalid_fields_are_named(changes, reason):
     with pytest.raises(ProtocolError, match=reason):
@@ -158,7 +157,7 @@ def test_newer_minor_version_with_extra_keys_is_accepted():
 def test_missing_field_and_oversized_payload():
     body = _valid_hand()
     del body["position_m"]
-    with pytest.raises(ProtocolError, match="missing field 'position_m'"):
+    with pytest.raises(ProtocolError, match="missing required field `position_m`"):
         decode(msgpack.packb(body))
     with pytest.raises(ProtocolError, match="exceeds"):
         decode(b"\x00" * (MAX_PAYLOAD_BYTES + 1))
@@ -169,8 +168,8 @@ def test_missing_field_and_oversized_payload():
 def test_encode_refuses_invalid_and_accepts_numpy():
     good = decode(msgpack.packb(_valid_hand()))
     with pytest.raises(ProtocolError, match="not finite"):
-        dataclasses.replace(good, position_m=(0, float("nan"), 0)).encode()
-    numpy_sample = dataclasses.replace(good, position_m=np.array([0.1, 0.2, 1.0], np.float32),
+        replace(good, position_m=(0, float("nan"), 0)).encode()
+    numpy_sample = replace(good, position_m=np.array([0.1, 0.2, 1.0], np.float32),
                                        frame=np.int64(7), tracking=np.bool_(False))
     out = decode(numpy_sample.encode())
     assert out.frame == 7 and out.tracking is False and out.position_m[2] == 1.0

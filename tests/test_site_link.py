@@ -18,11 +18,13 @@ def _link(now=NOW):
 
 def test_only_the_newest_valid_sample_is_kept():
     link, clock = _link()
-    for seq in range(1, 5):
+    assert link.receive_hand(hand_sample(1, NOW - 0.04).encode()) and link.take().seq == 1
+    for seq in range(2, 5):
         assert link.receive_hand(hand_sample(seq, NOW - 0.01 * (5 - seq)).encode())
     got = link.take()
     assert got.seq == 4 and link.take() is None
-    assert link.accepted == 4 and link.superseded == 3 and link.rejected == 0
+    # 2 and 3 were never used: superseded, counted from the seq gap
+    assert link.accepted == 4 and link.superseded == 2 and link.rejected == 0
 
 
 def test_rejected_payloads_are_dropped_and_counted():

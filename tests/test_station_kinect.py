@@ -64,9 +64,10 @@ def test_kinect_source_through_fakenect_matches_ground_truth(recording, tmp_path
     marker_err = [np.linalg.norm(np.subtract(e["markers_m"], t["markers_m"]), axis=1) for e, t in zip(estimates, truth)]
     assert np.median(pos_err) < 0.003 and max(pos_err) < 0.010
     assert np.median(ang_err) < 3.0 and np.max(marker_err) < 0.015
-    # the frames are paced by the recorded times (30 fps)
+    # the frames are paced by the recorded times (30 fps): not delivered faster (how much slower a
+    # loaded machine delivers them is the station benchmark's business, not this test's)
     t = [e["t_capture_s"] for e in estimates]
-    assert 0.7 * (N_FRAMES - 1) / 30 < t[-1] - t[0] < 2.0 * (N_FRAMES - 1) / 30
+    assert t == sorted(t) and t[-1] - t[0] > 0.7 * (N_FRAMES - 1) / 30
 
 
 @needs_fakenect

@@ -12,7 +12,6 @@ sample: ``{"rx_t": UNIX s, "key": ..., "kind": "PUT"|"DELETE", "msg": {...}}``
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import signal
 import sys
@@ -36,7 +35,7 @@ def on_sample(decode: type[messages.Message] | None, sample: zenoh.Sample) -> No
     doc = {"rx_t": time.time(), "key": str(sample.key_expr), "kind": str(sample.kind).rsplit(".", 1)[-1]}
     if decode is not None:
         try:
-            doc["msg"] = dataclasses.asdict(messages.decode(sample.payload.to_bytes(), expect=decode))
+            doc["msg"] = messages.to_dict(messages.decode(sample.payload.to_bytes(), expect=decode))
         except messages.ProtocolError as exc:
             doc["error"] = str(exc)
     emit(doc)
