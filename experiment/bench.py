@@ -1,6 +1,7 @@
 """``hmi-bench``: benchmark commands. Each prints one JSON document on stdout; logs go to stderr.
 
-Every benchmark is a module with ``configure(parser)`` (its flags) and ``run(args) -> dict``.
+Every benchmark is a module with ``configure(parser)`` (its flags) and ``run(args) -> dict``;
+``run`` raises ``SystemExit("message")`` for arguments it refuses (exit status 2).
 ``--help`` imports every module to list its flags.
 """
 
@@ -41,7 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
-    result = importlib.import_module(args._module).run(args)
+    try:
+        result = importlib.import_module(args._module).run(args)
+    except SystemExit as exc:  # a benchmark refusing its arguments (or a run it cannot carry out)
+        if not isinstance(exc.code, str):
+            raise
+        print(exc.code, file=sys.stderr)
+        return 2
     print(json.dumps(result, indent=2))
     return 0
 

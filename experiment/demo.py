@@ -44,6 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--trials must be within 1..100")
     if args.max_trial_s <= 0:
         parser.error("--max-trial-s must be > 0")
+    if args.seed < 0:
+        parser.error("--seed must be >= 0")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"--out {args.out}: {exc.strerror}")
     setup_logging(args.log_level)
     mappings = list(trial.MAPPINGS) if args.mapping == "both" else [args.mapping]
     runner = "lockstep" if args.lockstep else "distributed"

@@ -4,8 +4,8 @@
 ``with LiveSite(out_dir, robot, site_args) as live:`` starts both, opens this process's own
 Zenoh client session (``live.session``), records every ``RobotState`` the site publishes
 (:class:`Telemetry`) and gives the site's own counters (the ``counters`` object of its ``--jsonl``
-log: cycles, overruns, accepted, superseded, rejected per reason, driver commands and limit
-violations) and the resident memory of each process (``VmRSS`` of ``/proc/<pid>/status``).
+log: cycles, overruns, payloads received per key, accepted, superseded, unexamined, rejected
+per reason, driver commands and limit violations) and the resident memory of each process (``VmRSS`` of ``/proc/<pid>/status``).
 The fuzz, flood and fault runs, their tests and the soak benchmark share it.
 """
 

@@ -211,6 +211,13 @@ def main(argv: list[str] | None = None) -> int:
     operator = args.source == OPERATOR_SOURCE
     if operator and settings is None:
         parser.error(f"--source {OPERATOR_SOURCE} watches the remote scene over Zenoh: it cannot run with --no-publish")
+    if args.operator_log:
+        if not operator:
+            parser.error(f"--operator-log goes with --source {OPERATOR_SOURCE}")
+        try:  # refused now, not after the run
+            Path(args.operator_log).touch()
+        except OSError as exc:
+            return _fail(f"--operator-log {args.operator_log}: {exc.strerror}")
     closers: list[Callable[[], None]] = []
     consumers: list[Consumer] = []
     stop = threading.Event()
