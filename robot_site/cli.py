@@ -33,7 +33,7 @@ from typing import Callable
 from robot_site.amt import MAPPINGS
 from robot_site.control import SiteConfig, build_simulated_site
 from robot_site.link import FAULT, HandLink
-from robot_site.model import available_robots
+from robot_site.loader import available_robots
 from shared import config as cfg
 from shared import keys
 from shared import session as zsession
@@ -92,7 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"arm model: {', '.join(available_robots())}, a robot .toml or a .urdf "
                    "(robot.model; default grb3016)")
     p.add_argument("--limits", default=None, metavar="FILE",
-                   help="robot file with the limits of a .urdf model (robot.limits)")
+                   help="robot file (no DH columns) overriding a .urdf model's limits, TCP, home or cell, "
+                   "which otherwise come from the URDF (robot.limits)")
+    p.add_argument("--tcp-frame", default=None, metavar="LINK",
+                   help="URDF link of the TCP (robot.tcp_frame; default the last link of the chain)")
+    p.add_argument("--tcp-offset", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="TCP offset from the TCP frame or a DH robot's flange, m (robot.tcp_offset_m; "
+                   "default the robot file's [tool], none for a URDF)")
     p.add_argument("--mapping", choices=MAPPINGS, default=None,
                    help="hand → robot mapping: amt (adaptive scale K(d)) or direct (scale 1, the paper's "
                    "baseline) (amt.mapping; default amt)")
@@ -137,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration is not None and args.duration <= 0:
         parser.error("--duration: must be > 0")
     overrides = {"robot.id": args.robot, "robot.model": args.model, "robot.limits": args.limits,
+                 "robot.tcp_frame": args.tcp_frame, "robot.tcp_offset_m": args.tcp_offset,
                  "amt.mapping": args.mapping, "control.rate_hz": args.rate, "world.seed": args.seed}
     try:
         config = cfg.load(SiteConfig, site_toml, overrides)

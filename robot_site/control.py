@@ -40,7 +40,8 @@ from robot_site.driver import RobotDriver, SimDriver, SimWorld
 from robot_site.ee_camera import CameraConfig, EECamera, SimulatedEECamera, VideoCaptureCamera
 from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
 from robot_site.link import FAULT, TRACK, HoldOnDropout, LinkConfig
-from robot_site.model import RobotModel, load_robot
+from robot_site.loader import load_robot
+from robot_site.model import RobotModel
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
 from shared import keys
 from shared.config import require_positive
@@ -53,14 +54,21 @@ log = logging.getLogger(__name__)
 @dataclass
 class RobotConfig:
     """Which arm: ``id`` names it on the wire (``hmi/<id>/...``); ``model`` is a shipped robot
-    name, a robot ``.toml`` or a ``.urdf`` (then ``limits`` is its robot file)."""
+    name, a robot ``.toml`` or a ``.urdf``. A URDF's limits, TCP, home and cell come from the
+    URDF (:mod:`robot_site.loader`); ``limits`` is a robot file that overrides any of them,
+    ``tcp_frame`` the URDF link of the TCP, ``tcp_offset_m`` the TCP's offset from that frame
+    (or, for a DH robot, from its flange)."""
 
     id: str = keys.DEFAULT_ROBOT
     model: str = "grb3016"
     limits: str = ""
+    tcp_frame: str = ""
+    tcp_offset_m: tuple[float, ...] = ()
 
     def validate(self) -> None:
         keys.check_robot_id(self.id)
+        if len(self.tcp_offset_m) not in (0, 3):
+            raise ValueError(f"tcp_offset_m: expected [x, y, z] in metres, got {list(self.tcp_offset_m)}")
 
 
 @dataclass
@@ -281,7 +289,8 @@ def build_simulated_site(config: SiteConfig) -> tuple[SiteController, SimWorld]:
     """The site on the simulated arm: ``config.robot`` model, a :class:`SimWorld` seeded with
     ``config.world.seed``, a :class:`SimDriver` at the control rate and the EE camera of
     ``config.camera.source``. Raises ``ConfigError``/``ValueError`` for unusable settings."""
-    model = load_robot(config.robot.model, config.robot.limits or None)
+    r = config.robot
+    model = load_robot(r.model, r.limits or None, r.tcp_frame, r.tcp_offset_m)
     world = SimWorld(model.cell, seed=config.world.seed)
     driver = SimDriver(model, world, config.control.rate_hz, fault_after_s=config.world.drive_fault_after_s or None)
     camera = (SimulatedEECamera(world, config.camera) if config.camera.source == "sim"

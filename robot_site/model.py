@@ -12,22 +12,19 @@ flange is an operational frame with the last link's placement.
 A robot file (TOML, ``robot_site/robots/<name>.toml``) holds, per joint, the DH parameters and
 the position, velocity, acceleration and jerk limits (degrees in the file, radians in the
 model), then the tool offset, the home posture and the simulated cell (table height and the
-region where the simulated world places block and target). A URDF robot uses the same file
-without the DH columns plus ``flange_frame``: :meth:`RobotModel.from_urdf`.
+region where the simulated world places block and target). A URDF arm needs no file: its
+limits come from the URDF, and a robot file without the DH columns overrides any of them
+(:mod:`robot_site.loader`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from shared import config as cfg
 from shared.geometry import rpy_matrix
-
-ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 
 
 @dataclass
@@ -170,29 +167,31 @@ class RobotModel:
         return cls(spec, model, flange, np.arange(len(spec.joint)))
 
     @classmethod
-    def from_urdf(cls, path: str | Path, limits_toml: str | Path) -> RobotModel:
-        """Any URDF through Pinocchio; ``limits_toml`` is a robot file without DH columns that
-        names the actuated joints (URDF names, in order), their limits and ``flange_frame``."""
-        spec = cfg.load(RobotFile, limits_toml)
-        if not spec.flange_frame:
-            raise cfg.ConfigError(f"{limits_toml}: flange_frame: name the URDF link the tool attaches to")
-        try:
-            model = pin.buildModelFromUrdf(str(path))
-        except (RuntimeError, ValueError) as exc:
-            raise cfg.ConfigError(f"{path}: not a usable URDF: {exc}") from None
+    def from_urdf(cls, spec: RobotFile, model: pin.Model) -> RobotModel:
+        """A Pinocchio model built from a URDF (:mod:`robot_site.loader`): ``spec.joint`` names its
+        1-DOF joints (URDF names, in chain order), ``spec.flange_frame`` the link the tool offset
+        starts from. Raises ``ValueError`` naming what does not match."""
         q_index = []
         for joint in spec.joint:
             if not model.existJointName(joint.name):
-                raise cfg.ConfigError(f"{limits_toml}: joint '{joint.name}' is not in {path}")
+                raise ValueError(f"joint '{joint.name}' is not in the URDF")
             jm = model.joints[model.getJointId(joint.name)]
             if jm.nq != 1 or jm.nv != 1:
-                raise cfg.ConfigError(f"{limits_toml}: joint '{joint.name}' is not a 1-DOF joint")
+                raise ValueError(f"joint '{joint.name}' is not a 1-DOF joint")
             q_index.append(jm.idx_q)
         if model.nq != len(q_index):
-            raise cfg.ConfigError(f"{limits_toml}: lists {len(q_index)} joints, the URDF has {model.nq} DOF")
+            raise ValueError(f"{len(q_index)} joints listed, the URDF's arm has {model.nq} DOF")
         if not model.existFrame(spec.flange_frame):
-            raise cfg.ConfigError(f"{limits_toml}: flange_frame '{spec.flange_frame}' is not in {path}")
+            raise ValueError(f"flange_frame '{spec.flange_frame}' is not in the URDF")
         return cls(spec, model, model.getFrameId(spec.flange_frame), np.asarray(q_index))
+
+    def place(self, q_home_rad: np.ndarray, cell: CellSpec) -> None:
+        """Set the home posture and the cell (of an arm placed by :mod:`robot_site.workspace`)."""
+        if not self.within_limits(q_home_rad):
+            raise ValueError("home posture outside the joint limits")
+        self.q_home = np.array(q_home_rad, float)
+        self.cell = self.spec.cell = cell
+        self.spec.home_q_deg = np.degrees(self.q_home).round(6).tolist()
 
     # -- kinematics ---------------------------------------------------------------------
     def _pin_q(self, q) -> np.ndarray:
@@ -218,31 +217,3 @@ class RobotModel:
     def within_limits(self, q) -> bool:
         q = np.asarray(q, float)
         return bool(np.all(q >= self.q_min) and np.all(q <= self.q_max))
-
-
-def available_robots() -> list[str]:
-    """Names of the robot files shipped in ``robot_site/robots``."""
-    return sorted(p.stem for p in ROBOTS_DIR.glob("*.toml"))
-
-
-def load_robot(name_or_path: str | Path, limits_toml: str | Path | None = None) -> RobotModel:
-    """A shipped robot by name (``puma560``, ``grb3016``), a DH robot file (``.toml``), or a URDF
-    (``.urdf``, with its ``limits_toml``). Raises ``ConfigError`` naming what is wrong."""
-    text = str(name_or_path)
-    path = ROBOTS_DIR / f"{text}.toml" if text in available_robots() else Path(text)
-    if path.suffix == ".urdf":
-        if limits_toml is None:
-            raise cfg.ConfigError(f"{path}: a URDF robot needs a limits file (robot TOML without DH columns)")
-        if not path.is_file():
-            raise cfg.ConfigError(f"{path}: no such URDF file")
-        return RobotModel.from_urdf(path, limits_toml)
-    if path.suffix != ".toml" or not path.is_file():
-        raise cfg.ConfigError(
-            f"unknown robot {text!r}: expected one of {', '.join(available_robots())}, "
-            "a robot .toml file or a .urdf file"
-        )
-    spec = cfg.load(RobotFile, path)
-    try:
-        return RobotModel.from_dh(spec)
-    except ValueError as exc:
-        raise cfg.ConfigError(f"{path}: {exc}") from None

@@ -70,6 +70,7 @@ class VelocityTrajectory:
         self._brake_otg = Ruckig(n)
         self._brake_inp = self._input(model)
         self._brake_inp.target_velocity = [0.0] * n
+        self._zero = [0.0] * n
         self._brake_traj = Trajectory(n)
         self.output = TrajectoryOutput(n)
 
@@ -141,15 +142,21 @@ class VelocityTrajectory:
 
     def _unsafe_brakes(self, slack: float = 0.0) -> np.ndarray:
         """Joints whose time-optimal brake from the candidate state would leave the limits
-        (kept ``LIMIT_EPS_RAD − slack`` inside the joint limits)."""
+        (kept ``LIMIT_EPS_RAD − slack`` inside the joint limits).
+
+        The brake is computed from position 0 and shifted: Ruckig's velocity-interface position
+        extrema always span 0 (ruckig 0.19: a brake from q = 2 moving down reports min 0), which
+        is exact only when the brake starts at 0 -- and wrong for a joint whose range excludes 0
+        (the Panda's elbow, -176°..-4°)."""
         b = self._brake_inp
-        b.current_position = self._out.new_position
+        b.current_position = self._zero
         b.current_velocity = self._out.new_velocity
         b.current_acceleration = self._out.new_acceleration
         self._brake_otg.calculate(b, self._brake_traj)
         extrema = self._brake_traj.position_extrema
-        lo = np.array([e.min for e in extrema])
-        hi = np.array([e.max for e in extrema])
+        start = np.asarray(self._out.new_position)
+        lo = start + np.array([e.min for e in extrema])
+        hi = start + np.array([e.max for e in extrema])
         return (lo < self.q_lo - slack) | (hi > self.q_hi + slack)
 
 

@@ -50,17 +50,7 @@ def load(cls: type[T], path: str | Path | None, overrides: dict[str, Any] | None
     skipped so that unset CLI flags keep the file's value.
     """
     origin = str(path) if path is not None else "<defaults>"
-    data: dict[str, Any] = {}
-    if path is not None:
-        try:
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError:
-            raise ConfigError(f"{origin}: no such file") from None
-        except OSError as exc:
-            raise ConfigError(f"{origin}: cannot read: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+    data = read_toml(path) if path is not None else {}
     for dotted, value in (overrides or {}).items():
         if value is None:
             continue
@@ -70,6 +60,19 @@ def load(cls: type[T], path: str | Path | None, overrides: dict[str, Any] | None
             node = node.setdefault(part, {})
         node[leaf] = value
     return from_dict(cls, data, origin)
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The TOML file ``path`` as a dict; ConfigError naming the file if it cannot be read."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 
 
 def require_positive(obj: Any, *names: str) -> None:

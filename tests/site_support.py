@@ -2,12 +2,25 @@
 
 from __future__ import annotations
 
+import importlib.metadata
+from pathlib import Path
+
 import numpy as np
 
 from robot_site.control import SiteConfig, build_simulated_site
 from shared.messages import HandSample
 
 T0 = 1_700_000_000.0  # simulated wall-clock start (UNIX s)
+
+#: URDFs of the ``example-robot-data`` package (a test dependency): file name -> robot
+EXAMPLE_URDFS = {"ur5_robot.urdf": "ur5", "panda.urdf": "panda"}
+
+
+def example_urdf(name: str) -> Path:
+    """Path of a URDF shipped by ``example-robot-data`` (e.g. ``ur5_robot.urdf``)."""
+    files = [f for f in importlib.metadata.files("example-robot-data") if f.name == name]
+    assert files, f"example-robot-data ships no {name}"
+    return Path(files[0].locate())
 
 
 def hand_sample(seq: int, t: float, position=(0.0, 0.0, 0.8), orientation=(1.0, 0.0, 0.0, 0.0),

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
-from robot_site.model import ROBOTS_DIR, load_robot
+from robot_site.loader import ROBOTS_DIR, load_robot
 from shared.config import ConfigError
 from shared.geometry import rpy_matrix
 
@@ -127,7 +127,7 @@ def test_bad_robot_files_are_refused_with_a_clear_error(tmp_path):
     bad.write_text(text.replace("q_max_deg = 160.0", 'q_max_deg = "wide"', 1))
     with pytest.raises(ConfigError, match="q_max_deg"):
         load_robot(bad)
-    with pytest.raises(ConfigError, match="needs a limits file"):
+    with pytest.raises(ConfigError, match="no such URDF file"):
         load_robot(tmp_path / "arm.urdf")
 
 

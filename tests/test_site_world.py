@@ -9,10 +9,11 @@ import pytest
 
 from robot_site.driver import BLOCK_SIZE_M, SimWorld, placement_error
 from robot_site.ee_camera import CameraConfig, SimulatedEECamera, TargetDistanceDetector
-from robot_site.model import load_robot
+from robot_site.loader import load_robot
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
 from shared.geometry import rpy_matrix
 from shared.messages import SceneState, decode
+from site_support import example_urdf
 
 
 @pytest.fixture(scope="module")
@@ -147,20 +148,23 @@ def test_marker_not_seen_gives_none(grb):
 
 
 # -- trajectory -----------------------------------------------------------------------------------
-def test_trajectory_brakes_before_position_limits_for_any_velocity_target(grb):
+@pytest.mark.parametrize("arm", ["grb3016", "panda.urdf"])
+def test_trajectory_brakes_before_position_limits_for_any_velocity_target(arm):
+    """Also for an arm with joints whose range excludes 0 (the Panda's 4th and 6th)."""
+    model = load_robot(example_urdf(arm) if arm.endswith(".urdf") else arm)
     dt = 0.002
-    traj, guard = VelocityTrajectory(grb, dt), CommandGuard(grb, dt)
-    traj.reset(grb.q_home)
+    traj, guard = VelocityTrajectory(model, dt), CommandGuard(model, dt)
+    traj.reset(model.q_home)
     rng = np.random.default_rng(3)
     closest, fastest = np.inf, 0.0
     for k in range(10000):
         if k % 100 == 0:
-            target = rng.uniform(-3, 3, grb.n) * grb.dq_max  # far beyond the limits, any direction
+            target = rng.uniform(-3, 3, model.n) * model.dq_max  # far beyond the limits, any direction
         out = traj.update(target)
         assert out.error is None
         assert guard.check(out.position, out.velocity, out.acceleration) is None
-        closest = min(closest, np.min(np.minimum(out.position - grb.q_min, grb.q_max - out.position)))
-        fastest = max(fastest, np.max(np.abs(out.velocity) / grb.dq_max))
+        closest = min(closest, np.min(np.minimum(out.position - model.q_min, model.q_max - out.position)))
+        fastest = max(fastest, np.max(np.abs(out.velocity) / model.dq_max))
     assert 0.0 <= closest < 1e-4  # it did reach the limits...
     assert fastest > 0.99         # ...and full speed, and never went beyond
 
