@@ -13,9 +13,11 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 
 from experiment import report, trial
+from robot_site.worlds.factory import WORLD_KINDS
 from shared.logs import setup_logging
 
 log = logging.getLogger("hmi.demo")
@@ -30,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default out/demo)")
     p.add_argument("--lockstep", action="store_true",
                    help="one process, simulated clock, deterministic (default: separate processes, real time)")
+    p.add_argument("--world", choices=WORLD_KINDS, default="kinematic",
+                   help="the site's simulated world: kinematic (default, faster) or mujoco (physics)")
     p.add_argument("--seed", type=int, default=1, help="seed of the first trial; trial i uses seed+i (default 1)")
     p.add_argument("--max-trial-s", type=float, default=trial.MAX_TRIAL_S,
                    help=f"stop a trial that has not finished after this long (default {trial.MAX_TRIAL_S:g} s)")
@@ -48,24 +52,29 @@ def main(argv: list[str] | None = None) -> int:
     mappings = list(trial.MAPPINGS) if args.mapping == "both" else [args.mapping]
     runner = "lockstep" if args.lockstep else "distributed"
     results = []
+    start = time.perf_counter()
     for i in range(args.trials):
         for mapping in mappings:
             seed = args.seed + i
-            log.info("trial %d/%d, %s, seed %d (%s)", i + 1, args.trials, mapping, seed, runner)
+            log.info("trial %d/%d, %s, seed %d (%s, %s world)", i + 1, args.trials, mapping, seed, runner, args.world)
             if args.lockstep:
                 from experiment import lockstep
 
-                r = lockstep.run_trial(mapping, seed, max_time_s=args.max_trial_s)
+                r = lockstep.run_trial(mapping, seed, max_time_s=args.max_trial_s, world=args.world)
             else:
                 from experiment import distributed
 
-                r = distributed.run_trial(mapping, seed, args.out / "logs", max_time_s=args.max_trial_s)
+                r = distributed.run_trial(mapping, seed, args.out / "logs", max_time_s=args.max_trial_s,
+                                         world=args.world)
             log.info("  %s: x %.2f mm, y %.2f mm, rotation %.2f deg, %.1f s, %d corrections%s",
                      mapping, r.error_x_mm, r.error_y_mm, r.error_rotation_deg, r.time_s, r.corrections,
                      "" if r.completed else " (NOT COMPLETED)")
             results.append(r)
-    summary = report.write(results, args.out, extra={"runner": runner, "seed": args.seed})
+    run_time_s = time.perf_counter() - start
+    summary = report.write(results, args.out, extra={"runner": runner, "world": args.world, "seed": args.seed,
+                                                      "run_time_s": round(run_time_s, 1)})
     print(report.table(summary))
+    print(f"{len(results)} trials ({runner}, {args.world} world) in {run_time_s:.1f} s of wall-clock time")
     print(f"results and figures in {args.out}/")
     return 0
 

@@ -53,10 +53,10 @@ class _Watcher:
             s.undeclare()
 
 
-def site_toml(mapping: str, seed: int, path: Path) -> Path:
+def site_toml(mapping: str, seed: int, path: Path, world: str = "kinematic") -> Path:
     """The site configuration of a trial (``trial.site_settings``), as a file for ``hmi-site --config``."""
     sections: dict[str, list[str]] = {}
-    for dotted, value in trial.site_settings(mapping, seed).items():
+    for dotted, value in trial.site_settings(mapping, seed, world).items():
         section, key = dotted.split(".")
         sections.setdefault(section, []).append(f"{key} = {json.dumps(value)}")
     path.write_text("".join(f"[{name}]\n" + "\n".join(lines) + "\n\n" for name, lines in sections.items()))
@@ -64,7 +64,7 @@ def site_toml(mapping: str, seed: int, path: Path) -> Path:
 
 
 def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
-              max_time_s: float = trial.MAX_TRIAL_S) -> trial.TrialResult:
+              max_time_s: float = trial.MAX_TRIAL_S, world: str = "kinematic") -> trial.TrialResult:
     out_dir.mkdir(parents=True, exist_ok=True)
     tag = f"{mapping}-{seed}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -74,7 +74,7 @@ def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
     with Router(listen=[endpoint], log_file=out_dir / f"router-{tag}.log"):
         watcher_session = session.open_session(session.ZenohSettings(connect=[endpoint]))
         watcher = _Watcher(watcher_session, robot)
-        site = Process("hmi-site", ["--config", str(site_toml(mapping, seed, out_dir / f"site-{tag}.toml")),
+        site = Process("hmi-site", ["--config", str(site_toml(mapping, seed, out_dir / f"site-{tag}.toml", world)),
                                     "--robot", robot, *connect], log_file=out_dir / f"site-{tag}.log")
         station = Process("hmi-station", ["--source", "synthetic:operator", "--seed", str(seed), "--robot", robot,
                                           "--operator-log", str(operator_log), "--no-view", *connect],

@@ -4,7 +4,7 @@ The same code as the distributed run, called directly instead of over Zenoh:
 
     simulated operator → GloveRenderer → StationPipeline → HandSample ─┐  (30 Hz camera)
           ▲                                                          ▼
-       SceneState (50 Hz) ◄── SimWorld ◄── SimDriver ◄── SiteController.step (500 Hz)
+       SceneState (50 Hz) ◄── world ◄── sim driver ◄── SiteController.step (500 Hz)
 
 The hand sample of a frame reaches the site one control cycle after its capture (the station's
 processing and a loopback hop take about that long in the distributed run). Everything is seeded:
@@ -28,14 +28,15 @@ log = logging.getLogger("hmi.lockstep")
 SCENE_RATE_HZ = 50.0
 
 
-def site_config(mapping: str, seed: int, path=None) -> SiteConfig:
+def site_config(mapping: str, seed: int, path=None, world: str = "kinematic") -> SiteConfig:
     """The site configuration of a trial: ``path`` (or defaults) with the experiment's overrides."""
-    return shared_config.load(SiteConfig, path, trial.site_settings(mapping, seed))
+    return shared_config.load(SiteConfig, path, trial.site_settings(mapping, seed, world))
 
 
-def run_trial(mapping: str, seed: int, max_time_s: float = trial.MAX_TRIAL_S) -> trial.TrialResult:
-    """Run one trial on the simulated clock and return its result."""
-    cfg = site_config(mapping, seed)
+def run_trial(mapping: str, seed: int, max_time_s: float = trial.MAX_TRIAL_S,
+              world: str = "kinematic") -> trial.TrialResult:
+    """Run one trial on the simulated clock in the ``world`` kind of world and return its result."""
+    cfg = site_config(mapping, seed, world=world)
     site, world = build_simulated_site(cfg)
     station_cfg = StationConfig()
     renderer = GloveRenderer(station_cfg.camera.color, seed=seed)

@@ -2,7 +2,7 @@
 
 A trial is the paper's task: the simulated operator approaches the block, closes the glove to
 grasp it, carries it to the outlined target, lowers it, opens the glove and retreats. Block and
-target are placed from the trial's seed (``robot_site.driver.SimWorld``).
+target are placed from the trial's seed (``robot_site.worlds.base.place_block_and_target``).
 
 Metrics per trial: the final 2D translation error along the target's two edges (mm) and the
 angle between block and target edges (deg) (paper Fig. 5), completion time (s), EE path
@@ -17,16 +17,16 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from operator_station.simulated_operator import OperatorLog
-from robot_site.driver import placement_error
+from robot_site.worlds.base import placement_error
 from shared.geometry import matrix_from_quat
 from shared.messages import RobotState, SceneState
 
 MAPPINGS = ("amt", "direct")
 
-def site_settings(mapping: str, seed: int) -> dict:
+def site_settings(mapping: str, seed: int, world: str = "kinematic") -> dict:
     """Site settings of a trial (dotted keys of ``deploy/site.toml``): the table-top task keeps
-    the tool vertical, so only the hand's yaw is followed."""
-    return {"amt.mapping": mapping, "amt.rotation_axes": "vertical", "world.seed": seed}
+    the tool vertical, so only the hand's yaw is followed; ``world`` is the simulated world's kind."""
+    return {"amt.mapping": mapping, "amt.rotation_axes": "vertical", "world.seed": seed, "world.kind": world}
 
 
 #: A trial that has not finished after this long (s) is stopped and reported as such.

@@ -34,6 +34,7 @@ from robot_site.amt import MAPPINGS
 from robot_site.control import SiteConfig, build_simulated_site
 from robot_site.link import FAULT, HandLink
 from robot_site.loader import available_robots
+from robot_site.worlds.factory import WORLD_KINDS
 from shared import config as cfg
 from shared import keys
 from shared import session as zsession
@@ -106,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control rate (control.rate_hz; default 500)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--jsonl", default=None, metavar="FILE", help="write the telemetry to FILE, one JSON per line")
+    p.add_argument("--world", choices=WORLD_KINDS, default=None,
+                   help="simulated world: kinematic (the block moves with the closed gripper) or mujoco "
+                   "(physics: servoed arm, gripper, contact and friction) (world.kind; default kinematic)")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the simulated world's block and target placement (world.seed; default 0)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
@@ -144,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--duration: must be > 0")
     overrides = {"robot.id": args.robot, "robot.model": args.model, "robot.limits": args.limits,
                  "robot.tcp_frame": args.tcp_frame, "robot.tcp_offset_m": args.tcp_offset,
-                 "amt.mapping": args.mapping, "control.rate_hz": args.rate, "world.seed": args.seed}
+                 "amt.mapping": args.mapping, "control.rate_hz": args.rate,
+                 "world.seed": args.seed, "world.kind": args.world}
     try:
         config = cfg.load(SiteConfig, site_toml, overrides)
         settings = zsession.settings_from_args(args)
@@ -155,9 +160,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     model, driver, camera = controller.model, controller.driver, controller.ee_camera
     robot = config.robot.id
-    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, world seed %d", robot, model.name,
+    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s world seed %d", robot, model.name,
              " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping,
-             config.control.rate_hz, config.world.seed)
+             config.control.rate_hz, config.world.kind, config.world.seed)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.set())

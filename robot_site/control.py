@@ -36,13 +36,15 @@ import numpy as np
 import pinocchio as pin
 
 from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, EETwist, amt_scale
-from robot_site.driver import RobotDriver, SimDriver, SimWorld
-from robot_site.ee_camera import CameraConfig, EECamera, SimulatedEECamera, VideoCaptureCamera
+from robot_site.driver import RobotDriver
+from robot_site.ee_camera import CameraConfig, EECamera, VideoCaptureCamera
 from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
 from robot_site.link import FAULT, TRACK, HoldOnDropout, LinkConfig
 from robot_site.loader import load_robot
 from robot_site.model import RobotModel
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
+from robot_site.worlds.base import World
+from robot_site.worlds.factory import WORLD_KINDS, build_world
 from shared import keys
 from shared.config import require_positive
 from shared.geometry import quat_from_matrix
@@ -93,13 +95,17 @@ class ControlConfig:
 
 @dataclass
 class WorldConfig:
-    """The simulated world (sim driver). ``drive_fault_after_s`` > 0: a drill, the simulated drive
-    reports a fault after that many seconds of commands (0: never)."""
+    """The simulated world (sim driver): ``kind`` is ``kinematic`` (the default, faster) or
+    ``mujoco`` (physics, :mod:`robot_site.worlds`). ``drive_fault_after_s`` > 0: a drill, the
+    simulated drive reports a fault after that many seconds of commands (0: never)."""
 
+    kind: str = "kinematic"
     seed: int = 0
     drive_fault_after_s: float = 0.0
 
     def validate(self) -> None:
+        if self.kind not in WORLD_KINDS:
+            raise ValueError(f"kind: expected one of {', '.join(WORLD_KINDS)}, got {self.kind!r}")
         if not self.drive_fault_after_s >= 0:
             raise ValueError(f"drive_fault_after_s: {self.drive_fault_after_s} must be >= 0 (0: no drill)")
 
@@ -285,14 +291,13 @@ class SiteController:
         return self._virtual.copy()
 
 
-def build_simulated_site(config: SiteConfig) -> tuple[SiteController, SimWorld]:
-    """The site on the simulated arm: ``config.robot`` model, a :class:`SimWorld` seeded with
-    ``config.world.seed``, a :class:`SimDriver` at the control rate and the EE camera of
+def build_simulated_site(config: SiteConfig) -> tuple[SiteController, World]:
+    """The site on the simulated arm: ``config.robot`` model, the world of ``config.world.kind``
+    seeded with ``config.world.seed``, its driver at the control rate and the EE camera of
     ``config.camera.source``. Raises ``ConfigError``/``ValueError`` for unusable settings."""
-    r = config.robot
+    r, w = config.robot, config.world
     model = load_robot(r.model, r.limits or None, r.tcp_frame, r.tcp_offset_m)
-    world = SimWorld(model.cell, seed=config.world.seed)
-    driver = SimDriver(model, world, config.control.rate_hz, fault_after_s=config.world.drive_fault_after_s or None)
-    camera = (SimulatedEECamera(world, config.camera) if config.camera.source == "sim"
-              else VideoCaptureCamera(config.camera))
+    world, driver, sim_camera = build_world(w.kind, model, w.seed, config.control.rate_hz, config.camera,
+                                            w.drive_fault_after_s or None)
+    camera = sim_camera if config.camera.source == "sim" else VideoCaptureCamera(config.camera)
     return SiteController(config, model, driver, camera), world

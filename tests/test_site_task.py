@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from site_support import Rig
 
-from robot_site.driver import placement_error
+from robot_site.worlds.base import placement_error
 from shared.geometry import matrix_from_rotation_vector, quat_from_matrix
 
 P0 = np.array([0.0, 0.0, 0.8])

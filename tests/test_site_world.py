@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from robot_site.driver import BLOCK_SIZE_M, SimWorld, placement_error
+from robot_site.worlds.base import BLOCK_SIZE_M, placement_error
+from robot_site.worlds.kinematic import KinematicWorld
 from robot_site.ee_camera import CameraConfig, SimulatedEECamera, TargetDistanceDetector
 from robot_site.loader import load_robot
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
@@ -34,19 +35,19 @@ def _block_yaw(world):
 
 
 def test_world_is_seeded_inside_the_cell(grb):
-    worlds = [SimWorld(grb.cell, seed=s) for s in range(20)]
+    worlds = [KinematicWorld(grb.cell, seed=s) for s in range(20)]
     for w in worlds:
         for p in (w.block_pose[:3, 3], w.target_pose[:3, 3]):
             assert grb.cell.region_x_m[0] <= p[0] <= grb.cell.region_x_m[1]
             assert grb.cell.region_y_m[0] <= p[1] <= grb.cell.region_y_m[1]
         assert np.hypot(*(w.block_pose[:2, 3] - w.target_pose[:2, 3])) >= 0.22
         assert w.block_pose[2, 3] == pytest.approx(grb.cell.table_z_m + BLOCK_SIZE_M[2] / 2)
-    np.testing.assert_array_equal(SimWorld(grb.cell, seed=3).block_pose, worlds[3].block_pose)
+    np.testing.assert_array_equal(KinematicWorld(grb.cell, seed=3).block_pose, worlds[3].block_pose)
     assert len({round(w.block_pose[0, 3], 6) for w in worlds}) == 20
 
 
 def test_grasp_carry_and_release(grb):
-    w = SimWorld(grb.cell, seed=4)
+    w = KinematicWorld(grb.cell, seed=4)
     block = w.block_pose[:3, 3].copy()
     yaw = _block_yaw(w)
     w.update(_tcp(block + [0, 0, 0.2], yaw), False)
@@ -78,7 +79,7 @@ def test_grasp_carry_and_release(grb):
     ((0.0, 0.0, 0.0), 0.0, 30.0, False),          # tool tilted
 ])
 def test_grasp_tolerances(grb, offset, yaw_error_deg, tilt_deg, grasps):
-    w = SimWorld(grb.cell, seed=1)
+    w = KinematicWorld(grb.cell, seed=1)
     yaw = _block_yaw(w)
     T = _tcp(w.block_pose[:3, 3] + w.block_pose[:3, :3] @ offset, yaw + math.radians(yaw_error_deg))
     T[:3, :3] = T[:3, :3] @ rpy_matrix(math.radians(tilt_deg), 0, 0)
@@ -104,7 +105,7 @@ def test_placement_error_per_target_axis_and_edge_angle():
 
 
 def test_scene_message_is_valid(grb):
-    w = SimWorld(grb.cell, seed=0)
+    w = KinematicWorld(grb.cell, seed=0)
     w.update(grb.fk(grb.q_home), False)
     scene = decode(w.scene(3, 100.0).encode(), SceneState)
     assert scene.block_size_m == BLOCK_SIZE_M and not scene.grasped
@@ -113,7 +114,7 @@ def test_scene_message_is_valid(grb):
 
 # -- EE camera ------------------------------------------------------------------------------------
 def test_detector_reads_distance_by_the_pinhole_model(grb):
-    w = SimWorld(grb.cell, seed=2)
+    w = KinematicWorld(grb.cell, seed=2)
     cam = SimulatedEECamera(w, CameraConfig())
     top = w.block_pose[:3, 3] + [0, 0, BLOCK_SIZE_M[2] / 2]
     for height in (0.0, 0.05, 0.15, 0.3, 0.6):
@@ -124,7 +125,7 @@ def test_detector_reads_distance_by_the_pinhole_model(grb):
 
 
 def test_marker_not_seen_gives_none(grb):
-    w = SimWorld(grb.cell, seed=2)
+    w = KinematicWorld(grb.cell, seed=2)
     cam = SimulatedEECamera(w, CameraConfig())
     top = w.block_pose[:3, 3] + [0, 0, 0.025]
     assert cam.distance(_tcp(top + [0.5, 0, 0.2])) is None            # out of view
@@ -188,7 +189,7 @@ def test_video_capture_camera_uses_the_same_detector(grb, tmp_path):
 
     from robot_site.ee_camera import VideoCaptureCamera
 
-    w = SimWorld(grb.cell, seed=2)
+    w = KinematicWorld(grb.cell, seed=2)
     config = CameraConfig()
     sim = SimulatedEECamera(w, config)
     top = w.block_pose[:3, 3] + [0, 0, BLOCK_SIZE_M[2] / 2]

@@ -1,0 +1,167 @@
+"""The MuJoCo world: the arm built from the site's model, gravity, grasp by contact and friction,
+release, the offscreen EE camera, the driver's limit checks, and lock-step trials."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from experiment import lockstep
+from robot_site.ee_camera import CameraConfig
+from robot_site.loader import load_robot
+from robot_site.worlds.base import BLOCK_SIZE_M, flat_pose
+from robot_site.worlds.mujoco_world import MujocoDriver, MujocoWorld, open_camera
+from robot_site.workspace import solve_pose, tool_down
+from shared.geometry import rpy_matrix
+from site_support import example_urdf
+
+DT = 0.002
+HALF_HEIGHT = BLOCK_SIZE_M[2] / 2
+
+
+class Arm:
+    """The MuJoCo world's arm moved along straight TCP lines (quintic timing, IK every cycle)."""
+
+    def __init__(self, robot: str = "grb3016", seed: int = 0):
+        self.model = load_robot(robot)
+        self.world = MujocoWorld(self.model, seed=seed)
+        self.q = self.model.q_home.copy()
+        self.closed = False
+        self.table_z = self.model.cell.table_z_m
+
+    def hold(self, duration_s: float) -> None:
+        for _ in range(round(duration_s / DT)):
+            self.world.drive(self.q, np.zeros(self.model.n), self.closed)
+
+    def move(self, T_goal: np.ndarray, duration_s: float) -> None:
+        T0 = self.model.fk(self.q).copy()
+        R_rel = T_goal[:3, :3] @ T0[:3, :3].T
+        yaw = math.atan2(R_rel[1, 0], R_rel[0, 0])
+        n = round(duration_s / DT)
+        for k in range(1, n + 1):
+            u = k / n
+            s = 10 * u**3 - 15 * u**4 + 6 * u**5
+            T = T0.copy()
+            T[:3, 3] += s * (T_goal[:3, 3] - T0[:3, 3])
+            T[:3, :3] = rpy_matrix(0, 0, s * yaw) @ T0[:3, :3]
+            q = solve_pose(self.model, self.q, T, iterations=20)
+            assert q is not None, "IK failed along the line"
+            self.world.drive(q, (q - self.q) / DT, self.closed)
+            self.q = q
+
+    def grasp_and_lift(self, block_xy, yaw: float, lift_m: float = 0.1) -> np.ndarray:
+        """Place the block at rest, grasp it at mid-height, lift it; the block centre before."""
+        self.world.place_block(flat_pose((*block_xy, self.table_z + HALF_HEIGHT), yaw))
+        self.hold(0.3)
+        b = self.world.block_pose[:3, 3].copy()
+        self.move(tool_down(b + [0, 0, 0.1], yaw), 1.5)
+        self.move(tool_down(b, yaw), 1.0)
+        assert not self.world.grasped
+        self.closed = True
+        self.hold(0.5)
+        assert self.world.grasped, "the claws closed on the block but do not hold it"
+        self.move(tool_down(b + [0, 0, lift_m], yaw), 1.0)
+        return b
+
+
+@pytest.fixture
+def arm():
+    return Arm()
+
+
+def test_the_arm_is_the_site_model(arm):
+    """MuJoCo's TCP is the site model's at any posture, for the DH arms and the URDF ones."""
+    for robot in ("grb3016", "puma560", example_urdf("ur5_robot.urdf"), example_urdf("panda.urdf")):
+        model = load_robot(robot)
+        world = MujocoWorld(model, seed=1)
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            q = rng.uniform(model.q_min, model.q_max)
+            world.reset_arm(q)
+            np.testing.assert_allclose(world.tcp_pose, model.fk(q), atol=1e-9)
+            np.testing.assert_allclose(world.joints()[0], q, atol=1e-12)
+
+
+def test_the_servo_follows_a_commanded_trajectory(arm):
+    start = arm.model.fk(arm.q)[:3, 3].copy()
+    arm.move(tool_down(start + [0.05, -0.1, -0.1]), 1.0)
+    lag = np.abs(arm.world.joints()[0] - arm.q).max()
+    arm.hold(0.2)
+    assert lag < math.radians(0.5), math.degrees(lag)  # while moving
+    np.testing.assert_allclose(arm.world.tcp_pose[:3, 3], start + [0.05, -0.1, -0.1], atol=1e-4)
+
+
+def test_a_block_dropped_from_1_cm_rests_on_the_table_within_half_a_second(arm):
+    arm.world.place_block(flat_pose((0.42, 0.15, arm.table_z + HALF_HEIGHT + 0.01), 0.3))
+    arm.hold(0.5)
+    assert arm.world.block_pose[2, 3] == pytest.approx(arm.table_z + HALF_HEIGHT, abs=5e-4)
+    assert arm.world.block_speed_m_s() < 1e-3
+    assert arm.world.block_pose[2, 2] == pytest.approx(1.0, abs=1e-4)  # flat
+
+
+def test_grasp_lift_carry_and_release_leaves_the_block_where_it_was_released(arm):
+    """Held by friction only: it rises with the claws, is carried 0.3 m, and opening the claws just
+    above the table leaves it within 5 mm of the release point."""
+    b = arm.grasp_and_lift((0.42, 0.15), yaw=0.3)
+    assert arm.world.block_pose[2, 3] == pytest.approx(b[2] + 0.1, abs=0.003) and arm.world.grasped
+    dest = b + [0.0, -0.3, 0.1]
+    arm.move(tool_down(dest, 0.3), 2.0)
+    assert arm.world.grasped
+    np.testing.assert_allclose(arm.world.block_pose[:3, 3], arm.world.tcp_pose[:3, 3], atol=0.005)
+    arm.move(tool_down(dest - [0, 0, 0.095], 0.3), 1.0)  # block bottom 5 mm above the table
+    released = arm.world.tcp_pose[:3, 3].copy()
+    arm.closed = False
+    arm.hold(0.5)
+    arm.move(tool_down(dest, 0.3), 1.0)
+    block = arm.world.block_pose
+    assert not arm.world.grasped
+    assert np.linalg.norm(block[:2, 3] - released[:2]) < 0.005, (block[:2, 3], released[:2])
+    assert block[2, 3] == pytest.approx(arm.table_z + HALF_HEIGHT, abs=5e-4) and block[2, 2] > 0.999
+
+
+def test_opening_the_claws_while_lifted_drops_the_block(arm):
+    arm.grasp_and_lift((0.42, 0.0), yaw=-0.5, lift_m=0.1)
+    assert arm.world.block_pose[2, 3] > arm.table_z + HALF_HEIGHT + 0.09
+    arm.closed = False
+    arm.hold(1.0)
+    assert not arm.world.grasped
+    assert arm.world.block_pose[2, 3] < arm.table_z + HALF_HEIGHT + 0.002  # on the table again
+    assert arm.world.block_speed_m_s() < 0.01
+
+
+def test_the_offscreen_ee_camera_reads_the_marker_distance(arm):
+    camera = open_camera(arm.world, CameraConfig())
+    assert camera is not None, "no offscreen GL here (MUJOCO_GL=egl)"
+    w = arm.world
+    yaw = math.atan2(w.block_pose[1, 0], w.block_pose[0, 0])
+    top = w.block_pose[:3, 3] + [0, 0, HALF_HEIGHT + 0.001]  # the marker is 1 mm thick
+    for height in (0.05, 0.15, 0.3):
+        T = tool_down(top + [-0.03 * math.cos(yaw), -0.03 * math.sin(yaw), height], yaw)
+        w.reset_arm(solve_pose(arm.model, arm.q, T))
+        assert camera.distance(None) == pytest.approx(height + 0.15, rel=0.02), height
+    w.reset_arm(solve_pose(arm.model, arm.q, tool_down(top + [0.4, 0.0, 0.2], yaw)))
+    assert camera.distance(None) is None  # out of view
+    camera.close()
+
+
+def test_the_mujoco_driver_refuses_commands_beyond_the_limits(arm):
+    driver = MujocoDriver(arm.model, arm.world)
+    q = arm.model.q_home.copy()
+    driver.command(q, np.zeros(arm.model.n), False)
+    assert driver.fault() is None and driver.commands == 1
+    jump = q.copy()
+    jump[0] += 0.1  # 0.1 rad in 2 ms
+    driver.command(jump, np.zeros(arm.model.n), False)
+    assert driver.violations == 1 and "velocity" in driver.fault()
+    np.testing.assert_allclose(driver.read_joints()[0], q, atol=1e-6)  # the arm stayed
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mapping", ["amt", "direct"])
+def test_a_lockstep_trial_completes_in_the_mujoco_world(mapping):
+    r = lockstep.run_trial(mapping, seed=3, max_time_s=120.0, world="mujoco")
+    assert r.completed, r.summary()
+    # the kinematic world's tolerances (tests/test_experiment.py)
+    assert r.error_x_mm < 3.0 and r.error_y_mm < 3.0 and r.error_rotation_deg < 1.5, r.summary()
