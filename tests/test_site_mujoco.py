@@ -4,6 +4,9 @@ release, the offscreen EE camera, the driver's limit checks, and lock-step trial
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -165,3 +168,17 @@ def test_a_lockstep_trial_completes_in_the_mujoco_world(mapping):
     assert r.completed, r.summary()
     # the kinematic world's tolerances (tests/test_experiment.py)
     assert r.error_x_mm < 3.0 and r.error_y_mm < 3.0 and r.error_rotation_deg < 1.5, r.summary()
+
+
+@pytest.mark.parametrize("gl, says", [
+    ("osmesa", "the EE camera uses the built-in renderer"),   # no OSMesa library here: no GL
+    ("nonsense", "cannot load MuJoCo: invalid value for environment variable MUJOCO_GL"),
+])
+def test_without_gl_the_site_says_so(router_endpoint, gl, says):
+    """Without offscreen GL the site logs it and renders the EE camera itself; a MUJOCO_GL that
+    MuJoCo refuses is a configuration error (exit 2), not a crash."""
+    argv = [sys.executable, "-c", "import sys; from robot_site.cli import main; sys.exit(main())",
+            "--world", "mujoco", "--duration", "0.5", "--connect", router_endpoint]
+    proc = subprocess.run(argv, env={**os.environ, "MUJOCO_GL": gl}, capture_output=True, text=True, timeout=120)
+    assert says in proc.stderr, proc.stderr[-2000:]
+    assert proc.returncode == (0 if gl == "osmesa" else 2), proc.stderr[-2000:]

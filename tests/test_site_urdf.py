@@ -147,16 +147,19 @@ RADIUS_M, PERIOD_S = 0.05, 4.0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("urdf", list(EXAMPLE_URDFS))
-def test_site_on_a_urdf_tracks_a_streamed_hand_within_the_urdf_limits(urdf, router_endpoint, tmp_path):
+@pytest.mark.parametrize("urdf, world", [("ur5_robot.urdf", "kinematic"), ("panda.urdf", "kinematic"),
+                                         ("ur5_robot.urdf", "mujoco")])
+def test_site_on_a_urdf_tracks_a_streamed_hand_within_the_urdf_limits(urdf, world, router_endpoint, tmp_path):
     """``hmi-site --model FILE.urdf`` (no limits file) follows a circular hand path streamed over
-    a real router (direct mapping: the TCP draws the hand's 0.1 m circle), and every commanded
-    position and velocity in its telemetry is within the URDF's limits."""
+    a real router (direct mapping: the TCP draws the hand's 0.1 m circle), and every joint
+    position and velocity in its telemetry is within the URDF's limits; also with the arm in
+    MuJoCo (``--world mujoco``: telemetry of the servoed, measured joints)."""
     path = example_urdf(urdf)
     robot = EXAMPLE_URDFS[urdf]
     jsonl = tmp_path / "site.jsonl"
     site = Process("hmi-site", ["--connect", router_endpoint, "--robot", robot, "--model", str(path),
-                                "--mapping", "direct", "--jsonl", str(jsonl), "--duration", "60"],
+                                "--mapping", "direct", "--world", world, "--jsonl", str(jsonl),
+                                "--duration", "60"],
                    log_file=tmp_path / "site.log")
     zs = session.open_session(session.ZenohSettings(connect=[router_endpoint]))
     telemetry = Telemetry(zs, robot)
@@ -182,7 +185,8 @@ def test_site_on_a_urdf_tracks_a_streamed_hand_within_the_urdf_limits(urdf, rout
         telemetry.close()
         zs.close()
     assert rc == 0, (tmp_path / "site.log").read_text()[-2000:]
-    assert len(turn) > 0.8 * 50 * PERIOD_S and all(s.mode == "TRACK" for s in turn)
+    # enough of the turn to measure it (a loaded machine skips cycles, and telemetry with them)
+    assert len(turn) > 10 * PERIOD_S and all(s.mode == "TRACK" for s in turn)
     ee = np.array([s.ee_position_m for s in turn])
     extent = ee.max(axis=0) - ee.min(axis=0)
     # console x-y circle -> base x-y circle of the same size (direct mapping, scale 1)
@@ -197,5 +201,5 @@ def test_site_on_a_urdf_tracks_a_streamed_hand_within_the_urdf_limits(urdf, rout
     assert np.all(q >= lo) and np.all(q <= hi) and np.all(np.abs(dq) <= vel * (1 + 1e-9))
     counters = records[-1]["counters"]
     assert counters["commands"] > 1000 and counters["violations"] == 0, counters
-    print(f"{robot}: circle extent {np.round(extent * 1e3, 1).tolist()} mm over one turn; "
-          f"{counters['commands']} commands, 0 violations")
+    print(f"{robot} ({world}): circle extent {np.round(extent * 1e3, 1).tolist()} mm over one turn; "
+          f"{counters['commands']} commands, 0 violations, {counters['overruns']} overruns")

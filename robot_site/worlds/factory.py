@@ -26,7 +26,10 @@ def build_world(kind: str, model: RobotModel, seed: int, rate_hz: float, camera:
         return world, SimDriver(model, world, rate_hz, fault_after_s=fault_after_s), SimulatedEECamera(world, camera)
     if kind != "mujoco":
         raise ValueError(f"world kind {kind!r}: expected one of {', '.join(WORLD_KINDS)}")
-    from robot_site.worlds import mujoco_world  # imports mujoco (and sets MUJOCO_GL) only when used
+    try:  # imports mujoco (and sets MUJOCO_GL) only when used
+        from robot_site.worlds import mujoco_world
+    except (ImportError, RuntimeError) as exc:  # not installed, or a bad MUJOCO_GL
+        raise ValueError(f"world kind 'mujoco': cannot load MuJoCo: {exc}") from None
 
     world = mujoco_world.MujocoWorld(model, seed=seed, rate_hz=rate_hz, camera=camera)
     driver = mujoco_world.MujocoDriver(model, world, rate_hz, fault_after_s=fault_after_s)

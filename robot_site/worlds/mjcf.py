@@ -26,10 +26,11 @@ The block: 180 × 90 × 50 mm of pine, ``BLOCK_DENSITY_KG_M3`` = 500 kg/m³ (0.4
 
 What the EE camera sees: the table, the block and the target outline (geom group 0), and one
 marker -- the 50 mm dark square on the block's top (group 3) or at the target's centre (group
-4); robot geoms (group 1) and sites are hidden from it. 4× multisampling (edge pixels partly
-dark, as the detector's sub-pixel area expects). Mostly ambient light, no shadows, so that every face is lighter than halfway between the marker and the table:
-the block's sides never read as dark (grey levels: table 210, block top 205, sides ≥ 145, target
-outline 140, markers 25).
+4); robot geoms (group 1) and sites are hidden from it. 4× multisampling: edge pixels are partly
+dark, as the detector's sub-pixel area expects. Mostly ambient light and no shadows, so that
+every face is lighter than halfway between marker and table and the block's sides never read
+as dark (grey levels: table 220, block top 218, sides 145–180, target outline about 145,
+markers 27).
 """
 
 from __future__ import annotations
@@ -127,7 +128,8 @@ def _arm(model: RobotModel, camera: CameraConfig) -> tuple[str, list[str]]:
         links = "".join(f'<geom type="capsule" fromto="0 0 0 {_v(e)}" size="0.03" contype="0" conaffinity="0" '
                         f'group="{GROUP_ROBOT}" rgba="0.9 0.5 0.1 1" mass="0"/>'
                         for e in ends if np.linalg.norm(e) > 1e-6)
-        lo, hi = model.q_min[model.joint_names.index(pm.names[i])], model.q_max[model.joint_names.index(pm.names[i])]
+        k = model.joint_names.index(pm.names[i])
+        lo, hi = model.q_min[k], model.q_max[k]
         inner = "".join(body(c) for c in children[i])
         if i == tcp.parentJoint:
             inner += _gripper(tcp.placement, camera)

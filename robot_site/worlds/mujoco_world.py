@@ -12,9 +12,9 @@ arm is MuJoCo's: an accepted command goes to the servos, and ``read_joints`` giv
 measured joints.
 
 :class:`MujocoEECamera` renders the wrist camera's grey image offscreen (``MUJOCO_GL``, default
-``egl``; on a machine without a GPU, Mesa's software EGL: about 1.5–2 ms for 160 × 120 with
-4× multisampling) and runs the same :class:`~robot_site.ee_camera.TargetDistanceDetector`. Without a
-working GL, :func:`open_camera` returns None and the site uses the built-in renderer.
+``egl``; without a GPU, Mesa's software EGL takes about 1.3–2 ms for 160 × 120 with 4×
+multisampling) and runs the same :class:`~robot_site.ee_camera.TargetDistanceDetector`.
+Without a working GL, :func:`open_camera` returns None and the site uses the built-in renderer.
 """
 
 from __future__ import annotations
@@ -119,12 +119,9 @@ class MujocoWorld:
         self.tcp_pose = np.eye(4)
         self.tcp_pose[:3, :3] = d.site_xmat[self._tcp_site].reshape(3, 3)
         self.tcp_pose[:3, 3] = d.site_xpos[self._tcp_site]
-        touching = set()
-        for c in d.contact[:d.ncon]:
-            pair = {c.geom1, c.geom2}
-            if self._block_geom in pair:
-                touching |= pair & self._pads
-        self.grasped = self.gripper_closed and touching == self._pads
+        pairs = d.contact.geom[:d.ncon]
+        with_block = pairs[(pairs == self._block_geom).any(axis=1)]
+        self.grasped = self.gripper_closed and all((with_block == pad).any() for pad in self._pads)
 
     def goal_marker(self) -> tuple[np.ndarray, np.ndarray]:
         return base.goal_marker(self)
