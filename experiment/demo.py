@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     mappings = list(trial.MAPPINGS) if args.mapping == "both" else [args.mapping]
     runner = "lockstep" if args.lockstep else "distributed"
     results = []
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     for i in range(args.trials):
         for mapping in mappings:
             seed = args.seed + i
@@ -70,11 +70,13 @@ def main(argv: list[str] | None = None) -> int:
                      mapping, r.error_x_mm, r.error_y_mm, r.error_rotation_deg, r.time_s, r.corrections,
                      "" if r.completed else " (NOT COMPLETED)")
             results.append(r)
-    run_time_s = time.perf_counter() - start
+    run_time_s, cpu_time_s = time.perf_counter() - start, time.process_time() - start_cpu
     summary = report.write(results, args.out, extra={"runner": runner, "world": args.world, "seed": args.seed,
-                                                      "run_time_s": round(run_time_s, 1)})
+                                                      "run_time_s": round(run_time_s, 1),
+                                                      "cpu_time_s": round(cpu_time_s, 1)})
     print(report.table(summary))
-    print(f"{len(results)} trials ({runner}, {args.world} world) in {run_time_s:.1f} s of wall-clock time")
+    print(f"{len(results)} trials ({runner}, {args.world} world) in {run_time_s:.1f} s of wall-clock time, "
+          f"{cpu_time_s:.1f} s of this process's CPU time")
     print(f"results and figures in {args.out}/")
     return 0
 

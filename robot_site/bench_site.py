@@ -1,7 +1,8 @@
 """``hmi-bench site``: the control cycle's compute time and the real-time loop's deadline misses.
 
 1. Compute time: :meth:`SiteController.step` (watchdog, AMT, virtual pose, DLS IK on Pinocchio,
-   Ruckig, position-limit braking, limit check, sim driver; the EE camera on every
+   Ruckig, position-limit braking, limit check, sim driver and its world (``--world``: kinematic
+   or MuJoCo, whose camera cycles render offscreen); the EE camera on every
    ``rate/50``-th cycle) in simulated time, with a hand moving on a 5 cm circle at 30 Hz, timed
    cycle by cycle on ``perf_counter``. Quoted: median and p99 over all cycles, over the cycles
    without the camera, and over the camera cycles; plus the two big stages alone (``ik.solve``,
@@ -33,6 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cycles", type=int, default=20000, help="cycles timed for the compute time (default 20000)")
     parser.add_argument("--model", default="grb3016", help="robot model (default grb3016)")
     parser.add_argument("--mapping", default="amt", choices=["amt", "direct"], help="hand mapping (default amt)")
+    parser.add_argument("--world", default="kinematic", choices=["kinematic", "mujoco"],
+                        help="simulated world the driver moves (default kinematic)")
 
 
 def _rig(args, rate_hz: float):
@@ -41,6 +44,7 @@ def _rig(args, rate_hz: float):
     config = SiteConfig()
     config.robot.model = args.model
     config.amt.mapping = args.mapping
+    config.world.kind = args.world
     config.control.rate_hz = rate_hz
     return build_simulated_site(config)
 
@@ -149,6 +153,7 @@ def run(args: argparse.Namespace) -> dict:
     return {
         "benchmark": "site",
         "model": args.model,
+        "world": args.world,
         "mapping": args.mapping,
         "compute": compute,
         "deadline": misses,

@@ -24,9 +24,14 @@ The block: 180 × 90 × 50 mm of pine, ``BLOCK_DENSITY_KG_M3`` = 500 kg/m³ (0.4
 (MuJoCo's default; rubber pads); MuJoCo takes the larger of a pair. Elliptic friction cones with
 ``impratio`` 10 (MuJoCo's advice for grasping: less creep).
 
-What the EE camera sees: the table, the block and the target outline (geom group 0), and one
-marker -- the 50 mm dark square on the block's top (group 3) or at the target's centre (group
-4); robot geoms (group 1) and sites are hidden from it. 4× multisampling: edge pixels are partly
+What the EE camera sees: the table and the target outline (geom group 0), and either the block
+(group 2) with the 50 mm dark square on its top (group 3) or, while the block is grasped, the
+square at the target's centre (group 4); robot geoms (group 1) and sites are hidden from it. The
+held block is hidden too: with the default mount (3 cm beside the tool axis, 0.15 m behind the
+TCP) the 180 mm block below the claws hides the target from the camera, which then sees no
+marker for most of the carry and AMT falls back to its neutral scale (measured in the 5-trial
+lock-step run: AMT's mean placement error 22 mm, against 0.3 mm with the block hidden) -- a
+camera mount problem the kinematic world's camera does not have, kept out of the comparison. 4× multisampling: edge pixels are partly
 dark, as the detector's sub-pixel area expects. Mostly ambient light and no shadows, so that
 every face is lighter than halfway between marker and table and the block's sides never read
 as dark (grey levels: table 220, block top 218, sides 145–180, target outline about 145,
@@ -59,8 +64,8 @@ FRICTION_BLOCK = 0.4
 FRICTION_TABLE = 0.4
 FRICTION_PAD = 1.0
 MARKER_SIZE_M = 0.05
-#: geom groups: the EE camera shows WORLD and one of the markers
-GROUP_WORLD, GROUP_ROBOT, GROUP_BLOCK_MARKER, GROUP_TARGET_MARKER = 0, 1, 3, 4
+#: geom groups: the EE camera shows WORLD, and BLOCK with its marker or the target's marker
+GROUP_WORLD, GROUP_ROBOT, GROUP_BLOCK, GROUP_BLOCK_MARKER, GROUP_TARGET_MARKER = 0, 1, 2, 3, 4
 #: OpenCV camera axes (z forward, y down) → MuJoCo's (looks along −z, y up)
 _CV_TO_MJ = rpy_matrix(math.pi, 0.0, 0.0)
 
@@ -177,7 +182,7 @@ def build(model: RobotModel, block_pose: np.ndarray, target_pose: np.ndarray,
   {_target(target_pose)}
   <body name="block" {_pose_attrs(block_pose[:3, :3], block_pose[:3, 3])}>
     <freejoint name="block"/>
-    <geom name="block" type="box" size="{sx} {sy} {sz}" mass="{block_mass:.9g}" rgba="0.9 0.8 0.65 1"
+    <geom name="block" type="box" size="{sx} {sy} {sz}" mass="{block_mass:.9g}" rgba="0.9 0.8 0.65 1" group="{GROUP_BLOCK}"
           friction="{FRICTION_BLOCK} 0.005 0.0001"/>
     <geom name="block_marker" type="box" pos="0 0 {sz + 0.0005}" size="{half} {half} 0.0005" contype="0"
           conaffinity="0" mass="0" group="{GROUP_BLOCK_MARKER}" rgba="0.1 0.1 0.1 1"/>

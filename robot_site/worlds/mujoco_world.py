@@ -149,7 +149,8 @@ class MujocoDriver(SimDriver):
 
 class MujocoEECamera:
     """The wrist camera rendered by MuJoCo, through the distance detector (module docstring).
-    It shows the world's current goal marker (:func:`robot_site.worlds.base.goal_marker`)."""
+    It shows the world's current goal marker (:func:`robot_site.worlds.base.goal_marker`), and
+    not the held block (:mod:`.mjcf`)."""
 
     def __init__(self, world: MujocoWorld, renderer: mujoco.Renderer, config: CameraConfig):
         self.world, self.renderer, self.config = world, renderer, config
@@ -163,7 +164,10 @@ class MujocoEECamera:
         groups = self._option.geomgroup
         groups[:] = 0
         groups[mjcf.GROUP_WORLD] = 1
-        groups[mjcf.GROUP_TARGET_MARKER if self.world.grasped else mjcf.GROUP_BLOCK_MARKER] = 1
+        if self.world.grasped:
+            groups[mjcf.GROUP_TARGET_MARKER] = 1
+        else:
+            groups[mjcf.GROUP_BLOCK] = groups[mjcf.GROUP_BLOCK_MARKER] = 1
         self.renderer.update_scene(self.world.data, self._camera, self._option)
         return cv2.cvtColor(self.renderer.render(), cv2.COLOR_RGB2GRAY)
 
