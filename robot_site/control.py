@@ -36,12 +36,15 @@ import numpy as np
 import pinocchio as pin
 
 from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, EETwist, amt_scale
-from robot_site.driver import RobotDriver, SimDriver, SimWorld
-from robot_site.ee_camera import CameraConfig, EECamera, SimulatedEECamera, VideoCaptureCamera
+from robot_site.driver import RobotDriver
+from robot_site.ee_camera import CameraConfig, EECamera, VideoCaptureCamera
 from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
 from robot_site.link import FAULT, TRACK, HoldOnDropout, LinkConfig
-from robot_site.model import RobotModel, load_robot
+from robot_site.loader import load_robot
+from robot_site.model import RobotModel
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
+from robot_site.worlds.base import World
+from robot_site.worlds.factory import WORLD_KINDS, build_world
 from shared import keys
 from shared.config import require_positive
 from shared.geometry import quat_from_matrix
@@ -53,17 +56,24 @@ log = logging.getLogger(__name__)
 @dataclass
 class RobotConfig:
     """Which arm: ``id`` names it on the wire (``hmi/<id>/...``); ``model`` is a shipped robot
-    name, a robot ``.toml`` or a ``.urdf`` (then ``limits`` is its robot file)."""
+    name, a robot ``.toml`` or a ``.urdf``. A URDF's limits, TCP, home and cell come from the
+    URDF (:mod:`robot_site.loader`); ``limits`` is a robot file that overrides any of them,
+    ``tcp_frame`` the URDF link of the TCP, ``tcp_offset_m`` the TCP's offset from that frame
+    (or, for a DH robot, from its flange)."""
 
     id: str = keys.DEFAULT_ROBOT
     model: str = "grb3016"
     limits: str = ""
+    tcp_frame: str = ""
+    tcp_offset_m: tuple[float, ...] = ()
 
     def validate(self) -> None:
         keys.check_robot_id(self.id)
         if self.limits and not self.model.endswith(".urdf"):
             raise ValueError(f"limits: a limits file ({self.limits}) goes with a .urdf model, not {self.model!r} "
                              "(a robot .toml has its limits)")
+        if len(self.tcp_offset_m) not in (0, 3):
+            raise ValueError(f"tcp_offset_m: expected [x, y, z] in metres, got {list(self.tcp_offset_m)}")
 
 
 @dataclass
@@ -88,13 +98,17 @@ class ControlConfig:
 
 @dataclass
 class WorldConfig:
-    """The simulated world (sim driver). ``drive_fault_after_s`` > 0: a drill, the simulated drive
-    reports a fault after that many seconds of commands (0: never)."""
+    """The simulated world (sim driver): ``kind`` is ``kinematic`` (the default, faster) or
+    ``mujoco`` (physics, :mod:`robot_site.worlds`). ``drive_fault_after_s`` > 0: a drill, the
+    simulated drive reports a fault after that many seconds of commands (0: never)."""
 
+    kind: str = "kinematic"
     seed: int = 0
     drive_fault_after_s: float = 0.0
 
     def validate(self) -> None:
+        if self.kind not in WORLD_KINDS:
+            raise ValueError(f"kind: expected one of {', '.join(WORLD_KINDS)}, got {self.kind!r}")
         if not self.drive_fault_after_s >= 0:
             raise ValueError(f"drive_fault_after_s: {self.drive_fault_after_s} must be >= 0 (0: no drill)")
 
@@ -280,13 +294,13 @@ class SiteController:
         return self._virtual.copy()
 
 
-def build_simulated_site(config: SiteConfig) -> tuple[SiteController, SimWorld]:
-    """The site on the simulated arm: ``config.robot`` model, a :class:`SimWorld` seeded with
-    ``config.world.seed``, a :class:`SimDriver` at the control rate and the EE camera of
+def build_simulated_site(config: SiteConfig) -> tuple[SiteController, World]:
+    """The site on the simulated arm: ``config.robot`` model, the world of ``config.world.kind``
+    seeded with ``config.world.seed``, its driver at the control rate and the EE camera of
     ``config.camera.source``. Raises ``ConfigError``/``ValueError`` for unusable settings."""
-    model = load_robot(config.robot.model, config.robot.limits or None)
-    world = SimWorld(model.cell, seed=config.world.seed)
-    driver = SimDriver(model, world, config.control.rate_hz, fault_after_s=config.world.drive_fault_after_s or None)
-    camera = (SimulatedEECamera(world, config.camera) if config.camera.source == "sim"
-              else VideoCaptureCamera(config.camera))
+    r, w = config.robot, config.world
+    model = load_robot(r.model, r.limits or None, r.tcp_frame, r.tcp_offset_m)
+    world, driver, sim_camera = build_world(w.kind, model, w.seed, config.control.rate_hz, config.camera,
+                                            w.drive_fault_after_s or None)
+    camera = sim_camera if config.camera.source == "sim" else VideoCaptureCamera(config.camera)
     return SiteController(config, model, driver, camera), world
