@@ -4,7 +4,10 @@ A fixed-rate real-time loop (default 500 Hz) calls :meth:`SiteController.step` w
 hand sample from Zenoh (:class:`~robot_site.link.HandLink`), the station's liveliness and any
 e-stop; it declares the site's liveliness token ``hmi/<robot>/alive/site`` and publishes
 ``RobotState`` on ``hmi/<robot>/state`` and, with the simulated driver, ``SceneState`` on
-``hmi/<robot>/scene`` (both at ``telemetry_rate_hz``, default 50 Hz). ``--jsonl`` logs the same
+``hmi/<robot>/scene`` (both at ``telemetry_rate_hz``, default 50 Hz). It answers the queryable
+``hmi/<robot>/model`` with the robot's description (:mod:`robot_site.model_server`) and streams
+the EE camera as JPEG on ``hmi/<robot>/camera/ee`` (:mod:`robot_site.camera_stream`, its own
+thread; ``[stream]`` in site.toml, ``--no-camera-stream`` to switch it off). ``--jsonl`` logs the same
 telemetry, one JSON object per line (``{"state": {...}, "scene": {...}, "counters": {...}}``);
 ``counters`` are the site's own: loop cycles, overruns and skipped cycles, hand samples accepted
 and superseded, payloads rejected (total and per reason), driver commands and limit violations.
@@ -31,9 +34,11 @@ from pathlib import Path
 from typing import Callable
 
 from robot_site.amt import MAPPINGS
+from robot_site.camera_stream import open_ee_stream
 from robot_site.control import SiteConfig, build_simulated_site
 from robot_site.link import FAULT, HandLink
 from robot_site.model import available_robots
+from robot_site.model_server import ModelServer, describe
 from shared import config as cfg
 from shared import keys
 from shared import session as zsession
@@ -102,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jsonl", default=None, metavar="FILE", help="write the telemetry to FILE, one JSON per line")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the simulated world's block and target placement (world.seed; default 0)")
+    p.add_argument("--no-camera-stream", action="store_true",
+                   help="do not stream the EE camera to the operator (stream.enabled = false)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     zsession.add_arguments(p, config_flag="--zenoh-config")
     return p
@@ -141,7 +148,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = cfg.load(SiteConfig, site_toml, overrides)
         settings = zsession.settings_from_args(args)
+        if args.no_camera_stream:
+            config.stream.enabled = False
         controller, world = build_simulated_site(config)
+        description = describe(controller.model, config.robot.id, config.camera,
+                               config.robot.model if Path(config.robot.model).suffix == ".urdf" else None)
         jsonl = open(args.jsonl, "w", buffering=1) if args.jsonl else None  # line-buffered: readable while running
     except (cfg.ConfigError, ValueError, OSError) as exc:
         log.error("%s", exc)
@@ -163,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     token = zs.liveliness().declare_token(keys.alive(robot, "site"))
     pub_state = zsession.declare_publisher(zs, keys.state(robot), RobotState)
     pub_scene = zsession.declare_publisher(zs, keys.scene(robot), SceneState)
+    model_server = ModelServer(zs, description)
+    stream, sim_frames = open_ee_stream(zs, robot, config.stream, config.camera, camera)
     loop = FixedRateLoop(config.control.rate_hz)
     telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
     seq = 0
@@ -186,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
             scene = world.scene(seq, now)
             pub_state.put(state.encode())
             pub_scene.put(scene.encode())
+            if sim_frames is not None:
+                sim_frames.offer(now, world)
             if jsonl is not None:
                 try:
                     jsonl.write(_telemetry_line(state, scene, counters()) + "\n")
@@ -206,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
         log.info("stopped after %d cycles: %d overruns (%d cycles skipped), %d samples accepted, "
                  "%d rejected %s, mode %s", loop.cycles, loop.overruns, loop.skipped, link.accepted,
                  link.rejected, dict(link.rejected_by_reason), controller.watchdog.mode)
+        if stream is not None:
+            stream.close()
+        model_server.close()
         link.close()
         token.undeclare()
         pub_state.undeclare()

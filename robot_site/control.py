@@ -36,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, EETwist, amt_scale
+from robot_site.camera_stream import StreamConfig
 from robot_site.driver import RobotDriver, SimDriver, SimWorld
 from robot_site.ee_camera import CameraConfig, EECamera, SimulatedEECamera, VideoCaptureCamera
 from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
@@ -107,6 +108,7 @@ class SiteConfig:
     link: LinkConfig = field(default_factory=LinkConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
+    stream: StreamConfig = field(default_factory=StreamConfig)
 
 
 class CycleOutput:

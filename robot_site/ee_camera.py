@@ -198,6 +198,7 @@ class VideoCaptureCamera:
         if not self._cap.isOpened():
             raise ValueError(f"EE camera: cannot open video source {config.device!r}")
         self._distance: float | None = None
+        self._frame: tuple[np.ndarray, float] | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ee-camera", daemon=True)
         self._thread.start()
@@ -211,15 +212,20 @@ class VideoCaptureCamera:
             ok, frame = self._cap.read()
             if not ok:
                 log.warning("EE camera: no frame from %r; distance unknown", self.config.device)
-                self._distance = None
+                self._distance = self._frame = None
                 self._stop.wait(0.5)
                 continue
+            self._frame = (frame, time.time())
             self._distance = self.detector.detect(frame)
             self._stop.wait(max(0.0, start + period - time.monotonic()))
 
     def distance(self, tcp_pose: np.ndarray) -> float | None:
         """The latest detected distance (m), or None."""
         return self._distance
+
+    def latest_frame(self) -> tuple[np.ndarray, float] | None:
+        """The latest frame read and its capture time (UNIX s), or None (for the operator's stream)."""
+        return self._frame
 
     def close(self) -> None:
         self._stop.set()

@@ -10,6 +10,8 @@ import re
 PREFIX = "hmi"
 DEFAULT_ROBOT = "arm0"
 ROLES = ("station", "site")
+#: site cameras streamed to the operator: the end-effector camera and a fixed view of the cell
+CAMERAS = ("ee", "scene")
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -47,3 +49,15 @@ def alive(robot: str = DEFAULT_ROBOT, role: str = "station") -> str:
     if role not in ROLES:
         raise ValueError(f"unknown role {role!r}; expected one of {ROLES}")
     return f"{PREFIX}/{check_robot_id(robot)}/alive/{role}"
+
+
+def camera(robot: str = DEFAULT_ROBOT, name: str = "ee") -> str:
+    """JPEG frames of a site camera (``ee`` or ``scene``), site → any; metadata in the attachment."""
+    if name not in CAMERAS:
+        raise ValueError(f"unknown camera {name!r}; expected one of {CAMERAS}")
+    return f"{PREFIX}/{check_robot_id(robot)}/camera/{name}"
+
+
+def model(robot: str = DEFAULT_ROBOT) -> str:
+    """Queryable of the robot's description (kinematics, limits, cell), answered by the site."""
+    return f"{PREFIX}/{check_robot_id(robot)}/model"

@@ -5,7 +5,7 @@ Every message is a msgpack map with an envelope and a body:
 =========  ==============================================================
 ``v``      schema version ``[major, minor]``; a different major is refused,
            a newer minor is accepted (unknown keys are ignored)
-``type``   ``"hand"``, ``"state"``, ``"scene"`` or ``"estop"``
+``type``   ``"hand"``, ``"state"``, ``"scene"``, ``"estop"`` or ``"camera"``
 ``seq``    sender's sequence number, integer in ``[0, 2**63)``
 ``t``      sender's wall-clock time when the message was stamped, UNIX s
 =========  ==============================================================
@@ -256,8 +256,21 @@ class EStop(Message):
     reason: str = wire(text, "")
 
 
+@dataclass(frozen=True)
+class CameraFrame(Message):
+    """Metadata of one site camera frame, site → any: the Zenoh *attachment* of a put on
+    ``hmi/<robot>/camera/<name>`` whose payload is the JPEG itself (no decoder has to parse a
+    large msgpack binary). ``seq`` counts the frames of that camera, ``t`` is when it was sent."""
+
+    TYPE: ClassVar[str] = "camera"
+    t_capture: float = wire(_TIME)
+    width_px: int = wire(integer(1, 8192))
+    height_px: int = wire(integer(1, 8192))
+    quality: int = wire(integer(1, 100))
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (HandSample, RobotState, SceneState, EStop)
+    cls.TYPE: cls for cls in (HandSample, RobotState, SceneState, EStop, CameraFrame)
 }
 
 

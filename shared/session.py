@@ -60,12 +60,15 @@ class QoS:
 
 
 #: Per-message-type QoS. Hand samples are real-time, express and dropped under congestion:
-#: a late sample is worth less than the next one. An E-stop is never dropped.
+#: a late sample is worth less than the next one. An E-stop is never dropped. Camera frames
+#: (JPEG payload, :class:`~shared.messages.CameraFrame` attachment) yield to everything else.
 QOS: dict[str, QoS] = {
     messages.HandSample.TYPE: QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, True),
     messages.EStop.TYPE: QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True),
     messages.RobotState.TYPE: QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.DROP, False),
     messages.SceneState.TYPE: QoS(zenoh.Priority.DATA, zenoh.CongestionControl.DROP, False),
+    # camera frames: lowest data priority, dropped under congestion, never ahead of a hand sample
+    messages.CameraFrame.TYPE: QoS(zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP, False),
 }
 
 

@@ -64,3 +64,51 @@ class Rig:
             if record:
                 out.append(self.ee()[:3, 3])
         return np.array(out)
+
+
+URDF_ARM = """<robot name="urdf_arm">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="l4"/><link name="l5"/>
+  <link name="flange"/>
+  <joint name="yaw" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="shoulder" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0 0 0.3" rpy="0 0 0"/><axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="elbow" type="revolute"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0.35 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="tilt" type="revolute"><parent link="l3"/><child link="l4"/>
+    <origin xyz="0.3 0 0" rpy="0.2 0 0"/><axis xyz="0 0.6 0.8"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="roll" type="revolute"><parent link="l4"/><child link="l5"/>
+    <origin xyz="0.05 0 0" rpy="0 0 0"/><axis xyz="1 0 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="flange_fixed" type="fixed"><parent link="l5"/><child link="flange"/>
+    <origin xyz="0.05 0 0" rpy="0 1.5708 0"/></joint>
+</robot>
+"""
+
+URDF_ARM_LIMITS = """name = "urdf_arm"
+description = "a 5-joint URDF test arm (one joint axis not along x, y or z)"
+flange_frame = "flange"
+home_q_deg = [0.0, 30.0, 60.0, 0.0, 0.0]
+[tool]
+xyz_m = [0.0, 0.0, 0.1]
+[cell]
+table_z_m = -0.45
+region_x_m = [0.3, 0.45]
+region_y_m = [-0.2, 0.2]
+""" + "".join(f"""[[joint]]
+name = "{name}"
+q_min_deg = -150.0
+q_max_deg = 150.0
+dq_max_deg_s = 90.0
+ddq_max_deg_s2 = 300.0
+dddq_max_deg_s3 = 3000.0
+""" for name in ("yaw", "shoulder", "elbow", "tilt", "roll"))
+
+
+def write_urdf_arm(directory) -> tuple:
+    """The URDF test arm and its limits file in ``directory``: (urdf path, limits path)."""
+    from pathlib import Path
+
+    urdf, limits = Path(directory) / "urdf_arm.urdf", Path(directory) / "urdf_arm.toml"
+    urdf.write_text(URDF_ARM)
+    limits.write_text(URDF_ARM_LIMITS)
+    return urdf, limits
