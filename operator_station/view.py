@@ -52,10 +52,12 @@ import cv2
 import numpy as np
 from aiohttp import WSCloseCode, WSMsgType, web
 
-from operator_station.camera import project
 from operator_station.config import CameraIntrinsics
-from operator_station.pipeline import HandEstimate, check_frame
+from operator_station.pipeline import HandEstimate
+from operator_station.remote_site import RemoteSite
 from operator_station.source import Frame
+from operator_station.view_push import BrowserClient
+from operator_station.view_render import render
 from shared import keys, messages
 from shared.config import require_positive
 from shared.session import declare_publisher
@@ -66,13 +68,6 @@ DEFAULT_ADDRESS = "127.0.0.1:8080"
 STATIC_DIR = Path(__file__).with_name("view_static")
 KINDS = ("color", "depth")
 ESTOP_SOURCE = "station-view"
-
-MARKER_NAMES = ("palm", "thumb", "index")
-MARKER_BGR = ((40, 40, 230), (230, 120, 20), (230, 200, 40))  # red palm, blue tips
-AXIS_BGR = ((0, 0, 255), (0, 200, 0), (255, 60, 0))  # hand x, y, z
-WINDOW_BGR = (0, 230, 255)
-TRACKING_BGR, LOST_BGR = (40, 160, 40), (30, 30, 200)
-
 
 @dataclass
 class ViewConfig:
@@ -132,71 +127,6 @@ class SpeedMeter:
         self.samples.clear()
 
 
-# ---------------------------------------------------------------------------
-# Drawing
-# ---------------------------------------------------------------------------
-def colorize_depth(depth_m: np.ndarray, range_m: tuple[float, float]) -> np.ndarray:
-    """BGR image of a depth image: near red → far blue (turbo colour map) over ``range_m``,
-    black where there is no reading (NaN)."""
-    near, far = range_m
-    valid = np.isfinite(depth_m)
-    scaled = np.clip((far - np.where(valid, depth_m, far)) * (255.0 / (far - near)), 0, 255).astype(np.uint8)
-    image = cv2.applyColorMap(scaled, cv2.COLORMAP_TURBO)
-    image[~valid] = 0
-    return image
-
-
-def _point(px) -> tuple[int, int] | None:
-    """Integer pixel of a finite (u, v) within drawing range, else None."""
-    if not np.all(np.isfinite(px)) or np.any(np.abs(px) > 1e5):
-        return None
-    return int(round(px[0])), int(round(px[1]))
-
-
-def _banner(image: np.ndarray, text: str, bgr: tuple[int, int, int]) -> None:
-    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_DUPLEX, 1.3, 3)
-    cv2.rectangle(image, (0, 0), (w + 24, h + base + 20), bgr, cv2.FILLED)
-    cv2.putText(image, text, (12, h + 10), cv2.FONT_HERSHEY_DUPLEX, 1.3, (255, 255, 255), 3, cv2.LINE_AA)
-
-
-def render(frame: Frame, estimate: HandEstimate, kind: str, intr: CameraIntrinsics, config: ViewConfig) -> np.ndarray:
-    """The annotated BGR image of one frame: colour or colourised depth (``kind``), the
-    CamShift window, the markers, the hand frame and the TRACKING / LOST banner. A frame the
-    pipeline could not use gives a grey image saying why."""
-    problem = check_frame(frame, intr.width, intr.height)
-    if problem is not None:
-        image = np.full((intr.height, intr.width, 3), 64, np.uint8)
-        _banner(image, "BAD FRAME", LOST_BGR)
-        cv2.putText(image, problem[:80], (10, intr.height // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
-        return image
-    image = frame.color_bgr.copy() if kind == "color" else colorize_depth(frame.depth_m, config.depth_range_m)
-    if estimate.camshift_box is not None:
-        corners = cv2.boxPoints(estimate.camshift_box)
-        if np.all(np.isfinite(corners)):
-            cv2.polylines(image, [np.round(corners).astype(np.int32)], True, WINDOW_BGR, 2, cv2.LINE_AA)
-    if estimate.tracking:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            filtered = project(estimate.markers_m, intr)
-            tips_m = estimate.position_m + config.axis_length_m * estimate.R.T  # rows: hand x, y, z axes
-            axes = project(np.vstack([estimate.position_m, tips_m]), intr)
-        for px, bgr in zip(filtered, MARKER_BGR):
-            if (p := _point(px)) is not None:
-                cv2.circle(image, p, 11, bgr, 2, cv2.LINE_AA)
-        origin = _point(axes[0]) if estimate.position_m[2] > 0 else None
-        for px, tip_m, bgr in zip(axes[1:], tips_m, AXIS_BGR):
-            if origin is not None and tip_m[2] > 0 and (p := _point(px)) is not None:
-                cv2.arrowedLine(image, origin, p, bgr, 3, cv2.LINE_AA, tipLength=0.25)
-    for px, found, bgr in zip(estimate.marker_pixels, estimate.detected, MARKER_BGR):
-        if found and (p := _point(px)) is not None:
-            cv2.circle(image, p, 5, bgr, cv2.FILLED, cv2.LINE_AA)
-            cv2.circle(image, p, 5, (255, 255, 255), 1, cv2.LINE_AA)
-    _banner(image, "TRACKING" if estimate.tracking else "LOST", TRACKING_BGR if estimate.tracking else LOST_BGR)
-    grip = "closed" if estimate.grip_closed else "open"
-    cv2.putText(image, f"frame {estimate.frame}  grip {grip} {1e3 * estimate.aperture_m:.0f} mm",
-                (10, intr.height - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 2, cv2.LINE_AA)
-    return image
-
-
 def _num(x, digits: int = 4) -> float | None:
     """A JSON-safe rounded number (None for a missing or non-finite one)."""
     return None if x is None or not math.isfinite(x) else round(float(x), digits)
@@ -205,37 +135,6 @@ def _num(x, digits: int = 4) -> float | None:
 # ---------------------------------------------------------------------------
 # The view
 # ---------------------------------------------------------------------------
-class _Client:
-    """One browser: what it watches, and the newest frame and status not sent yet."""
-
-    def __init__(self, ws: web.WebSocketResponse) -> None:
-        self.ws = ws
-        self.kind = "color"
-        self.frame: bytes | None = None
-        self.status: str | None = None
-        self.ready = asyncio.Event()
-
-    def offer(self, frame: bytes | None = None, status: str | None = None) -> None:
-        """Replace what is waiting to be sent (loop thread)."""
-        self.frame = frame if frame is not None else self.frame
-        self.status = status if status is not None else self.status
-        self.ready.set()
-
-    async def pump(self) -> None:
-        """Send the newest status and frame whenever there are new ones."""
-        while not self.ws.closed:
-            await self.ready.wait()
-            self.ready.clear()
-            status, frame, self.status, self.frame = self.status, self.frame, None, None
-            try:
-                if status is not None:
-                    await self.ws.send_str(status)
-                if frame is not None:
-                    await self.ws.send_bytes(frame)
-            except (ConnectionError, RuntimeError):  # the browser went away; its handler cleans up
-                return
-
-
 class OperatorView:
     """The operator view web server and pipeline consumer (module docstring).
 
@@ -272,7 +171,7 @@ class OperatorView:
         self._history: collections.deque[dict] = collections.deque(
             maxlen=int(math.ceil(self.config.history_s / self.config.status_period_s)))
         # web server (its own thread and loop)
-        self._clients: set[_Client] = set()
+        self._clients: set[BrowserClient] = set()
         self._wanted: frozenset[str] = frozenset()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._http_thread: threading.Thread | None = None
@@ -280,6 +179,7 @@ class OperatorView:
         self._runner: web.AppRunner | None = None
         self._status_task: asyncio.Task | None = None
         self._subscriber = self._estop_publisher = None
+        self.remote: RemoteSite | None = None
 
     @property
     def url(self) -> str:
@@ -302,6 +202,7 @@ class OperatorView:
         if self.session is not None:
             self._subscriber = self.session.declare_subscriber(keys.state(self.robot), self._on_state)
             self._estop_publisher = declare_publisher(self.session, keys.estop(self.robot), messages.EStop)
+            self.remote = RemoteSite(self.session, self.robot, self._push_remote)
         self._encoder = threading.Thread(target=self._encode_loop, name="hmi-view-encoder", daemon=True)
         self._encoder.start()
         log.info("operator view on %s (%s)", self.url,
@@ -317,6 +218,9 @@ class OperatorView:
         if self._encoder is not None:
             self._encoder.join()
             self._encoder = None
+        if self.remote is not None:
+            self.remote.close()
+            self.remote = None
         for entity in (self._subscriber, self._estop_publisher):
             if entity is not None:
                 entity.undeclare()
@@ -396,6 +300,8 @@ class OperatorView:
             self.states_received += 1
             self._state, self._state_rx_s = state, time.monotonic()
             self._ee_speed_m_s = self._ee_meter.update(state.t, state.ee_position_m)
+        if self.remote is not None:
+            self.remote.on_state(state)
 
     def publish_estop(self, engage: bool) -> messages.EStop:
         """Publish an engage (True) or release (False) on ``hmi/<robot>/estop``; returns the message.
@@ -437,6 +343,9 @@ class OperatorView:
             "link": "none" if self.session is None else ("up" if link_up else "down"),
             "telemetry_age_s": _num(age_s, 3), "states_received": received, "states_rejected": rejected,
             "robot": robot, "hand": hand, "point": point,
+            "site_view": None if self.remote is None else {
+                "model": None if self.remote.description is None else self.remote.description.name,
+                "ee_frames": self.remote.ee_frames, "rejected": dict(self.remote.rejected)},
             "view": {"frames_in": self.frames_in, "frames_encoded": self.frames_encoded,
                      "frames_dropped": self.frames_dropped, "max_fps": self.config.max_fps},
         }
@@ -478,15 +387,25 @@ class OperatorView:
                 self._history.append(status["point"])
                 text = json.dumps(status, allow_nan=False)
                 for client in self._clients:
-                    client.offer(status=text)
+                    client.offer("status", text)
             except Exception:  # a status that cannot be made must not end the updates
                 log.exception("operator view: status update failed")
             await asyncio.sleep(self.config.status_period_s)
 
+    def _push_remote(self, slot: str, value: object) -> None:
+        """From a Zenoh thread: offer the remote site's newest ``slot`` to every browser."""
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(self._offer_all, slot, value)
+
+    def _offer_all(self, slot: str, value: object) -> None:
+        for client in self._clients:
+            client.offer(slot, value)
+
     def _push_frame(self, kind: str, jpeg: bytes) -> None:
         for client in self._clients:
             if client.kind == kind:
-                client.offer(frame=jpeg)
+                client.offer("frame", jpeg)
 
     def _update_wanted(self) -> None:
         self._wanted = frozenset(c.kind for c in self._clients)
@@ -495,11 +414,13 @@ class OperatorView:
         # JPEGs do not deflate: no per-message compression; a stuck browser gets 1 s to close
         ws = web.WebSocketResponse(heartbeat=5.0, max_msg_size=4096, compress=False, timeout=1.0)
         await ws.prepare(request)
-        client = _Client(ws)
+        client = BrowserClient(ws)
         await ws.send_str(json.dumps({"type": "history", "history_s": self.config.history_s,
                                       "points": list(self._history)}))
         self._clients.add(client)
         self._update_wanted()
+        for slot, value in (self.remote.latest() if self.remote is not None else {}).items():
+            client.offer(slot, value)
         pump = asyncio.get_running_loop().create_task(client.pump())
         try:
             async for msg in ws:
@@ -511,7 +432,7 @@ class OperatorView:
             pump.cancel()
         return ws
 
-    def _on_client_message(self, client: _Client, text: str) -> None:
+    def _on_client_message(self, client: BrowserClient, text: str) -> None:
         try:
             msg = json.loads(text)
             kind = msg["kind"] if isinstance(msg, dict) and msg.get("type") == "view" else None

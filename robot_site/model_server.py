@@ -17,7 +17,6 @@ import logging
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from robot_site.driver import BLOCK_SIZE_M
 from robot_site.ee_camera import CameraConfig, mount_transform

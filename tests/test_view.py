@@ -1,11 +1,14 @@
 """The operator view (``operator_station.view``): served by aiohttp, watched in a real headless
-Chromium (selenium), with a real router, site and station as subprocesses."""
+Chromium (selenium), with a real router, site and station as subprocesses. The browser reaches
+nothing but loopback (a dead proxy and a resolver that finds no name): the page, three.js
+included, must come from the station alone."""
 
 from __future__ import annotations
 
 import asyncio
 import json
 import logging
+import re
 import shutil
 import socket
 import threading
@@ -15,14 +18,21 @@ import aiohttp
 import cv2
 import numpy as np
 import pytest
+from site_support import write_urdf_arm
 
 from experiment.processes import Process, Router, free_port, wait_for_port
 from operator_station.cli import main
 from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline
 from operator_station.synthetic import SyntheticSource
-from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address, render
+from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address
+from operator_station.view_render import render
 from shared import keys, messages, session
+
+try:
+    from selenium.webdriver import ActionChains
+except ImportError:  # the Chromium tests are skipped without selenium too
+    ActionChains = None
 
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 needs_chromium = pytest.mark.skipif(
@@ -30,7 +40,10 @@ needs_chromium = pytest.mark.skipif(
     reason="Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--window-size=1300,1000")
+                  "--window-size=1280,1000",
+                  # no network but the station's: every name unresolvable, every non-loopback URL to a dead proxy
+                  "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1", "--proxy-server=http://127.0.0.1:9")
+VIEWPORT = {"width": 1280, "height": 800, "deviceScaleFactor": 1, "mobile": False}
 
 
 def test_address_argument():
@@ -214,10 +227,30 @@ def browser(tmp_path):
         options.add_argument(flag)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     driver.set_page_load_timeout(20)
+    driver.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", VIEWPORT)  # the layout's target size
     try:
         yield driver
     finally:
         driver.quit()
+
+
+def _canvas(browser) -> np.ndarray:
+    return _image(browser.find_element("css selector", "#scene3d canvas").screenshot_as_png)
+
+
+def _drawn(image: np.ndarray) -> float:
+    """Share of the canvas that is not its background colour (#1c2026)."""
+    return float((np.abs(image - (0x26, 0x20, 0x1C)).sum(axis=2) > 30).mean())
+
+
+def _page_only_from_the_station(browser, port: int) -> None:
+    """Everything the page loaded came from the station, and the internet is out of reach."""
+    urls = browser.execute_script("return performance.getEntriesByType('resource').map((e) => e.name)")
+    assert any(u.endswith("/static/vendor/three/three.core.js") for u in urls)
+    assert all(u.startswith(f"http://127.0.0.1:{port}/") or u.startswith(f"ws://127.0.0.1:{port}/") for u in urls), urls
+    outside = browser.execute_async_script(
+        "const done = arguments[0]; fetch('https://unpkg.com/three').then(() => done('reached'), (e) => done(String(e)))")
+    assert outside != "reached" and "Failed to fetch" in outside
 
 
 @needs_chromium
@@ -238,14 +271,19 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             browser.get(f"http://127.0.0.1:{view_port}/")
             assert browser.title == "HMI operator view"
             text = lambda element_id: browser.find_element("id", element_id).text  # noqa: E731
+            script = browser.execute_script
             camera = browser.find_element("id", "camera")
-            _until(lambda: browser.execute_script("return arguments[0].naturalWidth", camera) == 640, 15,
+            _until(lambda: script("return arguments[0].naturalWidth", camera) == 640, 15,
                    "a camera frame on the page")
             first = _image(camera.screenshot_as_png)
             time.sleep(0.6)
             second = _image(camera.screenshot_as_png)
-            assert first.shape[:2] == second.shape[:2] and first.shape[1] >= 600
+            assert first.shape[:2] == second.shape[:2] and first.shape[1] >= 300
             assert np.abs(first - second).mean() > 0.5, "the camera image did not change"
+            # the whole page fits 1280 × 800
+            assert script("return [innerWidth, innerHeight]") == [1280, 800]
+            assert script("return [document.documentElement.scrollWidth, document.documentElement.scrollHeight]") \
+                == [1280, 800], "the page does not fit 1280 × 800"
 
             # the mode shown is the site's (the site tracks the synthetic hand)
             _until(lambda: watcher.mode == "TRACK", 20, f"the site in TRACK (last mode {watcher.mode})")
@@ -253,11 +291,49 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             assert text("link") == "LINK UP" and text("tracking") == "TRACKING"
             assert float(text("amt-scale")) > 0
 
+            # the 3D view: the arm from the site's description, moving with its joint positions
+            _until(lambda: script("return window.hmi3d.model") == "grb3016", 15, "the 3D view built from hmi/arm0/model")
+            assert script("return window.hmi3d.error") is None
+            assert text("scene3d-label").startswith("grb3016 (DH, nominal estimate) · ")
+            _until(lambda: f" · {watcher.mode} · " in text("scene3d-label"), 5, "the site's mode on the 3D view")
+            _until(lambda: watcher.mode == "TRACK", 20, f"the site in TRACK (last mode {watcher.mode})")
+            poses = script("return window.hmi3d.poses")
+            moving = [_canvas(browser)]
+            time.sleep(0.8)
+            moving.append(_canvas(browser))
+            assert script("return window.hmi3d.poses") >= poses + 10, "fewer poses than the 50 Hz telemetry"
+            assert _drawn(moving[0]) > 0.2, "the 3D canvas is (nearly) empty"
+            assert np.abs(moving[0] - moving[1]).mean() > 0.2, "the 3D view did not change as the arm moved"
+
+            # the EE camera image updates and shows its age
+            ee = browser.find_element("id", "ee-camera")
+            _until(lambda: script("return arguments[0].naturalWidth", ee) == 320, 10, "an EE camera frame")
+            src = ee.get_attribute("src")
+            _until(lambda: ee.get_attribute("src") != src, 5, "a new EE camera frame")
+            assert re.search(r"EE camera · age \d+ ms · \d+\.\d fps", text("ee-caption")), text("ee-caption")
+            fps = float(re.search(r"(\d+\.\d) fps", text("ee-caption")).group(1))
+            assert 3.0 <= fps <= 15.0 * 1.1
+
             browser.find_element("id", "estop").click()
             _until(lambda: watcher.mode == "ESTOP", 5, f"the site in ESTOP (mode {watcher.mode})")
             _until(lambda: text("mode") == "ESTOP", 5, "the page showing ESTOP")
             assert "station-view" in text("reason")
+            time.sleep(1.5)  # the arm comes to its jerk-limited stop
+            still = [_canvas(browser)]
+            time.sleep(0.8)
+            still.append(_canvas(browser))
+            assert np.abs(still[0] - still[1]).mean() < 0.05, "the 3D view changed while the arm stood still"
             browser.save_screenshot(str(tmp_path / "estop.png"))
+
+            # mouse orbit moves the view; reset view brings it back
+            ActionChains(browser).drag_and_drop_by_offset(browser.find_element("css selector", "#scene3d canvas"),
+                                                          120, 40).perform()
+            time.sleep(0.3)
+            assert np.abs(_canvas(browser) - still[1]).mean() > 0.5, "dragging did not orbit the view"
+            browser.find_element("id", "reset-view").click()
+            time.sleep(0.3)
+            assert np.abs(_canvas(browser) - still[1]).mean() < 0.05, "reset view did not restore the view"
+            _page_only_from_the_station(browser, view_port)
 
             browser.find_element("id", "release").click()
             _until(lambda: watcher.mode in ("HOLD", "TRACK"), 5, f"the site released (mode {watcher.mode})")
@@ -272,3 +348,34 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             zs.close()
     log = (tmp_path / "station.log").read_text()
     assert "operator view on http://127.0.0.1:" in log and "e-stop ENGAGE published" in log
+    assert "description of grb3016 (dh, 6 joints)" in log
+
+
+@needs_chromium
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["puma560", "urdf"])
+def test_page_draws_other_arms(robot, tmp_path, browser):
+    """The PUMA 560 (DH) and a URDF arm (one joint axis not along x, y or z) on the 3D view."""
+    model = ["--model", robot]
+    if robot == "urdf":
+        urdf, limits = write_urdf_arm(tmp_path)
+        model = ["--model", str(urdf), "--limits", str(limits)]
+    endpoint, view_port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    with Router(listen=[endpoint], log_file=tmp_path / "router.log"):
+        site = Process("hmi-site", ["--connect", endpoint, *model], log_file=tmp_path / "site.log")
+        station = Process("hmi-station", ["--source", "synthetic:wave", "--view", f"127.0.0.1:{view_port}",
+                                          "--connect", endpoint], log_file=tmp_path / "station.log")
+        try:
+            site.start()
+            station.start()
+            wait_for_port(view_port, timeout_s=20.0)
+            browser.get(f"http://127.0.0.1:{view_port}/")
+            name = "urdf_arm" if robot == "urdf" else robot
+            _until(lambda: browser.execute_script("return window.hmi3d.model") == name, 20, f"{name} on the 3D view")
+            _until(lambda: browser.execute_script("return window.hmi3d.poses") > 10, 10, "poses from the telemetry")
+            label = browser.find_element("id", "scene3d-label").text
+            assert label.startswith(f"{name} ({'URDF' if robot == 'urdf' else 'DH'})")
+            assert _drawn(_canvas(browser)) > 0.2
+        finally:
+            station.stop()
+            site.stop()

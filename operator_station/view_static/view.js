@@ -1,4 +1,6 @@
 // Operator view (operator_station/view.py): JPEG frames and JSON status over one WebSocket.
+// The remote site's model, pose and scene go to the 3D view (view3d.js) as "hmi-site" events;
+// an "ee_frame" text announces that the next binary message is the EE camera's JPEG.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -10,9 +12,14 @@ const SERIES = [  // plot: two panels over the last history_s seconds
 ];
 let historyS = 10;
 let points = [];
-let imageUrl = null;
+const imageUrls = {};
 let socket = null;
 let kind = "color";
+let eeNext = null;  // metadata of the EE frame whose JPEG comes next
+let eeMeta = null;  // metadata of the EE frame shown
+const eeFrames = [];  // [seq, t_capture] of the last EE frames: the site's frame rate
+const EE_STALE_S = 1.0;
+window.hmiSite = {};
 
 function fmt(x, digits, unit) {
   return x === null || x === undefined ? "—" : x.toFixed(digits) + (unit ? " " + unit : "");
@@ -20,11 +27,32 @@ function fmt(x, digits, unit) {
 
 function setClass(el, base, cls) { el.className = base + " " + cls; }
 
-function showFrame(blob) {
+function showImage(id, blob) {
   const url = URL.createObjectURL(blob);
-  const img = $("camera");
-  img.onload = () => { if (imageUrl && imageUrl !== url) URL.revokeObjectURL(imageUrl); imageUrl = url; };
+  const img = $(id);
+  img.onload = () => { if (imageUrls[id] && imageUrls[id] !== url) URL.revokeObjectURL(imageUrls[id]); imageUrls[id] = url; };
   img.src = url;
+}
+
+function showEEFrame(meta, blob) {
+  showImage("ee-camera", blob);
+  eeMeta = meta;
+  eeFrames.push([meta.seq, meta.t_capture]);
+  while (eeFrames.length > 16) eeFrames.shift();
+  showEECaption();
+}
+
+function showEECaption() {  // also on a timer: the age keeps growing when frames stop
+  if (!eeMeta) return;
+  const age = Date.now() / 1000 - eeMeta.t_capture;
+  const [first, last] = [eeFrames[0], eeFrames[eeFrames.length - 1]];
+  const span = last[1] - first[1];
+  const fps = span > 0 ? (eeFrames.length - 1) / span : null;
+  const caption = $("ee-caption");
+  caption.textContent = `EE camera · age ${fmt(Math.max(0, age) * 1000, 0, "ms")} · ${fmt(fps, 1, "fps")} · ` +
+    `JPEG q${eeMeta.quality}`;
+  caption.title = `frame #${eeMeta.seq}, ${eeMeta.width_px}×${eeMeta.height_px}, ${eeMeta.bytes} bytes`;
+  caption.className = "caption" + (age > EE_STALE_S ? " stale" : "");
 }
 
 function showStatus(s) {
@@ -111,6 +139,7 @@ function drawPanel(ctx, box, series, tEnd) {
 
 function drawPlot() {
   const canvas = $("plot"), ctx = canvas.getContext("2d");
+  if (canvas.clientWidth && canvas.width !== canvas.clientWidth) canvas.width = canvas.clientWidth;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!points.length) return;
   const tEnd = points[points.length - 1].t;
@@ -128,10 +157,19 @@ function connect() {
     socket.send(JSON.stringify({type: "view", kind}));
   };
   socket.onmessage = (event) => {
-    if (typeof event.data !== "string") { showFrame(event.data); return; }
+    if (typeof event.data !== "string") {
+      if (eeNext) showEEFrame(eeNext, event.data); else showImage("camera", event.data);
+      eeNext = null;
+      return;
+    }
     const msg = JSON.parse(event.data);
     if (msg.type === "history") { historyS = msg.history_s; points = msg.points; drawPlot(); }
     else if (msg.type === "status") showStatus(msg);
+    else if (msg.type === "ee_frame") eeNext = msg;
+    else if (["model", "pose", "scene"].includes(msg.type)) {
+      window.hmiSite[msg.type] = msg;  // the newest of each, for view3d.js if it loads later
+      window.dispatchEvent(new CustomEvent("hmi-site", {detail: msg}));
+    }
   };
   socket.onclose = () => {
     sock.textContent = "STATION DOWN"; setClass(sock, "pill", "down");
@@ -160,4 +198,5 @@ $("estop").addEventListener("click", () => estop(true));
 $("release").addEventListener("click", () => estop(false));
 document.addEventListener("keydown", (e) => { if (e.key === "Escape") estop(true); });
 for (const b of document.querySelectorAll(".toggle button")) b.addEventListener("click", () => chooseKind(b.dataset.kind));
+setInterval(showEECaption, 250);
 connect();
