@@ -25,8 +25,12 @@ from operator_station.cli import main
 from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline
 from operator_station.synthetic import SyntheticSource
+from operator_station.remote_site import RemoteSite
 from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address
 from operator_station.view_render import render
+from robot_site.ee_camera import CameraConfig
+from robot_site.model import load_robot
+from robot_site.model_server import describe
 from shared import keys, messages, session
 
 try:
@@ -179,6 +183,53 @@ def test_telemetry_bad_payloads_dropped_and_link_timeout(router_endpoint):
     finally:
         view.close()
         zs.close()
+
+
+def test_remote_site_shows_only_valid_models_scenes_and_frames(router_endpoint):
+    """What the page's 3D view and EE image get: bad payloads dropped and counted, the rest pushed."""
+    site, station = (session.open_session(session.ZenohSettings(connect=[router_endpoint])) for _ in range(2))
+    pushed, lock = [], threading.Lock()
+
+    def push(slot, value):
+        with lock:
+            pushed.append((slot, value))
+
+    def slots():
+        with lock:
+            return [slot for slot, _ in pushed]
+
+    answer = [b"\x93garbage"]
+    queryable = site.declare_queryable(keys.model("arm4"), lambda q: q.reply(keys.model("arm4"), answer[0]))
+    remote = RemoteSite(station, "arm4", push, retry_s=0.3)
+    try:
+        camera, scene = site.declare_publisher(keys.camera("arm4", "ee")), site.declare_publisher(keys.scene("arm4"))
+        time.sleep(0.5)
+        ok, jpeg = cv2.imencode(".jpg", np.full((24, 32), 128, np.uint8))
+        meta = messages.CameraFrame(seq=0, t=time.time(), t_capture=time.time(), width_px=32, height_px=24, quality=80)
+        camera.put(b"not a jpeg", attachment=meta.encode())
+        camera.put(jpeg.tobytes())  # no attachment
+        camera.put(jpeg.tobytes(), attachment=b"junk")
+        scene.put(b"junk")
+        scene.put(messages.SceneState(seq=1, t=time.time(), ee_position_m=(0.4, 0, 0.3), ee_orientation_wxyz=(1, 0, 0, 0),
+                                      gripper_closed=False, grasped=False, block_position_m=(0.4, 0.1, 0.025),
+                                      block_yaw_rad=0.2, block_size_m=(0.18, 0.09, 0.05),
+                                      target_position_m=(0.45, -0.1, 0.0), target_yaw_rad=0.0).encode())
+        camera.put(jpeg.tobytes(), attachment=meta.encode())
+        _until(lambda: "ee" in slots() and "scene" in slots() and remote.rejected["model"] >= 1, 5, "frame, scene, bad model")
+        assert remote.rejected["camera frame"] == 3 and remote.rejected["scene"] == 1 and remote.ee_frames == 1
+        assert "model" not in slots() and remote.description is None
+        (text, data), = [v for slot, v in pushed if slot == "ee"]
+        assert data == jpeg.tobytes() and json.loads(text)["width_px"] == 32
+        answer[0] = describe(load_robot("puma560"), "arm4", CameraConfig()).encode()
+        _until(lambda: "model" in slots(), 5, "the description after the site answered properly")
+        model = json.loads([v for slot, v in pushed if slot == "model"][0])
+        assert model["type"] == "model" and model["name"] == "puma560" and len(model["joints"]) == 6
+        assert set(remote.latest()) == {"ee", "scene", "model"}
+    finally:
+        remote.close()
+        queryable.undeclare()
+        site.close()
+        station.close()
 
 
 # ---------------------------------------------------------------------------
