@@ -9,6 +9,17 @@ one run, so machine noise hits both alike:
 
 Latency = time from just before encoding the message (or putting, for raw) to the end of the
 subscriber's callback, on the same monotonic clock. The ratio hand/raw is the codec's and schema's overhead.
+
+``--with-video`` (issue 14) runs the hand stream in ``VIDEO_BLOCKS`` alternating blocks with the
+EE camera stream off and on, in the same run: a :class:`~robot_site.camera_stream.CameraStreamer`
+on the subscribing (site) session sends its worst case, frames of noise that JPEG cannot shrink,
+at the default cap (2 Mbit/s, ≤ 15 fps) through the same router to the publishing (station)
+session, where the operator view's :class:`~operator_station.remote_site.RemoteSite` receives and
+checks them. Reported under ``"with_video"``: the hand sample's median and p99 with the video off
+and on, their ratios (target: p99 on ≤ 1.1 × off), what the stream sent, and the station
+pipeline's time per frame (``StationPipeline.process`` on rendered frames, on this thread) with
+the video off and on, also in alternating blocks (target: within ±5 %). The top-level keys are
+then those of the video-off blocks.
 """
 
 from __future__ import annotations
@@ -29,6 +40,9 @@ log = logging.getLogger("hmi.bench.transport")
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--samples", type=int, default=5000, help="messages per stream (default 5000)")
     parser.add_argument("--rate", type=float, default=500.0, help="messages per second per stream (default 500)")
+    parser.add_argument("--with-video", action="store_true",
+                        help="alternate blocks with the EE camera stream off and on (2 Mbit/s of JPEG the other way) "
+                             "and compare the hand latency and the station pipeline's time")
 
 
 def _sample(seq: int) -> messages.HandSample:
@@ -57,6 +71,8 @@ def run(args: argparse.Namespace) -> dict:
         pub_session = session.open_session(settings)
         sub_session = session.open_session(settings)
         try:
+            if args.with_video:
+                return _measure_with_video(pub_session, sub_session, args.samples, args.rate)
             return _measure(pub_session, sub_session, args.samples, args.rate)
         finally:
             pub_session.close()
@@ -64,6 +80,11 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def _measure(pub_session, sub_session, n: int, rate_hz: float) -> dict:
+    return _summary(_latencies(pub_session, sub_session, n, rate_hz), n, rate_hz)
+
+
+def _latencies(pub_session, sub_session, n: int, rate_hz: float) -> dict[str, list[int]]:
+    """One-way latencies (ns) of ``n`` messages per stream, ``hand`` and ``raw``."""
     hand_key, raw_key = keys.hand("bench"), "hmi/bench/raw"
     size = len(_sample(0).encode())
     sent = {"hand": [0] * n, "raw": [0] * n}
@@ -107,10 +128,15 @@ def _measure(pub_session, sub_session, n: int, rate_hz: float) -> dict:
     done.wait(timeout=2.0)
     for s in subs:
         s.undeclare()
-    lat = {k: [g - s for g, s in zip(got[k], sent[k]) if g] for k in sent}
+    for p in (hand_pub, raw_pub):
+        p.undeclare()
+    return {k: [g - s for g, s in zip(got[k], sent[k]) if g] for k in sent}
+
+
+def _summary(lat: dict[str, list[int]], n: int, rate_hz: float) -> dict:
     hand, raw = _percentiles_us(lat["hand"]), _percentiles_us(lat["raw"])
     return {
-        "payload_bytes": size,
+        "payload_bytes": len(_sample(0).encode()),
         "rate_hz": rate_hz,
         "hand_sample": hand,
         "raw_bytes": raw,
@@ -119,3 +145,88 @@ def _measure(pub_session, sub_session, n: int, rate_hz: float) -> dict:
         "median_ratio_hand_to_raw": round(hand["median_us"] / raw["median_us"], 3),
         "targets": {"median_ratio_max": 1.25, "hand_median_us_max": 150.0},
     }
+
+
+VIDEO_BLOCKS = 10
+PIPELINE_FRAMES = 60
+
+
+class _NoiseFrames:
+    """The stream's worst case: frames of noise, which JPEG cannot shrink (made in advance, so
+    that making them costs nothing while timing)."""
+
+    def __init__(self, width: int, height: int, count: int = 8):
+        rng = np.random.default_rng(0)
+        self.frames = [rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for _ in range(count)]
+        self.i = 0
+
+    def frame(self):
+        self.i += 1
+        return self.frames[self.i % len(self.frames)], time.time()
+
+
+def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dict:
+    from operator_station.config import StationConfig
+    from operator_station.pipeline import StationPipeline
+    from operator_station.remote_site import RemoteSite
+    from operator_station.synthetic import FPS, SyntheticSource
+    from robot_site.camera_stream import CameraStreamer, StreamConfig
+
+    stream_config, station_config = StreamConfig(), StationConfig()
+    total = (VIDEO_BLOCKS + 1) * PIPELINE_FRAMES  # one block of warm-up, then one per block, in sequence
+    source = SyntheticSource("wave", seed=0, intrinsics=station_config.camera.color, duration_s=total / FPS + 1.0,
+                             t0_s=0.0)
+    frames = [source.read() for _ in range(total)]
+    pipeline = StationPipeline(station_config)
+    for frame in frames[:PIPELINE_FRAMES]:
+        pipeline.process(frame)
+    noise = _NoiseFrames(stream_config.width_px, stream_config.height_px)
+    lat = {False: {"hand": [], "raw": []}, True: {"hand": [], "raw": []}}
+    pipeline_s = {False: [], True: []}
+    sent = {"frames": 0, "bytes": 0, "seconds": 0.0, "over_budget": 0}
+    received = [0]
+    per_block = max(10, n // (VIDEO_BLOCKS // 2))
+    for block in range(VIDEO_BLOCKS):
+        video = block % 2 == 1
+        streamer = remote = None
+        if video:
+            remote = RemoteSite(pub_session, "bench", lambda slot, value: received.__setitem__(0, received[0] + (slot == "ee")))
+            streamer = CameraStreamer(sub_session, "bench", "ee", noise, stream_config)
+        t0 = time.monotonic()
+        try:
+            if video:
+                time.sleep(1.0)  # let the stream settle to its budget
+            for k, v in _latencies(pub_session, sub_session, per_block, rate_hz).items():
+                lat[video][k].extend(v)
+            for frame in frames[(block + 1) * PIPELINE_FRAMES:(block + 2) * PIPELINE_FRAMES]:
+                pipeline_s[video].append(pipeline.process(frame).timings_s["total"])
+        finally:
+            if streamer is not None:
+                sent["seconds"] += time.monotonic() - t0
+                before = streamer.stats()
+                streamer.close()
+                remote.close()
+                sent["frames"] += before["frames_sent"]
+                sent["bytes"] += before["bytes_sent"]
+                sent["over_budget"] += before["frames_over_budget"]
+        log.info("block %d (video %s) done", block, "on" if video else "off")
+    result = _summary(lat[False], per_block * (VIDEO_BLOCKS // 2), rate_hz)
+    off, on = _percentiles_us(lat[False]["hand"]), _percentiles_us(lat[True]["hand"])
+    pipe_off, pipe_on = (1e3 * float(np.median(pipeline_s[v])) for v in (False, True))
+    result["with_video"] = {
+        "hand_sample_video_off": off,
+        "hand_sample_video_on": on,
+        "p99_ratio_on_to_off": round(on["p99_us"] / off["p99_us"], 3),
+        "median_ratio_on_to_off": round(on["median_us"] / off["median_us"], 3),
+        "lost_hand_video_on": per_block * (VIDEO_BLOCKS // 2) - on["count"],
+        "video_frames_sent": sent["frames"],
+        "video_frames_received": received[0],
+        "video_fps": round(sent["frames"] / sent["seconds"], 2) if sent["seconds"] else None,
+        "video_mbit_s": round(8 * sent["bytes"] / sent["seconds"] / 1e6, 3) if sent["seconds"] else None,
+        "video_cap_mbit_s": stream_config.max_bitrate_mbit_s,
+        "station_pipeline_median_ms_video_off": round(pipe_off, 3),
+        "station_pipeline_median_ms_video_on": round(pipe_on, 3),
+        "station_pipeline_ratio_on_to_off": round(pipe_on / pipe_off, 3),
+        "targets": {"p99_ratio_max": 1.1, "station_pipeline_ratio_range": [0.95, 1.05]},
+    }
+    return result
