@@ -18,8 +18,10 @@ session, where the operator view's :class:`~operator_station.remote_site.RemoteS
 checks them. Reported under ``"with_video"``: the hand sample's median and p99 with the video off
 and on, their ratios (target: p99 on ≤ 1.1 × off), what the stream sent, and the station
 pipeline's time per frame (``StationPipeline.process`` on rendered frames, on this thread) with
-the video off and on, also in alternating blocks (target: within ±5 %). The top-level keys are
-then those of the video-off blocks.
+the video off and on, also in alternating blocks (target: within ±5 %), and the site's 500 Hz
+loop (``hmi-bench site``'s deadline run, ``SITE_LOOP_S`` per block) with its own simulated EE
+camera stream off and on (rendered and encoded on the stream's thread, the loop handing over
+snapshots): its deadline misses. The top-level keys are then those of the video-off blocks.
 """
 
 from __future__ import annotations
@@ -149,6 +151,7 @@ def _summary(lat: dict[str, list[int]], n: int, rate_hz: float) -> dict:
 
 VIDEO_BLOCKS = 10
 PIPELINE_FRAMES = 60
+SITE_LOOP_S = 3.0
 
 
 class _NoiseFrames:
@@ -210,6 +213,7 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
                 sent["bytes"] += before["bytes_sent"]
                 sent["over_budget"] += before["frames_over_budget"]
         log.info("block %d (video %s) done", block, "on" if video else "off")
+    site_loop = _site_loop_with_video(sub_session, stream_config)
     result = _summary(lat[False], per_block * (VIDEO_BLOCKS // 2), rate_hz)
     off, on = _percentiles_us(lat[False]["hand"]), _percentiles_us(lat[True]["hand"])
     pipe_off, pipe_on = (1e3 * float(np.median(pipeline_s[v])) for v in (False, True))
@@ -227,6 +231,34 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
         "station_pipeline_median_ms_video_off": round(pipe_off, 3),
         "station_pipeline_median_ms_video_on": round(pipe_on, 3),
         "station_pipeline_ratio_on_to_off": round(pipe_on / pipe_off, 3),
+        "site_loop_500hz": site_loop,
         "targets": {"p99_ratio_max": 1.1, "station_pipeline_ratio_range": [0.95, 1.05]},
     }
     return result
+
+
+def _site_loop_with_video(site_session, stream_config) -> dict:
+    """Deadline misses of the site's 500 Hz loop with its EE camera stream off and on (alternating)."""
+    from robot_site.bench_site import _deadline_misses
+    from robot_site.camera_stream import CameraStreamer, SimulatedFrames
+    from robot_site.ee_camera import CameraConfig
+
+    args = argparse.Namespace(model="grb3016", mapping="amt", seconds=SITE_LOOP_S)
+    cycles, misses = {False: 0, True: 0}, {False: 0, True: 0}
+    for block in range(6):
+        video = block % 2 == 1
+        frames = SimulatedFrames(CameraConfig(), stream_config) if video else None
+        streamer = CameraStreamer(site_session, "bench", "ee", frames, stream_config) if video else None
+        try:
+            r = _deadline_misses(args, 500.0, frames.offer if video else None)
+        finally:
+            if streamer is not None:
+                sent = streamer.frames_sent
+                streamer.close()
+        if video and sent == 0:
+            raise RuntimeError("the simulated EE camera stream sent nothing")
+        cycles[video] += r["cycles"]
+        misses[video] += r["misses"]
+    pct = {v: round(100.0 * misses[v] / max(cycles[v], 1), 3) for v in (False, True)}
+    return {"cycles_video_off": cycles[False], "cycles_video_on": cycles[True],
+            "miss_pct_video_off": pct[False], "miss_pct_video_on": pct[True]}

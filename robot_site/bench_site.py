@@ -100,7 +100,9 @@ def _compute_time(args) -> dict:
     }
 
 
-def _deadline_misses(args, rate_hz: float) -> dict:
+def _deadline_misses(args, rate_hz: float, on_telemetry=None) -> dict:
+    """The loop's misses; ``on_telemetry(now, world)`` runs with the telemetry (as the CLI's
+    hand-over of a camera snapshot does)."""
     from robot_site.cli import FixedRateLoop
 
     controller, world = _rig(args, rate_hz)
@@ -121,6 +123,8 @@ def _deadline_misses(args, rate_hz: float) -> dict:
         if loop.cycles % telemetry_every == 0:
             controller.state_message(state["seq"], now).encode()
             world.scene(state["seq"], now).encode()
+            if on_telemetry is not None:
+                on_telemetry(now, world)
         compute.append(time.perf_counter() - start)
 
     loop.run(body, threading.Event(), args.seconds)

@@ -68,7 +68,7 @@ def _unit_axis(name: str, value: Any) -> tuple[float, float, float]:
 
 def _long_text(name: str, value: Any) -> str:
     if not isinstance(value, str):
-        raise ProtocolError(f"{name}: expected a string, got {type(value).__name__}")
+        return text(name, value)  # raises: not a string
     if len(value) > MAX_URDF_CHARS:
         raise ProtocolError(f"{name}: longer than {MAX_URDF_CHARS} characters")
     return value

@@ -18,7 +18,7 @@ from robot_site.camera_stream import CameraStreamer, SimulatedFrames, StreamConf
 from robot_site.driver import SimWorld
 from robot_site.ee_camera import CameraConfig, SimulatedEECamera
 from robot_site.model import load_robot
-from robot_site.model_server import ModelServer, describe
+from robot_site.model_server import describe
 from shared import keys, messages, session
 from shared import robot_description as rd
 from shared.geometry import matrix_from_quat
