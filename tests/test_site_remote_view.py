@@ -143,8 +143,10 @@ class _NoiseFrames:
 
     def __init__(self):
         self.rng = np.random.default_rng(0)
+        self.threads = set()
 
     def frame(self):
+        self.threads.add(threading.current_thread().name)
         return self.rng.integers(0, 256, (240, 320, 3), dtype=np.uint8), time.time()
 
 
@@ -158,7 +160,8 @@ def test_stream_stays_under_its_bandwidth_cap_by_lowering_quality(router_endpoin
             received.append((time.monotonic(), len(sample.payload.to_bytes()), _attachment(sample).quality))
 
     sub = zs.declare_subscriber(keys.camera("capped", "ee"), on_frame)
-    streamer = CameraStreamer(zs, "capped", "ee", _NoiseFrames(), StreamConfig(max_bitrate_mbit_s=cap_mbit_s))
+    noise = _NoiseFrames()
+    streamer = CameraStreamer(zs, "capped", "ee", noise, StreamConfig(max_bitrate_mbit_s=cap_mbit_s))
     try:
         time.sleep(4.0)
     finally:
@@ -173,6 +176,7 @@ def test_stream_stays_under_its_bandwidth_cap_by_lowering_quality(router_endpoin
         in_window = sizes[(times >= t) & (times < t + 1.0)].sum()
         assert 8 * in_window <= cap_mbit_s * 1e6 + 8 * sizes.max()
     assert got[-1][2] < StreamConfig().quality_max, "the quality did not adapt"
+    assert noise.threads == {"camera-stream-ee"}, "frames made off the stream's own thread"
     assert 8 * sizes[len(sizes) // 2:].sum() / (times[-1] - times[len(times) // 2] + 1e-9) <= 1.05 * cap_mbit_s * 1e6
 
 
@@ -193,3 +197,16 @@ def test_simulated_frames_render_the_ee_camera_at_display_size():
     small = SimulatedEECamera(world, CameraConfig()).render(pose)
     dark = lambda img: (img < 100).mean()  # noqa: E731 - the marker's share of the image
     assert dark(small) > 0.005 and dark(image) == pytest.approx(dark(small), rel=0.15)
+
+
+def test_bad_stream_settings_exit_2_before_zenoh(tmp_path, caplog):
+    from robot_site.cli import main
+
+    for line, reason in (("max_fps = 30.0", "max_fps: 30.0 outside"), ("quality_min = 90", "quality_min"),
+                         ("max_bitrate_mbit_s = 0.0", "max_bitrate_mbit_s")):
+        toml = tmp_path / "site.toml"
+        toml.write_text(f"[stream]\n{line}\n")
+        # no router on this port: a CLI that got as far as Zenoh would wait for ever
+        assert main(["--config", str(toml), "--connect", "tcp/127.0.0.1:9"]) == 2
+        assert reason in caplog.text
+        caplog.clear()
