@@ -5,7 +5,7 @@ Every message is a msgpack map with an envelope and a body:
 =========  ==============================================================
 ``v``      schema version ``[major, minor]``; a different major is refused,
            a newer minor is accepted (unknown keys are ignored)
-``type``   ``"hand"``, ``"state"``, ``"scene"`` or ``"estop"``
+``type``   ``"hand"``, ``"state"``, ``"scene"``, ``"estop"`` or ``"camera"``
 ``seq``    sender's sequence number, integer in ``[0, 2**63)``
 ``t``      sender's wall-clock time when the message was stamped, UNIX s
 =========  ==============================================================
@@ -66,6 +66,18 @@ Text = Annotated[str, Meta(max_length=MAX_TEXT)]
 Count = Annotated[int, Meta(ge=0, le=2**63 - 1)]
 
 
+def normalise_unit_quaternions(struct: msgspec.Struct, names: tuple[str, ...]) -> None:
+    """Check that the fields ``names`` of ``struct`` (in its ``__post_init__``) hold unit
+    quaternions within the tolerance, and renormalise them; raises ProtocolError."""
+    for name in names:
+        q = getattr(struct, name)
+        norm = math.hypot(*q)
+        if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+            raise ProtocolError(f"{name}: not a unit quaternion (norm {norm:.6f})")
+        if abs(norm - 1.0) > 1e-12:  # already unit: kept as it is (renormalising is not idempotent)
+            msgspec.structs.force_setattr(struct, name, tuple(float(c) / norm for c in q))
+
+
 class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):
     """Envelope shared by all messages: schema version, sequence number, stamp time (UNIX s)."""
 
@@ -79,13 +91,7 @@ class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type"):
     def __post_init__(self) -> None:
         if self.v[0] != SCHEMA_VERSION[0]:
             raise ProtocolError(f"unsupported schema major version {self.v[0]} (speak {SCHEMA_VERSION[0]})")
-        for name in self.QUATERNIONS:
-            q = getattr(self, name)
-            norm = math.hypot(*q)
-            if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
-                raise ProtocolError(f"{name}: not a unit quaternion (norm {norm:.6f})")
-            if abs(norm - 1.0) > 1e-12:  # already unit: kept as it is (renormalising is not idempotent)
-                msgspec.structs.force_setattr(self, name, tuple(float(c) / norm for c in q))
+        normalise_unit_quaternions(self, self.QUATERNIONS)
 
     def encode(self) -> bytes:
         return encode(self)
@@ -157,14 +163,25 @@ class EStop(Message, tag="estop"):
     reason: Text = ""
 
 
+class CameraFrame(Message, tag="camera"):
+    """Metadata of one site camera frame, site → any: the Zenoh *attachment* of a put on
+    ``hmi/<robot>/camera/<name>`` whose payload is the JPEG itself (no decoder has to parse a
+    large msgpack binary). ``seq`` counts the frames of that camera, ``t`` is when it was sent."""
+
+    t_capture: TimeS
+    width_px: Annotated[int, Meta(ge=1, le=8192)]
+    height_px: Annotated[int, Meta(ge=1, le=8192)]
+    quality: Annotated[int, Meta(ge=1, le=100)]
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {}
-for _cls in (HandSample, RobotState, SceneState, EStop):
+for _cls in (HandSample, RobotState, SceneState, EStop, CameraFrame):
     _cls.TYPE = _cls.__struct_config__.tag
     MESSAGE_TYPES[_cls.TYPE] = _cls
 
 
-def to_dict(message: Message) -> dict[str, Any]:
-    """The message's fields as a plain dict (tuples as lists), e.g. for a JSON log."""
+def to_dict(message: msgspec.Struct) -> dict[str, Any]:
+    """A message's (or any wire struct's) fields as plain dicts and sequences, e.g. for JSON."""
     return msgspec.to_builtins(message)
 
 
@@ -185,22 +202,23 @@ _PATH = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
 _STEP = re.compile(r"\.(\w+)|\[(\d+)\]")
 
 
-def _to_builtin(obj: Any) -> Any:
+def numpy_to_builtin(obj: Any) -> Any:
     """msgspec encoder hook: numpy arrays and scalars go on the wire as arrays and numbers."""
     if hasattr(obj, "tolist"):
         return obj.tolist()
     raise NotImplementedError(f"cannot encode {type(obj).__name__}")
 
 
-_ENCODER = msgspec.msgpack.Encoder(enc_hook=_to_builtin)
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=numpy_to_builtin)
 #: our own payloads hold no unknown keys, bin or ext: the typed decoder alone checks them
 _OWN_DECODERS = {cls: msgspec.msgpack.Decoder(cls) for cls in MESSAGE_TYPES.values()}
 
 
-def _explain(cls: type[Message], body: dict, exc: msgspec.ValidationError) -> ProtocolError:
-    """``exc`` as a ProtocolError naming the field (``hand.position_m[2]: not finite (nan)``)."""
+def explain(what: str, body: Any, exc: msgspec.ValidationError) -> ProtocolError:
+    """msgspec's ``exc`` about ``body`` as a ProtocolError naming the field of ``what``
+    (``hand.position_m[2]: not finite (nan)``)."""
     m = _PATH.match(str(exc))
-    what, path = m["what"], m["path"] or ""
+    message, path = m["what"], m["path"] or ""
     value: Any = body
     for key, index in _STEP.findall(path):
         try:
@@ -209,9 +227,8 @@ def _explain(cls: type[Message], body: dict, exc: msgspec.ValidationError) -> Pr
             value = None
             break
     if isinstance(value, float) and not math.isfinite(value):
-        what = f"not finite ({value})"
-    where = f"{cls.TYPE}{path}: " if path else f"{cls.TYPE}: "
-    return ProtocolError(where + what)
+        message = f"not finite ({value})"
+    return ProtocolError(f"{what}{path}: {message}")
 
 
 def _unpack(payload: bytes | bytearray | memoryview) -> Any:
@@ -249,7 +266,7 @@ def decode(payload: bytes | bytearray | memoryview, expect: type[Message] | None
     try:
         return msgspec.convert(body, cls)
     except msgspec.ValidationError as exc:
-        raise _explain(cls, body, exc) from None
+        raise explain(cls.TYPE, body, exc) from None
 
 
 def encode(message: Message) -> bytes:
@@ -267,7 +284,7 @@ def encode(message: Message) -> bytes:
     try:
         _OWN_DECODERS[cls].decode(payload)
     except msgspec.ValidationError as exc:
-        raise _explain(cls, msgpack.unpackb(payload), exc) from None
+        raise explain(cls.TYPE, msgpack.unpackb(payload), exc) from None
     return payload
 
 
