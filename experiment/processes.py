@@ -21,6 +21,8 @@ ENTRY_POINTS = {
     "hmi-router": "shared.router",
     "hmi-site": "robot_site.cli",
     "hmi-station": "operator_station.cli",
+    "hmi-record": "recording.record",
+    "hmi-replay": "recording.replay",
 }
 
 
