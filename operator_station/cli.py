@@ -4,8 +4,10 @@ Reads frames from a source, runs the pipeline on each (CamShift → markers → 
 gripper) and publishes one ``HandSample`` per frame on ``hmi/<robot>/hand`` with a
 liveliness token, at the source's rate (30 Hz for the Kinect and, unless ``--fast``,
 for synthetic and replayed sources). ``--record DIR`` also writes the source's frames as a
-fakenect directory, ``--jsonl FILE`` each frame's estimate. Exit status: 0 done, 2 bad
-arguments, configuration or source. A Kinect that goes away mid-stream does not end the station:
+fakenect directory, ``--record FILE.db3`` as a RealSense SDK recording (a live RealSense records
+its own streams), ``--jsonl FILE`` each frame's estimate. A RealSense source's colour intrinsics
+replace the configured ones unless ``[camera.color]`` differs from the built-in defaults. Exit status: 0 done, 2 bad
+arguments, configuration or source. A Kinect or RealSense that goes away mid-stream does not end the station:
 it is logged, ``tracking = false`` is published and the camera is reopened with back-off
 (:mod:`operator_station.retrying_source`).
 
@@ -28,8 +30,9 @@ from typing import Callable
 
 import numpy as np
 
-from operator_station.config import FILTER_KINDS, StationConfig
+from operator_station.config import FILTER_KINDS, CameraIntrinsics, StationConfig
 from operator_station.pipeline import HandEstimate, StationPipeline
+from operator_station.realsense import RECORDING_SUFFIX
 from operator_station.recorder import Recorder, RecorderError
 from operator_station.retrying_source import LIVE_SOURCES, NotTrackingReporter, RetryingSource
 from operator_station.source import SPEC_FORMS, EndOfStream, Frame, FrameSource, SourceError, open_source
@@ -70,8 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="marker filter: pf particle filter, kf Kalman baseline, none raw (default: config, pf)")
     p.add_argument("--config", dest="station_config", metavar="TOML", default=None,
                    help=f"station configuration (default: {DEFAULT_CONFIG} if present, else built-in defaults)")
-    p.add_argument("--record", metavar="DIR", default=None,
-                   help="also write the source's frames to DIR as a fakenect recording (+ truth.jsonl)")
+    p.add_argument("--record", metavar="DIR|FILE.db3", default=None,
+                   help="also write the source's frames: to DIR as a fakenect recording (+ truth.jsonl), or to "
+                        "FILE.db3 as a RealSense SDK recording (+ FILE.db3.truth.jsonl; a live realsense source "
+                        "records its own streams)")
     p.add_argument("--jsonl", metavar="FILE", default=None,
                    help="write each frame's estimate as a JSON line to FILE")
     p.add_argument("--no-publish", action="store_true", help="run without Zenoh (no session, nothing published)")
@@ -81,8 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help=f"serve the operator view (live annotated image, robot state, E-stop) on HOST:PORT "
                            f"(default: on, {DEFAULT_VIEW}); a port in use only disables the view")
     view.add_argument("--no-view", dest="view", action="store_const", const=None, help="no operator view")
-    p.add_argument("--fast", action="store_true",
-                   help="synthetic and replay sources: as fast as possible instead of at the recorded rate")
+    p.add_argument("--fast", "--no-realtime", dest="fast", action="store_true",
+                   help="synthetic and recorded sources (replay, realsense-file): every frame as fast as possible "
+                        "instead of at the recorded rate")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     return p
 
@@ -209,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
             return _fail(f"bad connection settings: {exc}")
 
     operator = args.source == OPERATOR_SOURCE
+    kind = args.source.partition(":")[0]
+    sdk_records = kind == "realsense" and bool(args.record) and args.record.endswith(RECORDING_SUFFIX)
     if operator and settings is None:
         parser.error(f"--source {OPERATOR_SOURCE} watches the remote scene over Zenoh: it cannot run with --no-publish")
     closers: list[Callable[[], None]] = []
@@ -227,14 +235,26 @@ def main(argv: list[str] | None = None) -> int:
 
             source = OperatorDrivenSource(session, config.robot, config, args.seed, args.operator_log)
         else:
+            record_to = [args.record] if sdk_records else []
+
             def reopen() -> FrameSource:
-                return open_source(args.source, config, seed=args.seed, realtime=not args.fast)
+                # a live RealSense records from its first opening only: a reopening must not overwrite it
+                return open_source(args.source, config, seed=args.seed, realtime=not args.fast,
+                                   record_to=record_to.pop() if record_to else None)
 
             # a live camera that goes away is reported (tracking = false) and retried with back-off
-            source = RetryingSource(reopen, stop) if args.source in LIVE_SOURCES else reopen()
+            source = RetryingSource(reopen, stop) if kind in LIVE_SOURCES else reopen()
+            stream_intrinsics = getattr(getattr(source, "source", source), "intrinsics", None)
+            if stream_intrinsics is not None and config.camera.color == CameraIntrinsics():
+                config.camera.color = config.camera.depth = stream_intrinsics
         closers.append(source.close)
-        if args.record:
-            recorder = Recorder(args.record, config.camera)
+        if args.record and not sdk_records:
+            if args.record.endswith(RECORDING_SUFFIX):
+                from operator_station.realsense import RealSenseRecorder
+
+                recorder = RealSenseRecorder(args.record, config.camera)
+            else:
+                recorder = Recorder(args.record, config.camera)
             closers.append(recorder.close)
             consumers.append(lambda frame, estimate: recorder.write(frame))
         if args.jsonl:

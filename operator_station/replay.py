@@ -99,9 +99,8 @@ def _truth(line: str) -> GloveTruth:
                       occluded=np.array(d["occluded"], bool))
 
 
-def read_truth(directory: Path) -> list[GloveTruth] | None:
-    """Ground truth of a recording (``truth.jsonl``), or None if it has none."""
-    path = directory / "truth.jsonl"
+def read_truth(path: Path) -> list[GloveTruth] | None:
+    """Ground truth of a recording (its ``truth.jsonl`` file ``path``), or None if it has none."""
     if not path.is_file():
         return None
     try:
@@ -118,7 +117,7 @@ class ReplaySource:
         self.camera = camera
         self.realtime = realtime
         self.entries = read_index(self.dir)
-        self.truth = read_truth(self.dir)
+        self.truth = read_truth(self.dir / "truth.jsonl")
         self._next = 0
         self._pairer = FramePairer()
         self._clock: tuple[float, float, float] | None = None  # first recorded time, monotonic and wall clock then

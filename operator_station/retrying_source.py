@@ -33,7 +33,7 @@ from operator_station.source import EndOfStream, Frame, FrameSource, SourceError
 
 log = logging.getLogger("hmi.station.source")
 
-LIVE_SOURCES = ("kinect",)
+LIVE_SOURCES = ("kinect", "realsense")
 
 
 class RetryingSource:

@@ -10,6 +10,8 @@ Source specs for :func:`open_source`:
 ``synthetic:<scenario>``  rendered glove with ground truth (``operator_station.synthetic``)
 ``replay:<dir>``          a fakenect-format recording directory (``operator_station.replay``)
 ``kinect``                Kinect v1 through libfreenect (``operator_station.kinect``)
+``realsense[:SERIAL]``    Intel RealSense D4xx through librealsense (``operator_station.realsense``)
+``realsense-file:PATH``   a RealSense SDK recording (``.db3``) played back by librealsense
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ if TYPE_CHECKING:
     from operator_station.config import StationConfig
     from operator_station.synthetic import GloveTruth
 
-SPEC_FORMS = ("synthetic:<scenario>", "replay:<dir>", "kinect")
+SPEC_FORMS = ("synthetic:<scenario>", "replay:<dir>", "kinect", "realsense[:SERIAL]", "realsense-file:<file.db3>")
 
 
 class SourceError(RuntimeError):
@@ -51,9 +53,11 @@ class FrameSource(Protocol):
     def close(self) -> None: ...
 
 
-def open_source(spec: str, config: StationConfig, seed: int = 0, realtime: bool = True) -> FrameSource:
+def open_source(spec: str, config: StationConfig, seed: int = 0, realtime: bool = True,
+                record_to: str | None = None) -> FrameSource:
     """Open the source named by ``spec`` (see module docstring); ``realtime=False`` delivers
-    synthetic and replayed frames as fast as they are read. Raises SourceError."""
+    synthetic and replayed frames as fast as they are read; ``record_to`` makes a live RealSense
+    record its streams in the SDK's format. Raises SourceError."""
     kind, _, arg = spec.partition(":")
     if kind == "synthetic":
         from operator_station import synthetic
@@ -70,6 +74,14 @@ def open_source(spec: str, config: StationConfig, seed: int = 0, realtime: bool 
         from operator_station.kinect import KinectSource
 
         return KinectSource(config.camera)
+    if kind == "realsense":
+        from operator_station.realsense import RealSenseSource
+
+        return RealSenseSource(serial=arg or None, record_to=record_to)
+    if kind == "realsense-file" and arg:
+        from operator_station.realsense import RealSenseSource
+
+        return RealSenseSource(path=arg, realtime=realtime)
     raise SourceError(f"bad source {spec!r}; expected one of: {', '.join(SPEC_FORMS)}")
 
 

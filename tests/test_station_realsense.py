@@ -1,0 +1,100 @@
+"""The Intel RealSense path through the real librealsense (``pyrealsense2``), without a camera.
+
+Frames of the synthetic glove are pushed through the SDK's ``software_device`` and written by its
+``recorder`` (:class:`RealSenseRecorder`), then ``hmi-station --source realsense-file:`` plays the
+file back through ``rs.config.enable_device_from_file`` and ``rs.align``; its estimates are checked
+against the recording's ground truth, as the Kinect path is through fakenect.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pyrealsense2  # noqa: F401  (a test dependency: these tests run, they do not skip)
+import pytest
+
+from operator_station.cli import main
+from operator_station.config import StationConfig
+from operator_station.realsense import RealSenseRecorder, RealSenseSource, truth_path
+from operator_station.synthetic import SyntheticSource
+from shared.geometry import matrix_from_quat, rotation_angle_rad
+
+N_FRAMES = 45  # 1.5 s of the wave scenario
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("realsense") / "wave.db3"
+    source = SyntheticSource("wave", seed=6)
+    recorder = RealSenseRecorder(path, StationConfig().camera)
+    for _ in range(N_FRAMES):
+        recorder.write(source.read())
+    recorder.close()
+    return path
+
+
+def test_realsense_file_playback_matches_ground_truth(recording, tmp_path):
+    out = tmp_path / "estimates.jsonl"
+    assert main(["--source", f"realsense-file:{recording}", "--no-realtime", "--no-publish", "--no-view",
+                 "--jsonl", str(out)]) == 0
+    estimates = [json.loads(line) for line in out.read_text().splitlines()]
+    truth = [json.loads(line) for line in truth_path(recording).read_text().splitlines()]
+    assert len(estimates) == N_FRAMES == len(truth)
+    assert [e["frame"] for e in estimates] == list(range(N_FRAMES)) and all(e["tracking"] for e in estimates)
+    # every frame, in order, with its recorded capture time (the SDK keeps the millisecond stamps)
+    assert np.allclose([e["t_capture_s"] for e in estimates], [t["t_capture_s"] for t in truth], atol=1e-3)
+    pos_err = np.array([np.linalg.norm(np.subtract(e["position_m"], t["palm_position_m"]))
+                        for e, t in zip(estimates, truth)])
+    ang_err = [np.degrees(rotation_angle_rad(matrix_from_quat(e["orientation_wxyz"]), np.array(t["orientation"])))
+               for e, t in zip(estimates, truth)]
+    rmse_mm = 1e3 * float(np.sqrt(np.mean(pos_err**2)))
+    print(f"palm RMSE {rmse_mm:.3f} mm over {N_FRAMES} frames")
+    assert rmse_mm <= 3.0, f"palm RMSE {rmse_mm:.2f} mm"
+    assert np.median(ang_err) < 3.0
+
+
+def test_realsense_file_real_time_playback_is_paced_and_stamped_now(recording):
+    source = RealSenseSource(path=recording, realtime=True)
+    try:
+        frames = [source.read() for _ in range(15)]
+        now = time.time()
+    finally:
+        source.close()
+    intr = source.intrinsics
+    assert (intr.fx, intr.cx, intr.width, intr.height) == (525.0, 319.5, 640, 480)
+    t = [f.t_capture_s for f in frames]
+    assert 0.7 * 14 / 30 < t[-1] - t[0] < 2.0 * 14 / 30
+    assert abs(t[-1] - now) < 1.0  # stamped with the wall clock, as if live
+    depth = frames[0].depth_m
+    assert depth.dtype == np.float32 and np.isnan(depth).any() and np.nanmax(depth) < 10.0
+    # the recorded colour comes back bit for bit
+    assert np.array_equal(frames[0].color_bgr, SyntheticSource("wave", seed=6).read().color_bgr)
+
+
+def test_bad_realsense_files_exit_2_with_the_reason(recording, tmp_path, caplog):
+    truncated, garbage = tmp_path / "truncated.db3", tmp_path / "garbage.db3"
+    truncated.write_bytes(recording.read_bytes()[: recording.stat().st_size // 3])
+    garbage.write_bytes(b"not a recording" * 100)
+    for path, message in ((truncated, "malformed"), (garbage, "not a database"), (tmp_path / "none.db3", "no such file")):
+        caplog.clear()
+        assert main(["--source", f"realsense-file:{path}", "--no-publish", "--no-view", "--frames", "3"]) == 2
+        assert f"realsense-file:{path}" in caplog.text and message in caplog.text, caplog.text
+
+
+def test_no_camera_or_a_bad_record_path_exits_2(tmp_path, caplog):
+    import pyrealsense2 as rs
+
+    argv = ["--no-publish", "--no-view", "--frames", "1"]
+    if len(rs.context().query_devices()) == 0:
+        assert main(["--source", "realsense", *argv]) == 2
+        assert "realsense: no RealSense device connected" in caplog.text
+    else:  # a RealSense is plugged in: it must deliver a frame
+        assert main(["--source", "realsense", *argv]) == 0
+    caplog.clear()
+    assert main(["--source", "realsense:0123456789", *argv]) == 2
+    assert "realsense:0123456789: no RealSense" in caplog.text
+    caplog.clear()
+    assert main(["--source", "synthetic:wave", "--fast", *argv, "--record", str(tmp_path / "no" / "dir.db3")]) == 2
+    assert "no such directory" in caplog.text
