@@ -4,8 +4,10 @@ By default the distributed run: for each trial, a router, the robot site and the
 station start as separate processes on loopback, and the simulated operator does the task
 through the whole pipeline. ``--lockstep`` runs the same code in one process on a simulated
 clock (deterministic, faster than real time). Results go to ``--out``: ``results.json``,
-figures like the paper's Fig. 7 and Fig. 8 and Table 2, and the process logs; a table of
-means beside the paper's is printed at the end.
+figures like the paper's Fig. 7 and Fig. 8 and Table 2, the process logs and, for a distributed
+run, an MCAP recording of each trial (``<mapping>-<seed>.mcap``, see ``hmi-record``: open it in
+Foxglove, or drive a site with ``hmi-replay``); a table of means beside the paper's is printed at
+the end.
 """
 
 from __future__ import annotations
@@ -47,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     mappings = list(trial.MAPPINGS) if args.mapping == "both" else [args.mapping]
     runner = "lockstep" if args.lockstep else "distributed"
-    results = []
+    results, recordings = [], []
+    args.out.mkdir(parents=True, exist_ok=True)
     for i in range(args.trials):
         for mapping in mappings:
             seed = args.seed + i
@@ -59,12 +62,15 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 from experiment import distributed
 
-                r = distributed.run_trial(mapping, seed, args.out / "logs", max_time_s=args.max_trial_s)
+                recording = args.out / f"{mapping}-{seed}.mcap"
+                r = distributed.run_trial(mapping, seed, args.out / "logs", max_time_s=args.max_trial_s,
+                                          mcap=recording)
+                recordings.append(recording.name)
             log.info("  %s: x %.2f mm, y %.2f mm, rotation %.2f deg, %.1f s, %d corrections%s",
                      mapping, r.error_x_mm, r.error_y_mm, r.error_rotation_deg, r.time_s, r.corrections,
                      "" if r.completed else " (NOT COMPLETED)")
             results.append(r)
-    summary = report.write(results, args.out, extra={"runner": runner, "seed": args.seed})
+    summary = report.write(results, args.out, extra={"runner": runner, "seed": args.seed, "recordings": recordings})
     print(report.table(summary))
     print(f"results and figures in {args.out}/")
     return 0

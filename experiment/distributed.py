@@ -4,7 +4,8 @@ Per trial: an ``hmi-router`` on a free loopback port; ``hmi-site`` (simulated ar
 the trial's mapping and seed); ``hmi-station --source synthetic:operator`` whose frames are
 driven by the simulated operator watching ``hmi/<robot>/scene``. This process only watches: it
 records the scene and the telemetry for the trace, and the station exits when the operator is
-done. The site, station and router logs are kept in the output directory.
+done. The site, station and router logs are kept in the output directory; with ``mcap`` an
+``hmi-record`` process records the whole trial (every message on ``hmi/<robot>/**``) into that file.
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def site_toml(mapping: str, seed: int, path: Path) -> Path:
 
 
 def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
-              max_time_s: float = trial.MAX_TRIAL_S) -> trial.TrialResult:
+              max_time_s: float = trial.MAX_TRIAL_S, mcap: Path | None = None) -> trial.TrialResult:
     out_dir.mkdir(parents=True, exist_ok=True)
     tag = f"{mapping}-{seed}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -79,7 +80,15 @@ def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
         station = Process("hmi-station", ["--source", "synthetic:operator", "--seed", str(seed), "--robot", robot,
                                           "--operator-log", str(operator_log), "--no-view", *connect],
                           log_file=out_dir / f"station-{tag}.log")
+        recorder = None
+        if mcap is not None:
+            record_log = out_dir / f"record-{tag}.log"
+            recorder = Process("hmi-record", ["--robot", robot, "--out", str(mcap), *connect], log_file=record_log)
         try:
+            if recorder is not None:
+                recorder.start()
+                _wait(lambda: record_log.is_file() and "recording hmi/" in record_log.read_text(), 30.0,
+                      f"recorder ready (see {record_log})")
             site.start()
             _wait(lambda: watcher.scene is not None, 30.0, "the site's first scene")
             t_start = time.monotonic()
@@ -92,6 +101,8 @@ def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
                 final, trace = watcher.scene, watcher.trace
         finally:
             station.stop()
+            if recorder is not None and recorder.stop() != 0:
+                log.error("hmi-record failed; see %s", record_log)
             site.stop()
             watcher.close()
             watcher_session.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from mcap.reader import make_reader
 
 from experiment import demo, distributed, lockstep
 
@@ -23,10 +24,17 @@ def test_lockstep_trial_completes_and_is_deterministic():
 @pytest.mark.slow
 def test_distributed_trial_through_router_site_and_station_processes(tmp_path):
     """Router, site and station as separate processes on loopback: one trial runs to completion."""
-    r = distributed.run_trial("direct", seed=2, out_dir=tmp_path, max_time_s=120.0)
+    r = distributed.run_trial("direct", seed=2, out_dir=tmp_path, max_time_s=120.0, mcap=tmp_path / "trial.mcap")
     assert r.completed, (tmp_path / "station-direct-2.log").read_text()[-2000:]
     assert r.error_x_mm < 3.0 and r.error_y_mm < 3.0 and r.error_rotation_deg < 1.5
     assert "joined" in (tmp_path / "router-direct-2.log").read_text()
+    # the trial's MCAP recording (hmi-record): the whole run, readable with the mcap library
+    with open(tmp_path / "trial.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = summary.statistics.channel_message_counts
+    channels = {c.topic: counts.get(i, 0) for i, c in summary.channels.items()}
+    assert channels["hmi/arm0/hand"] >= 30 * r.time_s * 0.5 and channels["hmi/arm0/scene"] >= 50 * r.time_s * 0.5
+    assert channels["hmi/arm0/alive/station"] == 2 and channels["hmi/arm0/state"] > 0
 
 
 def test_demo_writes_report_and_figures(tmp_path, capsys):
