@@ -16,7 +16,6 @@ import argparse
 import collections
 import json
 import logging
-import signal
 import sys
 import threading
 import time
@@ -24,9 +23,8 @@ from pathlib import Path
 
 from mcap.writer import Writer
 
-from recording import schemas
+from recording import cli_support, schemas
 from shared import keys, messages
-from shared import session as zsession
 from shared.logs import setup_logging
 
 log = logging.getLogger("hmi.record")
@@ -122,12 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Record every sample on hmi/<robot>/** (hand, state, scene, estop, liveliness, camera "
                     "JPEGs) into an MCAP file that Foxglove opens and hmi-replay plays back.",
         epilog="Example: hmi-record --robot arm0 --out session.mcap --duration 60")
-    zsession.add_arguments(p)
-    p.add_argument("--robot", default=keys.DEFAULT_ROBOT, help=f"robot id (default {keys.DEFAULT_ROBOT})")
+    cli_support.add_common_arguments(p)
+    p.add_argument("--robot", type=cli_support.robot_id, default=keys.DEFAULT_ROBOT,
+                   help=f"robot id (default {keys.DEFAULT_ROBOT})")
     p.add_argument("--out", type=Path, required=True, metavar="FILE.mcap", help="MCAP file to write (replaced)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
-    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     return p
 
 
@@ -135,35 +133,23 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
-    try:
-        keys.check_robot_id(args.robot)
-    except ValueError as exc:
-        parser.error(str(exc))
     if args.duration is not None and not args.duration > 0:
         parser.error("--duration must be > 0")
     if args.out.suffix != ".mcap":
         parser.error(f"--out {args.out}: expected a file name ending in .mcap")
     if not args.out.parent.is_dir():
         parser.error(f"--out {args.out}: no such directory {args.out.parent}")
-    try:
-        settings = zsession.settings_from_args(args)
-    except ValueError as exc:
-        parser.error(f"bad connection settings: {exc}")
+    settings = cli_support.settings(parser, args)
     try:
         recorder = McapRecorder(args.out, args.robot)
     except OSError as exc:
         log.error("--out %s: %s", args.out, exc.strerror)
         return 2
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda signum, frame: stop.set())
+    stop = cli_support.stop_on_signals()
     prefix = f"{keys.PREFIX}/{args.robot}"
     try:
-        try:
-            session = zsession.open_session(settings)
-        except Exception as exc:  # zenoh.ZError and config errors
-            log.error("cannot open the Zenoh session: %s", exc)
+        session = cli_support.open_session(settings)
+        if session is None:
             return 2
         try:
             declared = [session.declare_subscriber(f"{prefix}/**", recorder.on_sample),

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import signal
 import sys
 import threading
 import time
@@ -29,6 +28,7 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from recording import cli_support
 from recording.schemas import RecordingError, WireSample, to_wire
 from shared import keys, messages
 from shared import session as zsession
@@ -139,16 +139,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Republish an hmi-record MCAP file over Zenoh with its timing, so that a site or the "
                     "operator page can be driven from a recorded session.",
         epilog="Example (drive a site): hmi-replay session.mcap --keys hand,estop,alive/station")
-    zsession.add_arguments(p)
+    cli_support.add_common_arguments(p)
     p.add_argument("file", type=Path, metavar="FILE.mcap", help="recording made by hmi-record")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed, 2 = twice as fast (default 1)")
     p.add_argument("--keys", default=None, metavar="K1,K2",
                    help="only these keys, as the part after hmi/<robot>/ (e.g. hand,estop,alive/station; "
                         "default: all)")
-    p.add_argument("--robot", default=None, help="replay under this robot id (default: the recorded one)")
+    p.add_argument("--robot", type=cli_support.robot_id, default=None,
+                   help="replay under this robot id (default: the recorded one)")
     p.add_argument("--no-restamp", dest="restamp", action="store_false",
                    help="send message stamps (t, t_capture) as recorded instead of moved to now")
-    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     return p
 
 
@@ -158,15 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     if not 0.01 <= args.rate <= 100:
         parser.error("--rate must be within 0.01..100")
-    if args.robot is not None:
-        try:
-            keys.check_robot_id(args.robot)
-        except ValueError as exc:
-            parser.error(str(exc))
-    try:
-        settings = zsession.settings_from_args(args)
-    except ValueError as exc:
-        parser.error(f"bad connection settings: {exc}")
+    settings = cli_support.settings(parser, args)
     only = [k.strip() for k in args.keys.split(",") if k.strip()] if args.keys is not None else None
     if only is not None and not only:
         parser.error("--keys: give at least one key")
@@ -183,14 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s: records of several robots (%s): choose one with --robot", args.file, ", ".join(sorted(recorded)))
         return 2
     robot = args.robot or recorded.pop()
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda signum, frame: stop.set())
-    try:
-        session = zsession.open_session(settings)
-    except Exception as exc:  # zenoh.ZError and config errors
-        log.error("cannot open the Zenoh session: %s", exc)
+    stop = cli_support.stop_on_signals()
+    session = cli_support.open_session(settings)
+    if session is None:
         return 2
     replayer = Replayer(session, robot, args.rate, args.restamp, first_s)
     log.info("replaying %d records (%.1f s) of %s as robot %s at rate %g", len(entries),

@@ -70,6 +70,14 @@ def wait_for_text(path, text: str, timeout_s: float = 30.0) -> None:
     raise AssertionError(f"no {text!r} in {path} after {timeout_s} s:\n" + (path.read_text() if path.is_file() else ""))
 
 
+def run_out(process: Process, modes: Modes, log_file) -> None:
+    """Wait for the station (or the replay of one) to end, then for the site's HOLD without its token."""
+    process.proc.wait(60)
+    assert process.proc.returncode == 0, log_file.read_text()
+    assert modes.wait_for(lambda s: s.mode == "HOLD" and "liveliness" in s.reason, 5.0)
+    time.sleep(0.3)  # the last states
+
+
 def read_mcap(path) -> dict[str, list[tuple[str, dict, int, int]]]:
     """Records per topic: (schema name, JSON object, log time ns, publish time ns), in log-time order."""
     out: dict[str, list] = {}
@@ -112,10 +120,7 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
             time.sleep(0.8)
             sent_estops.append(messages.EStop(seq=seq, t=time.time(), engage=engage, source="test", reason="drill"))
             estop.put(sent_estops[-1].encode())
-        station.proc.wait(60)
-        assert station.proc.returncode == 0, (tmp_path / "station.log").read_text()
-        assert original.wait_for(lambda s: s.mode == "HOLD" and "liveliness" in s.reason, 5.0)
-        time.sleep(0.3)
+        run_out(station, original, tmp_path / "station.log")
     finally:
         station.stop()
         assert recorder.stop() == 0, (tmp_path / "record.log").read_text()
@@ -152,11 +157,7 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
         assert replayed.wait_for(lambda s: True, 30.0), (tmp_path / "site-replay.log").read_text()
         player = Process("hmi-replay", [str(mcap_path), "--robot", REPLAY_ROBOT, "--keys", "hand,estop,alive/station",
                                         *connect], log_file=tmp_path / "replay.log")
-        player.start()
-        player.proc.wait(60)
-        assert player.proc.returncode == 0, (tmp_path / "replay.log").read_text()
-        assert replayed.wait_for(lambda s: s.mode == "HOLD" and "liveliness" in s.reason, 5.0)
-        time.sleep(0.3)
+        run_out(player.start(), replayed, tmp_path / "replay.log")
     finally:
         site.stop()
     assert replayed.sequence() == recorded_modes
