@@ -24,6 +24,9 @@ from shared import keys, messages, session
 
 ROBOT, REPLAY_ROBOT = "rec0", "rep0"
 FRAMES = 150  # 5 s of station frames at 30 Hz
+#: both sites: a dropout only after 1 s without a sample (not 150 ms), so that the modes are the
+#: test's events (tracking, e-stop, release, the station gone) and not a stall of this loaded machine
+SITE_TOML = "[link]\ntimeout_s = 1.0\nmax_age_s = 2.0\n"
 
 
 class Modes:
@@ -103,7 +106,10 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
     original = Modes(zs, ROBOT)
     recorder = Process("hmi-record", ["--robot", ROBOT, "--out", str(mcap_path), *connect],
                        log_file=tmp_path / "record.log")
-    site = Process("hmi-site", ["--robot", ROBOT, "--mapping", "direct", *connect], log_file=tmp_path / "site.log")
+    site_toml = tmp_path / "site.toml"
+    site_toml.write_text(SITE_TOML)
+    site = Process("hmi-site", ["--robot", ROBOT, "--mapping", "direct", "--config", str(site_toml), *connect],
+                   log_file=tmp_path / "site.log")
     station = Process("hmi-station", ["--source", "synthetic:wave", "--frames", str(FRAMES), "--robot", ROBOT,
                                       "--no-view", "--jsonl", str(tmp_path / "station.jsonl"), *connect],
                       log_file=tmp_path / "station.log")
@@ -150,7 +156,7 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
 
     # the recording drives a fresh site (under another robot id) through the same modes
     replayed = Modes(zs, REPLAY_ROBOT)
-    site = Process("hmi-site", ["--robot", REPLAY_ROBOT, "--mapping", "direct", *connect],
+    site = Process("hmi-site", ["--robot", REPLAY_ROBOT, "--mapping", "direct", "--config", str(site_toml), *connect],
                    log_file=tmp_path / "site-replay.log")
     try:
         site.start()
