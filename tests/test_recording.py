@@ -8,10 +8,13 @@ modes.
 
 from __future__ import annotations
 
+import base64
 import json
 import threading
 import time
 
+import cv2
+import msgpack
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -114,6 +117,7 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
                                       "--no-view", "--jsonl", str(tmp_path / "station.jsonl"), *connect],
                       log_file=tmp_path / "station.log")
     sent_estops = []
+    jpegs = [cv2.imencode(".jpg", np.full((24, 32, 3), 40 * k, np.uint8))[1].tobytes() for k in range(3)]
     try:
         recorder.start()
         wait_for_text(tmp_path / "record.log", "recording hmi/")
@@ -121,6 +125,9 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
         assert original.wait_for(lambda s: True, 30.0), (tmp_path / "site.log").read_text()
         station.start()
         assert original.wait_for(lambda s: s.mode == "TRACK", 30.0), (tmp_path / "station.log").read_text()
+        camera = zs.declare_publisher(f"hmi/{ROBOT}/camera/ee")
+        for seq in range(3):  # camera frames as the site sends them: JPEG, seq and capture time attached
+            camera.put(jpegs[seq], attachment=msgpack.packb({"seq": seq, "t_capture": time.time()}))
         estop = session.declare_publisher(zs, keys.estop(ROBOT), messages.EStop)
         for seq, engage in ((1, True), (2, False)):
             time.sleep(0.8)
@@ -145,6 +152,11 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
         assert publish_ns == int(r["t"] * 1e9) and 0 <= log_ns - publish_ns < 1e9
     assert [messages.EStop(**{k: v for k, v in r.items() if k not in ("v", "type")}) for _, r, _, _ in estops] \
         == sent_estops
+    frames = records[f"hmi/{ROBOT}/camera/ee"]
+    assert [schema for schema, _, _, _ in frames] == [schemas.CAMERA_SCHEMA] * 3
+    assert [base64.b64decode(r["data"]) for _, r, _, _ in frames] == jpegs
+    assert [msgpack.unpackb(base64.b64decode(r["attachment"]))["seq"] for _, r, _, _ in frames] == [0, 1, 2]
+    assert all(r["format"] == "jpeg" and r["frame_id"] == "ee" for _, r, _, _ in frames)
     seqs = [r["seq"] for _, r, _, _ in states]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "state messages lost or repeated"
     assert len(records[f"hmi/{ROBOT}/scene"]) > 100
