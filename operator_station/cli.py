@@ -219,22 +219,19 @@ def main(argv: list[str] | None = None) -> int:
     sdk_records = kind == "realsense" and bool(args.record) and args.record.endswith(RECORDING_SUFFIX)
     if operator and settings is None:
         parser.error(f"--source {OPERATOR_SOURCE} watches the remote scene over Zenoh: it cannot run with --no-publish")
+    if args.operator_log:
+        if not operator:
+            parser.error(f"--operator-log goes with --source {OPERATOR_SOURCE}")
+        try:  # refused now, not after the run
+            Path(args.operator_log).touch()
+        except OSError as exc:
+            return _fail(f"--operator-log {args.operator_log}: {exc.strerror}")
     closers: list[Callable[[], None]] = []
     consumers: list[Consumer] = []
     stop = threading.Event()
     try:
-        session = None
-        if settings is not None:
-            try:
-                session = zsession.open_session(settings)
-            except Exception as exc:  # zenoh.ZError and config errors
-                return _fail(f"cannot open the Zenoh session: {exc}")
-            closers.append(session.close)
-        if operator:
-            from operator_station.operator_source import OperatorDrivenSource
-
-            source = OperatorDrivenSource(session, config.robot, config, args.seed, args.operator_log)
-        else:
+        # everything that can be refused is opened before Zenoh (a client waits for its router)
+        if not operator:
             record_to = [args.record] if sdk_records else []
 
             def reopen() -> FrameSource:
@@ -244,10 +241,10 @@ def main(argv: list[str] | None = None) -> int:
 
             # a live camera that goes away is reported (tracking = false) and retried with back-off
             source = RetryingSource(reopen, stop) if kind in LIVE_SOURCES else reopen()
+            closers.append(source.close)
             stream_intrinsics = getattr(getattr(source, "source", source), "intrinsics", None)
             if stream_intrinsics is not None and config.camera.color == CameraIntrinsics():
                 config.camera.color = config.camera.depth = stream_intrinsics
-        closers.append(source.close)
         if args.record and not sdk_records:
             if args.record.endswith(RECORDING_SUFFIX):
                 from operator_station.realsense import RealSenseRecorder
@@ -264,6 +261,18 @@ def main(argv: list[str] | None = None) -> int:
                 return _fail(f"--jsonl {args.jsonl}: {exc.strerror}")
             closers.append(writer.close)
             consumers.append(writer)
+        session = None
+        if settings is not None:
+            try:
+                session = zsession.open_session(settings)
+            except Exception as exc:  # zenoh.ZError and config errors
+                return _fail(f"cannot open the Zenoh session: {exc}")
+            closers.append(session.close)
+        if operator:
+            from operator_station.operator_source import OperatorDrivenSource
+
+            source = OperatorDrivenSource(session, config.robot, config, args.seed, args.operator_log)
+            closers.append(source.close)
         if session is not None:
             from operator_station.publisher import HandPublisher
 

@@ -39,7 +39,7 @@ log = logging.getLogger("hmi.station.realsense")
 
 WIDTH, HEIGHT, FPS = 640, 480, 30
 DEPTH_UNITS_M = 0.001  # what a D4xx streams by default, and what RealSenseRecorder writes
-FRAME_TIMEOUT_S = 2.0
+FRAME_TIMEOUT_S = 3.0  # as the Kinect source
 RECORDING_SUFFIX = ".db3"
 
 

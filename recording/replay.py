@@ -17,7 +17,6 @@ holds a record ``hmi-record`` does not write ends with a message and exit status
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 import threading
@@ -113,7 +112,7 @@ class Replayer:
                 moved = {"t": self._moved(sample.message.t)}
                 if isinstance(sample.message, messages.HandSample):
                     moved["t_capture"] = self._moved(sample.message.t_capture)
-                payload = dataclasses.replace(sample.message, **moved).encode()
+                payload = messages.replace(sample.message, **moved).encode()
             self._publisher(key, sample).put(payload)
         self.sent += 1
 

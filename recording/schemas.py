@@ -4,7 +4,7 @@ One MCAP channel per Zenoh key, message encoding ``json``, schema encoding ``jso
 
 * a wire message (``hand``, ``state``, ``scene``, ``estop``: msgpack) is decoded and validated by
   :func:`shared.messages.decode` and written as its JSON object, envelope included; its schema
-  (``hmi.<type>``) is derived from the message dataclass, so it cannot drift from the codec;
+  (``hmi.<type>``) is msgspec's JSON Schema of the message struct, so it cannot drift from the codec;
 * a camera frame (``hmi/<robot>/camera/<name>``: plain JPEG bytes) is a ``foxglove.CompressedImage``
   (``timestamp``, ``frame_id``, ``data`` in base64, ``format``), which Foxglove shows as an image;
   the sample's Zenoh attachment, if any, is kept base64-encoded in ``attachment`` so a replay
@@ -19,11 +19,11 @@ message, re-validates it through the codec) and raises :class:`RecordingError` f
 from __future__ import annotations
 
 import base64
-import dataclasses
 import json
-import types
-import typing
 from dataclasses import dataclass
+
+import msgpack
+import msgspec
 
 from shared import messages
 
@@ -35,35 +35,13 @@ class RecordingError(ValueError):
     """A recording (or one record in it) that is not what ``hmi-record`` writes; the message says why."""
 
 
-def _type_schema(hint) -> dict:
-    """JSON Schema of one dataclass field type (float, int, bool, str, fixed/variable tuples, optionals)."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        inner = [_type_schema(a) for a in args if a is not type(None)]
-        return {"anyOf": [*inner, {"type": "null"}]} if type(None) in args else {"anyOf": inner}
-    if origin is tuple:
-        if len(args) == 2 and args[1] is Ellipsis:
-            return {"type": "array", "items": _type_schema(args[0])}
-        return {"type": "array", "items": _type_schema(args[0]), "minItems": len(args), "maxItems": len(args)}
-    simple = {float: "number", int: "integer", bool: "boolean", str: "string"}
-    if hint in simple:
-        return {"type": simple[hint]}
-    raise TypeError(f"no JSON Schema for field type {hint!r}")
-
-
 def message_schema(cls: type[messages.Message]) -> dict:
-    """JSON Schema of a wire message's JSON object: envelope (``v``, ``type``) and every field."""
-    hints = typing.get_type_hints(cls)
-    fields = dataclasses.fields(cls)
-    properties = {
-        "v": {"type": "array", "items": {"type": "integer"}, "minItems": 2, "maxItems": 2,
-              "description": "schema version [major, minor]"},
-        "type": {"const": cls.TYPE},
-        **{f.name: _type_schema(hints[f.name]) for f in fields},
-    }
-    required = ["v", "type", *(f.name for f in fields if f.default is dataclasses.MISSING)]
-    return {"title": f"hmi.{cls.TYPE}", "description": (cls.__doc__ or "").split("\n\n")[0].strip(),
-            "type": "object", "properties": properties, "required": required}
+    """JSON Schema of a wire message's JSON object (envelope and every field, with their ranges),
+    as msgspec derives it from the message struct."""
+    schema = msgspec.json.schema(cls)
+    defs = schema.pop("$defs")
+    body = defs.pop(schema.pop("$ref").rsplit("/", 1)[1])
+    return {**body, "title": f"hmi.{cls.TYPE}", **({"$defs": defs} if defs else {})}
 
 
 #: foxglove.CompressedImage (https://docs.foxglove.dev/docs/visualization/message-schemas/compressed-image),
@@ -116,7 +94,7 @@ def _stamp(t_s: float) -> dict:
 def message_record(payload: bytes) -> tuple[dict, float]:
     """JSON object of a msgpack wire message and its sender stamp ``t`` (UNIX s); raises ProtocolError."""
     msg = messages.decode(payload)
-    return {"v": list(messages.SCHEMA_VERSION), "type": msg.TYPE, **dataclasses.asdict(msg)}, msg.t
+    return messages.to_dict(msg), msg.t
 
 
 def camera_record(key: str, jpeg: bytes, attachment: bytes | None, t_s: float) -> dict:
@@ -163,13 +141,8 @@ def to_wire(key: str, schema_name: str, data: bytes) -> WireSample:
             raise RecordingError(f"{key}: bad camera record ({exc})") from None
         return WireSample(key, "camera", jpeg, attachment)
     cls = messages.MESSAGE_TYPES[schema_name.removeprefix("hmi.")]
-    if obj.get("type") != cls.TYPE:
-        raise RecordingError(f"{key}: record of type {obj.get('type')!r}, expected {cls.TYPE!r}")
-    fields = {k: v for k, v in obj.items() if k not in ("v", "type")}
-    try:
-        message = messages.validate(cls(**fields))
-    except TypeError as exc:
-        raise RecordingError(f"{key}: {exc}") from None
-    except messages.ProtocolError as exc:
+    try:  # back to msgpack, and through the codec's own validation as if it came off the wire
+        message = messages.decode(msgpack.packb(obj), expect=cls)
+    except (TypeError, ValueError) as exc:  # ProtocolError is a ValueError; msgpack: unpackable values
         raise RecordingError(f"{key}: invalid {cls.TYPE} message: {exc}") from None
     return WireSample(key, "message", message.encode(), message=message)

@@ -6,8 +6,10 @@ e-stop; it declares the site's liveliness token ``hmi/<robot>/alive/site`` and p
 ``RobotState`` on ``hmi/<robot>/state`` and, with the simulated driver, ``SceneState`` on
 ``hmi/<robot>/scene`` (both at ``telemetry_rate_hz``, default 50 Hz). ``--jsonl`` logs the same
 telemetry, one JSON object per line (``{"state": {...}, "scene": {...}, "counters": {...}}``);
-``counters`` are the site's own: loop cycles, overruns and skipped cycles, hand samples accepted
-and superseded, payloads rejected (total and per reason), driver commands and limit violations.
+``counters`` are the site's own: loop cycles, overruns and skipped cycles, payloads received per
+key, hand samples accepted, superseded and passed over unexamined, payloads rejected (total and
+per reason), driver commands and limit violations. Telemetry also goes out at once on every mode
+change (an e-stop shows in the telemetry within one control period).
 A control cycle that raises (a bug, a driver's I/O error) latches FAULT: no further command, the
 reason in the telemetry and the log; the process keeps running and reporting.
 
@@ -20,7 +22,6 @@ SIGINT/SIGTERM (or ``--duration``) end the loop cleanly; bad arguments or config
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import signal
@@ -33,12 +34,13 @@ from typing import Callable
 from robot_site.amt import MAPPINGS
 from robot_site.control import SiteConfig, build_simulated_site
 from robot_site.link import FAULT, HandLink
-from robot_site.model import available_robots
+from robot_site.loader import available_robots
+from robot_site.worlds.factory import WORLD_KINDS
 from shared import config as cfg
 from shared import keys
 from shared import session as zsession
 from shared.logs import setup_logging
-from shared.messages import RobotState, SceneState
+from shared.messages import RobotState, SceneState, to_dict
 
 log = logging.getLogger("hmi.site")
 
@@ -92,7 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"arm model: {', '.join(available_robots())}, a robot .toml or a .urdf "
                    "(robot.model; default grb3016)")
     p.add_argument("--limits", default=None, metavar="FILE",
-                   help="robot file with the limits of a .urdf model (robot.limits)")
+                   help="robot file (no DH columns) overriding a .urdf model's limits, TCP, home or cell, "
+                   "which otherwise come from the URDF (robot.limits)")
+    p.add_argument("--tcp-frame", default=None, metavar="LINK",
+                   help="URDF link of the TCP (robot.tcp_frame; default the last link of the chain)")
+    p.add_argument("--tcp-offset", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="TCP offset from the TCP frame or a DH robot's flange, m (robot.tcp_offset_m; "
+                   "default the robot file's [tool], none for a URDF)")
     p.add_argument("--mapping", choices=MAPPINGS, default=None,
                    help="hand → robot mapping: amt (adaptive scale K(d)) or direct (scale 1, the paper's "
                    "baseline) (amt.mapping; default amt)")
@@ -100,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control rate (control.rate_hz; default 500)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--jsonl", default=None, metavar="FILE", help="write the telemetry to FILE, one JSON per line")
+    p.add_argument("--world", choices=WORLD_KINDS, default=None,
+                   help="simulated world: kinematic (the block moves with the closed gripper) or mujoco "
+                   "(physics: servoed arm, gripper, contact and friction) (world.kind; default kinematic)")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the simulated world's block and target placement (world.seed; default 0)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
@@ -122,9 +133,9 @@ def _split_configs(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
 
 
 def _telemetry_line(state: RobotState, scene: SceneState | None, counters: dict) -> str:
-    doc = {"state": dataclasses.asdict(state)}
+    doc = {"state": to_dict(state)}
     if scene is not None:
-        doc["scene"] = dataclasses.asdict(scene)
+        doc["scene"] = to_dict(scene)
     doc["counters"] = counters
     return json.dumps(doc)
 
@@ -137,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration is not None and args.duration <= 0:
         parser.error("--duration: must be > 0")
     overrides = {"robot.id": args.robot, "robot.model": args.model, "robot.limits": args.limits,
-                 "amt.mapping": args.mapping, "control.rate_hz": args.rate, "world.seed": args.seed}
+                 "robot.tcp_frame": args.tcp_frame, "robot.tcp_offset_m": args.tcp_offset,
+                 "amt.mapping": args.mapping, "control.rate_hz": args.rate,
+                 "world.seed": args.seed, "world.kind": args.world}
     try:
         config = cfg.load(SiteConfig, site_toml, overrides)
         settings = zsession.settings_from_args(args)
@@ -148,9 +161,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     model, driver, camera = controller.model, controller.driver, controller.ee_camera
     robot = config.robot.id
-    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, world seed %d", robot, model.name,
+    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s world seed %d", robot, model.name,
              " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping,
-             config.control.rate_hz, config.world.seed)
+             config.control.rate_hz, config.world.kind, config.world.seed)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.set())
@@ -166,13 +179,14 @@ def main(argv: list[str] | None = None) -> int:
     loop = FixedRateLoop(config.control.rate_hz)
     telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
     seq = 0
+    reported_mode = None
 
     # the controller's clock: wall-clock time (comparable with the station's capture stamps)
     # that cannot jump, so that a clock step never hides a dropout
     wall0, mono0 = time.time(), time.perf_counter()
 
     def cycle() -> None:
-        nonlocal seq, jsonl
+        nonlocal seq, jsonl, reported_mode
         now = wall0 + (time.perf_counter() - mono0)
         try:
             controller.step(now, link.take(), link.station_alive, link.take_estop())
@@ -180,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
             if controller.watchdog.mode != FAULT:
                 log.exception("control cycle failed")
             controller.watchdog.fault(f"control cycle failed: {type(exc).__name__}: {exc}")
-        if loop.cycles % telemetry_every == 0:
+        if loop.cycles % telemetry_every == 0 or controller.watchdog.mode != reported_mode:
+            reported_mode = controller.watchdog.mode  # a mode change is reported at once
             controller.overruns, controller.rejected = loop.overruns, link.rejected
             state = controller.state_message(seq, now)
             scene = world.scene(seq, now)
@@ -195,9 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             seq += 1
 
     def counters() -> dict:
-        return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped,
-                "accepted": link.accepted, "superseded": link.superseded, "rejected": link.rejected,
-                "rejected_by_reason": dict(link.rejected_by_reason),
+        return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped, **link.counters(),
                 "commands": getattr(driver, "commands", None), "violations": getattr(driver, "violations", None)}
 
     try:

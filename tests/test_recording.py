@@ -226,7 +226,7 @@ def test_replay_refuses_a_file_that_is_not_a_whole_recording(tmp_path, caplog):
     writer.write("hmi/arm0/estop", {**rec, "engage": "yes"}, schemas.channel_for("hmi/arm0/estop"), 1.7e9, 1.7e9)
     writer.close()
     for path, message in ((truncated, "not a readable MCAP file"), (garbage, "not a readable MCAP file"),
-                          (forged, "invalid estop message: estop.engage: expected a boolean"),
+                          (forged, "invalid estop message: estop.engage: Expected `bool`, got `str`"),
                           (tmp_path / "missing.mcap", "cannot read it")):
         caplog.clear()
         # no --connect to a router: the file is refused before Zenoh is opened
