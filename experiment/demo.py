@@ -4,8 +4,10 @@ By default the distributed run: for each trial, a router, the robot site and the
 station start as separate processes on loopback, and the simulated operator does the task
 through the whole pipeline. ``--lockstep`` runs the same code in one process on a simulated
 clock (deterministic, faster than real time). Results go to ``--out``: ``results.json``,
-figures like the paper's Fig. 7 and Fig. 8 and Table 2, and the process logs; a table of
-means beside the paper's is printed at the end.
+figures like the paper's Fig. 7 and Fig. 8 and Table 2, the process logs and, for a distributed
+run, an MCAP recording of each trial (``<mapping>-<seed>.mcap``, see ``hmi-record``: open it in
+Foxglove, or drive a site with ``hmi-replay``); a table of means beside the paper's is printed at
+the end.
 """
 
 from __future__ import annotations
@@ -57,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     mappings = list(trial.MAPPINGS) if args.mapping == "both" else [args.mapping]
     runner = "lockstep" if args.lockstep else "distributed"
-    results = []
+    results, recordings = [], []
+    args.out.mkdir(parents=True, exist_ok=True)
     start, start_cpu = time.perf_counter(), time.process_time()
     for i in range(args.trials):
         for mapping in mappings:
@@ -70,8 +73,10 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 from experiment import distributed
 
+                recording = args.out / f"{mapping}-{seed}.mcap"
                 r = distributed.run_trial(mapping, seed, args.out / "logs", max_time_s=args.max_trial_s,
-                                         world=args.world)
+                                          world=args.world, mcap=recording)
+                recordings.append(recording.name)
             log.info("  %s: x %.2f mm, y %.2f mm, rotation %.2f deg, %.1f s, %d corrections%s",
                      mapping, r.error_x_mm, r.error_y_mm, r.error_rotation_deg, r.time_s, r.corrections,
                      "" if r.completed else " (NOT COMPLETED)")
@@ -79,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     run_time_s, cpu_time_s = time.perf_counter() - start, time.process_time() - start_cpu
     summary = report.write(results, args.out, extra={"runner": runner, "world": args.world, "seed": args.seed,
                                                       "run_time_s": round(run_time_s, 1),
-                                                      "cpu_time_s": round(cpu_time_s, 1)})
+                                                      "cpu_time_s": round(cpu_time_s, 1), "recordings": recordings})
     print(report.table(summary))
     print(f"{len(results)} trials ({runner}, {args.world} world) in {run_time_s:.1f} s of wall-clock time, "
           f"{cpu_time_s:.1f} s of this process's CPU time")
