@@ -111,7 +111,9 @@ def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs,
                        log_file=tmp_path / "record.log")
     site_toml = tmp_path / "site.toml"
     site_toml.write_text(SITE_TOML)
-    site = Process("hmi-site", ["--robot", ROBOT, "--mapping", "direct", "--config", str(site_toml), *connect],
+    # the site's own EE camera stream off: the test's three frames are the camera frames recorded
+    site = Process("hmi-site", ["--robot", ROBOT, "--mapping", "direct", "--config", str(site_toml),
+                                "--no-camera-stream", *connect],
                    log_file=tmp_path / "site.log")
     station = Process("hmi-station", ["--source", "synthetic:wave", "--frames", str(FRAMES), "--robot", ROBOT,
                                       "--no-view", "--jsonl", str(tmp_path / "station.jsonl"), *connect],
