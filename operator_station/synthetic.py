@@ -7,22 +7,13 @@ whose tip markers (blue, radius 7 mm) sit at ``(0.095, ±a/2, 0)`` for aperture 
 (thumb at −y); the other three fingers curled. All markers lie in the palm plane, so the
 hand frame of the markers is exactly the rendered one.
 
-Noise model (fixed; never tuned to make a filter look good):
-
-* depth, axial: σ_z(z) = 1.2 mm + 1.9 mm·(z/1 m − 0.4)² (Nguyen, Izadi, Lovell 2012), 60 %
-  of the variance spatially correlated over ≈ 8 px (the Kinect's disparity correlation
-  window), 40 % per pixel; then quantised to the 11-bit raw disparity
-  (``z = 1/(raw·A + B)``, a step of ≈ 3 mm at 1 m, 7 mm at 1.5 m);
-* depth, holes: 1.6 % of pixels at random, 30 % of the pixels on the glove's silhouette,
-  the projector shadow band beside the glove (75 mm projector baseline), and surfaces
-  seen at more than 75° from their normal;
-* depth, flying pixels: 40 % of the silhouette pixels take a depth between glove and
-  background;
-* colour: Lambertian shading, anti-aliased edges, a 3×3 blur, Gaussian noise σ = 4 levels
-  per channel, and lighting changes (slow drift ±18 %, switched lights every 6–12 s,
-  colour-temperature drift ±6 %);
-* occlusion of markers by the hand itself: a yellow finger patch 15 mm in front of the
-  hidden marker.
+Sensor model: :mod:`operator_station.kinect_model` (the Kinect v1's depth noise over a
+correlation window, 1/8-px disparity quantisation, fixed-pattern distortion, holes, IR shadow,
+flying pixels, colour and depth half a frame apart, motion blur, specular highlights,
+lighting changes), each effect with its source. The renderer draws the glove exactly (the
+colour frame at its time, the depth frame at the depth camera's time, extrapolated from the
+last two states it was given), then hands colour and depth to that model. Occlusion of
+markers by the hand itself: a yellow finger patch 15 mm in front of the hidden marker.
 
 Scenarios (seeded, functions of time, 30 fps): ``wave`` — free motion over the workspace
 at 0.8–1.5 m with rotations and pinches; ``occlusion`` — gentler motion while one or two
@@ -39,11 +30,12 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from operator_station.camera import DISPARITY_A, DISPARITY_B, project
+from operator_station import kinect_model
+from operator_station.camera import project
 from operator_station.config import CameraIntrinsics
 from operator_station.pose import MARKER_NAMES, PALM
 from operator_station.source import EndOfStream, Frame
-from shared.geometry import matrix_from_rotation_vector
+from shared.geometry import matrix_from_rotation_vector, rotation_angle_rad, rotation_vector
 
 FPS = 30.0
 
@@ -55,24 +47,15 @@ APERTURE_OPEN_M = 0.085
 APERTURE_CLOSED_M = 0.020
 OCCLUDER_OFFSET_M = 0.015
 OCCLUDER_SCALE = 1.8
+# faster than any hand moves or turns: successive states that far apart are a cut, not a motion
+MAX_HAND_SPEED_M_S = 5.0
+MAX_HAND_TURN_RATE_RAD_S = 15.0
+_MARKER_RADII_M = (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M)
 
-# --- noise model ------------------------------------------------------------------------
-SIGMA_Z0_M = 0.0012
-SIGMA_Z2_M = 0.0019
-CORRELATED_VARIANCE = 0.6
-CORRELATION_PX = 8
-RANDOM_HOLE_LEVEL = 4  # out of 256 → 1.6 % of the pixels
-EDGE_HOLE_P = 0.3
-FLYING_P = 0.4
-PROJECTOR_BASELINE_M = 0.075
-GRAZING_COS = math.cos(math.radians(75.0))
-COLOUR_NOISE_SIGMA = 4.0
-
-# BGR colours of the glove and markers before shading.
+# BGR colours (albedo) of the glove and markers.
 YELLOW = np.array([40.0, 200.0, 235.0])
 RED = np.array([40.0, 40.0, 205.0])
 BLUE = np.array([200.0, 90.0, 25.0])
-LIGHT_DIR = np.array([0.3, -0.6, -1.0]) / np.linalg.norm([0.3, -0.6, -1.0])
 
 
 @dataclass
@@ -266,84 +249,90 @@ def _fill(image: np.ndarray, polygons: list[np.ndarray], value, line_type: int) 
 
 
 class GloveRenderer:
-    """Renders a :class:`GloveState` into a noisy Kinect-like :class:`Frame` (≤ 15 ms)."""
+    """Renders a :class:`GloveState` into a Kinect-like :class:`Frame` (≤ 15 ms).
+
+    Successive :meth:`render` calls are successive frames of one camera: the glove's motion
+    between the last two states (up to 0.1 s apart) gives the depth frame's state
+    ``depth_offset_s`` away (one offset per camera, kinect_model) and the colour image's
+    motion blur. ``depth_offset_s`` is fixed per seed, within ±half a frame.
+    """
 
     def __init__(self, intrinsics: CameraIntrinsics | None = None, seed: int = 0) -> None:
         self.intr = intrinsics or CameraIntrinsics()
         self.rng = np.random.default_rng(seed)
         self.background_bgr, self.background_depth_m = _background(self.rng, self.intr)
         cv2.setRNGSeed(int(seed))
-        h, w = self.intr.height, self.intr.width
-        self._white = np.empty((h, w), np.float32)
-        self._small = np.empty((h // CORRELATION_PX + 1, w // CORRELATION_PX + 1), np.float32)
-        self._holes = np.empty((h, w), np.uint8)
-        self._colour_noise = np.empty((h, w * 3), np.float32)
-        self._corr_gain = self._correlated_gain()
-        self._light_steps = np.cumsum(self.rng.uniform(6.0, 12.0, 600))
-        self._light_levels = self.rng.uniform(0.82, 1.12, 601)
-        self._light_phase = self.rng.uniform(0, 2 * np.pi, 2)
-        rays_u = (np.arange(w, dtype=np.float32) - self.intr.cx) / self.intr.fx
-        rays_v = (np.arange(h, dtype=np.float32) - self.intr.cy) / self.intr.fy
+        self.depth_sensor = kinect_model.DepthSensor(self.intr, self.rng, self.background_depth_m)
+        self.colour_sensor = kinect_model.ColourSensor(self.intr, self.rng)
+        self.depth_offset_s = float(self.rng.uniform(-1.0, 1.0) * kinect_model.MAX_DEPTH_OFFSET_S)
+        self._previous: tuple[float, GloveState] | None = None
+        rays_u = (np.arange(self.intr.width, dtype=np.float32) - self.intr.cx) / self.intr.fx
+        rays_v = (np.arange(self.intr.height, dtype=np.float32) - self.intr.cy) / self.intr.fy
         self._rays = (rays_u, rays_v)
 
-    def _correlated_field(self) -> np.ndarray:
-        cv2.randn(self._small, 0.0, 1.0)
-        return cv2.resize(self._small, (self.intr.width, self.intr.height), interpolation=cv2.INTER_LINEAR)
-
-    def _correlated_gain(self) -> float:
-        """Gain that makes the upsampled correlated field unit-variance."""
-        return float(1.0 / np.std(np.concatenate([self._correlated_field().ravel() for _ in range(4)])))
-
     def lighting(self, t_s: float) -> np.ndarray:
-        """Per-channel (B, G, R) gain at time ``t_s``: drift, switched lights, colour temperature."""
-        level = self._light_levels[int(np.searchsorted(self._light_steps, t_s))]
-        drift = 1.0 + 0.18 * math.sin(2 * math.pi * t_s / 9.0 + self._light_phase[0])
-        warm = 0.06 * math.sin(2 * math.pi * t_s / 23.0 + self._light_phase[1])
-        return level * drift * np.array([1.0 - warm, 1.0, 1.0 + warm])
+        """Per-channel (B, G, R) gain of the scene's light at time ``t_s``."""
+        return self.colour_sensor.lighting(t_s)
 
     def render(self, state: GloveState, t_s: float, index: int, occluded=frozenset()) -> Frame:
         intr = self.intr
-        R = np.asarray(state.orientation, dtype=float)
-        p = np.asarray(state.palm_position_m, dtype=float)
-        normal = R[:, 2]
-        markers = glove_markers(state)
-        facing = float(normal @ p) < 0.0
+        motion = self._motion(state, t_s)
+        depth_state = _moved(state, motion, self.depth_offset_s)
+        velocity_px = np.zeros(2) if motion is None else (
+            project(np.asarray(state.palm_position_m), intr) - project(np.asarray(motion[1].palm_position_m), intr)
+        ) / motion[0]
         hidden = np.array([name in occluded for name in MARKER_NAMES])
+        markers = glove_markers(state)
+        facing = float(np.asarray(state.orientation)[:, 2] @ np.asarray(state.palm_position_m)) < 0.0
+        pixels = project(markers, intr)
         color = self.background_bgr.copy()
         depth = self.background_depth_m.copy()
-        pixels = project(markers, intr)
-
-        polys_2d = glove_outline(state.aperture_m)
-        disc_2d = [_disc(m[:2], r) for m, r in zip(hand_markers(state.aperture_m),
-                                                    (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M))]
-        occl_2d = [_disc(m[:2], r * OCCLUDER_SCALE) for m, r, h in
-                   zip(hand_markers(state.aperture_m), (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M),
-                       hidden) if h]
-        all_2d = np.vstack(polys_2d)
-        pts3 = p + np.column_stack([all_2d, np.zeros(len(all_2d))]) @ R.T
-        in_front = np.all(pts3[:, 2] > 0.2)
-        bbox = None
-        if in_front:
-            px = project(pts3, intr)
-            shadow_px = self._shadow_px(p[2])
-            x0 = int(max(0, math.floor(px[:, 0].min()) - 3 - shadow_px))
-            x1 = int(min(intr.width, math.ceil(px[:, 0].max()) + 4))
-            y0 = int(max(0, math.floor(px[:, 1].min()) - 3))
-            y1 = int(min(intr.height, math.ceil(px[:, 1].max()) + 4))
-            if x1 - x0 > 2 and y1 - y0 > 2:
-                bbox = (x0, y0, x1, y1)
+        blur_px = int(math.ceil(kinect_model.motion_blur_length_px(velocity_px) / 2)) + 2
+        bbox = self._bbox(state, blur_px, blur_px)
         if bbox is not None:
-            self._draw_glove(color, depth, bbox, state, polys_2d, disc_2d if facing else [], occl_2d, hidden)
-        self._colour_effects(color, t_s)
-        depth = self._depth_noise(depth, bbox, state)
+            self._draw_colour(color, bbox, state, hidden, facing, velocity_px)
+        self.colour_sensor.expose(color, t_s)
+        bbox = self._bbox(depth_state, 3, 3)
+        if bbox is not None:
+            bbox = self._draw_depth(depth, bbox, depth_state, hidden)
+        depth = self.depth_sensor.measure(depth, bbox)
+        in_front = np.all(markers[:, 2] > 0.2)
         in_image = ((pixels[:, 0] >= 0) & (pixels[:, 0] < intr.width) & (pixels[:, 1] >= 0)
                     & (pixels[:, 1] < intr.height) & in_front)
         truth = GloveTruth(state=state, t_s=t_s, markers_m=markers, pixels=pixels,
                            visible=in_image & facing & ~hidden, occluded=hidden)
         return Frame(index=index, t_capture_s=t_s, color_bgr=color, depth_m=depth, truth=truth)
 
-    def _shadow_px(self, z_m: float) -> int:
-        return int(round(self.intr.fx * PROJECTOR_BASELINE_M * max(0.0, 1.0 / max(z_m, 0.3) - 1.0 / 2.5)))
+    def _motion(self, state: GloveState, t_s: float) -> tuple[float, GloveState] | None:
+        """(interval s, previous state) if the previous frame is recent and the glove moved no
+        faster than a hand can (else a cut: None); remembers this one."""
+        previous, self._previous = self._previous, (t_s, state)
+        if previous is None or not 0.0 < t_s - previous[0] <= 0.1:
+            return None
+        interval = t_s - previous[0]
+        step_m = np.linalg.norm(np.asarray(state.palm_position_m) - np.asarray(previous[1].palm_position_m))
+        turn_rad = rotation_angle_rad(np.asarray(state.orientation), np.asarray(previous[1].orientation))
+        plausible = step_m <= MAX_HAND_SPEED_M_S * interval and turn_rad <= MAX_HAND_TURN_RATE_RAD_S * interval
+        return (interval, previous[1]) if plausible else None
+
+    def _shadow_px(self, z_m: float, bbox) -> int:
+        x0, y0, x1, y1 = bbox
+        behind = self.background_depth_m[y0:y1:4, x0:x1:4]
+        return kinect_model.shadow_px(z_m, float(np.median(behind)), self.intr.fx)
+
+    def _bbox(self, state: GloveState, margin_px: int, left_px: int) -> tuple[int, int, int, int] | None:
+        """Pixel box (x0, y0, x1, y1) of the glove with margins, or None if not in view."""
+        R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
+        all_2d = np.vstack(glove_outline(state.aperture_m))
+        pts3 = p + np.column_stack([all_2d, np.zeros(len(all_2d))]) @ R.T
+        if not np.all(pts3[:, 2] > 0.2):
+            return None
+        px = project(pts3, self.intr)
+        x0 = int(max(0, math.floor(px[:, 0].min()) - margin_px - left_px))
+        x1 = int(min(self.intr.width, math.ceil(px[:, 0].max()) + margin_px + 1))
+        y0 = int(max(0, math.floor(px[:, 1].min()) - margin_px))
+        y1 = int(min(self.intr.height, math.ceil(px[:, 1].max()) + margin_px + 1))
+        return (x0, y0, x1, y1) if x1 - x0 > 2 and y1 - y0 > 2 else None
 
     def _to_px(self, state: GloveState, polys_2d, offset_px, lift_m=0.0) -> list[np.ndarray]:
         R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
@@ -354,28 +343,47 @@ class GloveRenderer:
             out.append(np.round(px * 16).astype(np.int32))
         return out
 
-    def _draw_glove(self, color, depth, bbox, state, polys_2d, disc_2d, occl_2d, hidden) -> None:
+    @staticmethod
+    def _occluders(state: GloveState, hidden: np.ndarray) -> list[np.ndarray]:
+        return [_disc(m[:2], r * OCCLUDER_SCALE) for m, r, h in
+                zip(hand_markers(state.aperture_m), _MARKER_RADII_M, hidden) if h]
+
+    def _draw_colour(self, color, bbox, state: GloveState, hidden, facing: bool, velocity_px) -> None:
+        """The glove, its markers (the unhidden ones, if facing) and occluders into ``color``,
+        shaded, specular, anti-aliased, demosaiced and smeared by the motion."""
+        x0, y0, x1, y1 = bbox
+        R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
+        diffuse, specular = kinect_model.reflected_gain(R[:, 2], p)
+        highlight = 255.0 * specular
+        roi = color[y0:y1, x0:x1]
+        off = np.array([x0, y0], dtype=float)
+        _fill(roi, self._to_px(state, glove_outline(state.aperture_m), off), YELLOW * diffuse + highlight,
+              cv2.LINE_AA)
+        if facing:
+            discs = [_disc(m[:2], r) for m, r in zip(hand_markers(state.aperture_m), _MARKER_RADII_M)]
+            for i, poly in enumerate(self._to_px(state, discs, off)):
+                if not hidden[i]:
+                    _fill(roi, [poly], (RED if i == PALM else BLUE) * diffuse + highlight, cv2.LINE_AA)
+            _fill(roi, self._to_px(state, self._occluders(state, hidden), off, OCCLUDER_OFFSET_M),
+                  YELLOW * diffuse * 0.95 + highlight, cv2.LINE_AA)
+        roi[:] = cv2.GaussianBlur(roi, (3, 3), 0.7)
+        kinect_model.motion_blur(roi, velocity_px)
+
+    def _draw_depth(self, depth, bbox, state: GloveState, hidden) -> tuple[int, int, int, int]:
+        """The glove's exact depth (palm plane, occluders in front) into ``depth``, with the
+        geometry's artefacts: flying pixels and holes at its edges, grazing holes, IR shadow.
+        Returns the box it changed."""
         x0, y0, x1, y1 = bbox
         R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
         n = R[:, 2]
-        shade = 0.55 + 0.45 * max(0.0, float(n @ LIGHT_DIR))
-        roi = color[y0:y1, x0:x1]
+        shadow_px = self._shadow_px(float(p[2]), bbox)
+        x0 = max(0, x0 - shadow_px)
         off = np.array([x0, y0], dtype=float)
-        glove_px = self._to_px(state, polys_2d, off)
-        occl_px = self._to_px(state, occl_2d, off, OCCLUDER_OFFSET_M)
-        _fill(roi, glove_px, YELLOW * shade, cv2.LINE_AA)
-        disc_px = self._to_px(state, disc_2d, off)
-        for i, poly in enumerate(disc_px):
-            if not hidden[i]:
-                _fill(roi, [poly], (RED if i == PALM else BLUE) * shade, cv2.LINE_AA)
-        _fill(roi, occl_px, YELLOW * shade * 0.95, cv2.LINE_AA)
-        roi[:] = cv2.GaussianBlur(roi, (3, 3), 0.7)
-
         h, w = y1 - y0, x1 - x0
         mask = np.zeros((h, w), np.uint8)
-        _fill(mask, glove_px, 1, cv2.LINE_8)
+        _fill(mask, self._to_px(state, glove_outline(state.aperture_m), off), 1, cv2.LINE_8)
         occl_mask = np.zeros((h, w), np.uint8)
-        _fill(occl_mask, occl_px, 1, cv2.LINE_8)
+        _fill(occl_mask, self._to_px(state, self._occluders(state, hidden), off, OCCLUDER_OFFSET_M), 1, cv2.LINE_8)
         ru, rv = self._rays
         n_dot_r = (n[0] * ru[None, x0:x1] + n[1] * rv[y0:y1, None] + n[2]).astype(np.float32)
         d = float(n @ p)
@@ -383,46 +391,42 @@ class GloveRenderer:
             plane = d / n_dot_r
             lifted = (d + OCCLUDER_OFFSET_M) / n_dot_r
         ray_norm = np.sqrt(ru[None, x0:x1] ** 2 + rv[y0:y1, None] ** 2 + 1.0)
-        grazing = np.abs(n_dot_r) < GRAZING_COS * ray_norm
+        grazing = np.abs(n_dot_r) < kinect_model.GRAZING_COS * ray_norm
         bg = depth[y0:y1, x0:x1]
         z = np.where(occl_mask > 0, lifted, np.where(mask > 0, plane, bg))
         fg = (mask | occl_mask) > 0
-        # silhouette: flying pixels (mixed depth) and edge holes
+        # depth edges (silhouette, occluder outline): flying pixels (mixed depth) and holes
         fg8 = fg.astype(np.uint8)
-        ring = (cv2.dilate(fg8, None) > 0) & (cv2.erode(fg8, None) == 0)
+        occl_ring = (cv2.dilate(occl_mask, None) > 0) & (cv2.erode(occl_mask, None) == 0)
+        ring = (cv2.dilate(fg8, None) > 0) & (cv2.erode(fg8, None) == 0) | occl_ring
         draw = self.rng.random(ring.shape, dtype=np.float32)
-        fly = ring & (draw < FLYING_P)
-        near = np.where(fg, z, plane)
-        z = np.where(fly, near + self.rng.random(ring.shape, dtype=np.float32) * (bg - near), z)
-        holes = (ring & (draw >= FLYING_P) & (draw < FLYING_P + EDGE_HOLE_P)) | (fg & grazing)
-        # projector shadow: background just left of the glove sees no projected pattern
-        shadow_px = self._shadow_px(float(p[2]))
+        fly = ring & (draw < kinect_model.FLYING_P)
+        near = np.where(occl_ring, lifted, plane)
+        far = np.where(occl_ring & (mask > 0), plane, bg)
+        z = np.where(fly, near + self.rng.random(ring.shape, dtype=np.float32) * (far - near), z)
+        holes = (ring & (draw >= kinect_model.FLYING_P) & (draw < kinect_model.FLYING_P + kinect_model.EDGE_HOLE_P)) \
+            | (fg & grazing)
+        # projector shadow: the background just left of the glove sees no projected pattern
         if shadow_px > 0:
             kernel = np.ones((1, shadow_px + 1), np.uint8)
             reach = cv2.dilate(fg8, kernel, anchor=(0, 0))
             holes |= (reach > 0) & ~fg & ~fly
         z[holes] = np.nan
         depth[y0:y1, x0:x1] = z
+        return x0, y0, x1, y1
 
-    def _colour_effects(self, color: np.ndarray, t_s: float) -> None:
-        gain = self.lighting(t_s)
-        color[:] = cv2.transform(color, np.diag(gain).astype(np.float32))
-        cv2.randn(self._colour_noise, 0.0, COLOUR_NOISE_SIGMA)
-        cv2.add(color, self._colour_noise.reshape(color.shape), dst=color, dtype=cv2.CV_8U)
 
-    def _depth_noise(self, depth: np.ndarray, bbox, state: GloveState) -> np.ndarray:
-        z = depth
-        sigma = SIGMA_Z0_M + SIGMA_Z2_M * (z - 0.4) ** 2
-        cv2.randn(self._white, 0.0, 1.0)
-        noise = self._correlated_field()
-        noise *= self._corr_gain * math.sqrt(CORRELATED_VARIANCE)
-        noise += self._white * math.sqrt(1.0 - CORRELATED_VARIANCE)
-        zn = z + sigma * noise
-        raw = np.rint((1.0 / zn - DISPARITY_B) / DISPARITY_A)
-        zq = 1.0 / (raw * DISPARITY_A + DISPARITY_B)
-        cv2.randu(self._holes, 0, 256)
-        zq[self._holes < RANDOM_HOLE_LEVEL] = np.nan
-        return zq.astype(np.float32, copy=False)
+def _moved(state: GloveState, motion: tuple[float, GloveState] | None, dt_s: float) -> GloveState:
+    """``state`` carried ``dt_s`` on (or back) at the rate it changed since the previous state."""
+    if motion is None or dt_s == 0.0:
+        return state
+    interval, previous = motion
+    s = dt_s / interval
+    R, R_prev = np.asarray(state.orientation), np.asarray(previous.orientation)
+    turn = matrix_from_rotation_vector(s * rotation_vector(R_prev.T @ R))
+    p = np.asarray(state.palm_position_m)
+    return GloveState(p + s * (p - np.asarray(previous.palm_position_m)), R @ turn,
+                      max(0.0, state.aperture_m + s * (state.aperture_m - previous.aperture_m)))
 
 
 class SyntheticSource:

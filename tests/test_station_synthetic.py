@@ -128,3 +128,74 @@ def test_source_pose_input_and_end():
 
 def test_default_station_toml_is_the_built_in_defaults():
     assert shared_config.load(StationConfig, ROOT / "deploy" / "station.toml") == StationConfig()
+
+
+def _glove_plane_residuals(frame, state, intr):
+    """Depth minus the true palm plane on the eroded glove (the noise), as an image (NaN elsewhere)."""
+    glove = cv2.erode(hsv_mask(cv2.cvtColor(frame.color_bgr, cv2.COLOR_BGR2HSV), StationConfig().tracker.glove),
+                      np.ones((5, 5), np.uint8)) > 0
+    n = state.orientation[:, 2]
+    v, u = np.mgrid[0:intr.height, 0:intr.width]
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(u.shape)], axis=-1)
+    plane = (n @ state.palm_position_m) / (rays @ n)
+    return np.where(glove, frame.depth_m - plane, np.nan)
+
+
+def test_depth_noise_is_correlated_over_the_window_and_does_not_average_away():
+    """Kinect disparity comes from a ~9 px correlation window: neighbours share their error,
+    so the mean over a marker-sized 5 × 5 patch keeps most of a pixel's σ (white noise: 1/5)."""
+    intr = CameraIntrinsics()
+    renderer = GloveRenderer(intr, seed=12)
+    state = GloveState(np.array([0.0, 0.0, 1.3]), NEUTRAL_ORIENTATION, 0.08)
+    pairs, patch_means = [], []
+    u, v = int(intr.cx) - 10, int(intr.cy) + 12  # on the palm, beside the marker
+    for i in range(20):
+        r = _glove_plane_residuals(renderer.render(state, i / 30, i), state, intr)
+        a, b = r[:, :-3], r[:, 3:]
+        ok = np.isfinite(a) & np.isfinite(b) & (np.abs(a) < 0.02) & (np.abs(b) < 0.02)
+        pairs.append(np.column_stack([a[ok], b[ok]]))
+        patch_means.append(np.nanmean(r[v - 2:v + 3, u - 2:u + 3]))
+    p = np.concatenate(pairs)
+    assert np.corrcoef(p[:, 0], p[:, 1])[0, 1] > 0.5  # 3 px apart: strongly correlated
+    sigma = 0.0012 + 0.0019 * (1.3 - 0.4) ** 2
+    assert np.std(patch_means) > 0.5 * sigma
+
+
+def test_depth_is_taken_apart_from_colour_and_colour_is_smeared_by_motion():
+    """A glove moving right at 1 m/s at 1 m: the depth silhouette is offset by v·depth_offset_s
+    from the colour one, and the colour edges are ramps as long as the 16 ms exposure's smear
+    (8.4 px) instead of steps."""
+    intr = CameraIntrinsics()
+    px_per_s = intr.fx * 1.0 / 1.0
+    offsets = []
+    for seed in (1, 2, 3, 4):
+        renderer = GloveRenderer(intr, seed=seed)
+        frames = [renderer.render(GloveState(np.array([-0.1 + speed * i / 30, 0.0, 1.0]), NEUTRAL_ORIENTATION, 0.08),
+                                  i / 30, i) for i, speed in enumerate((0.0, 0.0, 1.0, 1.0))]
+        steepest = []
+        for f in (frames[1], frames[3]):
+            v = int(f.truth.pixels[0, 1]) + 15  # a row across the palm below the marker
+            rows = f.color_bgr[v - 4:v + 5].astype(float)  # the edges are vertical: average along them
+            yellowness = np.mean(rows[:, :, 1] - rows[:, :, 0], axis=0)
+            glove = np.flatnonzero(hsv_mask(cv2.cvtColor(f.color_bgr, cv2.COLOR_BGR2HSV),
+                                            StationConfig().tracker.glove)[v] > 0)
+            edges = np.r_[glove.min() - 12:glove.min() + 12, glove.max() - 12:glove.max() + 12]
+            steepest.append(np.max(np.abs(np.diff(yellowness))[edges]))
+            near = np.flatnonzero(np.isfinite(f.depth_m[v]) & (f.depth_m[v] < 1.2))
+            shift_px = 0.5 * (near.min() + near.max()) - 0.5 * (glove.min() + glove.max())
+        assert steepest[1] < 0.4 * steepest[0]
+        offsets.append((shift_px, renderer.depth_offset_s))
+    for shift_px, offset_s in offsets:
+        assert abs(shift_px - px_per_s * offset_s) < 2.5
+    assert max(abs(o) for _, o in offsets) <= 1 / 60 and len({o for _, o in offsets}) == 4
+
+
+def test_specular_highlight_desaturates_markers_at_the_mirror_tilt():
+    from operator_station.kinect_model import LIGHT_DIR, reflected_gain
+    p = np.array([0.0, 0.0, 1.1])
+    view = -p / np.linalg.norm(p)
+    mirror = (LIGHT_DIR + view) / np.linalg.norm(LIGHT_DIR + view)
+    _, at_mirror = reflected_gain(mirror, p)
+    _, facing = reflected_gain(np.array([0.0, 0.0, -1.0]), p)
+    _, away = reflected_gain(matrix_from_rotation_vector([0.0, 0.8, 0.0]) @ np.array([0.0, 0.0, -1.0]), p)
+    assert at_mirror == pytest.approx(0.3) and away < facing < at_mirror
