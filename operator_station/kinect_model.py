@@ -46,8 +46,9 @@ Colour
 
 * Lambertian shading plus the **specular (surface) reflection** of the dichromatic model
   (Shafer 1985): a white highlight that desaturates the glove's and markers' colours when
-  the glove is tilted towards the mirror direction of the light (a matte fabric: specular
-  albedo 0.3 of full scale, Phong exponent 8);
+  the glove is tilted towards the mirror direction of the light: the Fresnel reflectance of a
+  dielectric (n ≈ 1.5) at normal incidence, F0 = 0.04, in a normalised Phong lobe of exponent 8
+  (a broad, cloth-like lobe), i.e. at most F0·(8 + 2)/2 = 0.2 of a white diffuse surface;
 * **lighting changes**: slow drift ±18 %, lights switched every 6–12 s (levels 0.82–1.12),
   colour-temperature drift ±6 %;
 * Gaussian sensor noise σ = 4 levels per channel; anti-aliased edges and a 3 × 3 blur (the
@@ -89,7 +90,7 @@ EXPOSURE_S = 0.016
 
 # --- colour -------------------------------------------------------------------------------
 COLOUR_NOISE_SIGMA = 4.0
-SPECULAR_ALBEDO = 0.3
+FRESNEL_F0 = 0.04
 SPECULAR_EXPONENT = 8.0
 LIGHT_DIR = np.array([0.3, -0.6, -1.0]) / np.linalg.norm([0.3, -0.6, -1.0])  # towards the light
 
@@ -200,7 +201,8 @@ def reflected_gain(normal: np.ndarray, position_m: np.ndarray) -> tuple[float, f
     half = LIGHT_DIR + view
     half /= np.linalg.norm(half)
     diffuse = 0.55 + 0.45 * max(0.0, float(n @ LIGHT_DIR))
-    specular = SPECULAR_ALBEDO * max(0.0, float(n @ half)) ** SPECULAR_EXPONENT
+    peak = FRESNEL_F0 * (SPECULAR_EXPONENT + 2.0) / 2.0  # normalised Phong lobe, relative to white Lambert
+    specular = peak * max(0.0, float(n @ half)) ** SPECULAR_EXPONENT
     return diffuse, specular
 
 

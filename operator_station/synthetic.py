@@ -13,7 +13,10 @@ flying pixels, colour and depth half a frame apart, motion blur, specular highli
 lighting changes), each effect with its source. The renderer draws the glove exactly (the
 colour frame at its time, the depth frame at the depth camera's time, extrapolated from the
 last two states it was given), then hands colour and depth to that model. Occlusion of
-markers by the hand itself: a yellow finger patch 15 mm in front of the hidden marker.
+markers by the hand itself: a yellow finger patch 15 mm in front of the hidden marker. The
+bare forearm comes out of the glove's cuff in one of the ColorChecker's two skin colours
+(per seed): its hue lies next to the red palm marker's, the imposter a colour-marker detector
+meets in practice.
 
 Scenarios (seeded, functions of time, 30 fps): ``wave`` — free motion over the workspace
 at 0.8–1.5 m with rotations and pinches; ``occlusion`` — gentler motion while one or two
@@ -56,6 +59,10 @@ _MARKER_RADII_M = (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_
 YELLOW = np.array([40.0, 200.0, 235.0])
 RED = np.array([40.0, 40.0, 205.0])
 BLUE = np.array([200.0, 90.0, 25.0])
+#: skin of the forearm, one per seed: the ColorChecker's "dark skin" and "light skin" patches
+#: (McCamy, Marcus & Davidson 1976; sRGB values of BabelColor), BGR. Its hue lies next to the red
+#: marker's: an imposter for the palm threshold under warm light and noise.
+SKIN = (np.array([68.0, 82.0, 115.0]), np.array([130.0, 150.0, 194.0]))
 
 
 @dataclass
@@ -111,6 +118,12 @@ _PALM_OUTLINE = np.array([[-0.045, -0.028], [-0.033, -0.040], [0.028, -0.040], [
                           [0.040, 0.028], [0.028, 0.040], [-0.033, 0.040], [-0.045, 0.028]])
 _CURLED = [_finger((0.030, yb), (xe, yb), 0.016) for yb, xe in ((0.003, 0.052), (-0.015, 0.050),
                                                                  (-0.031, 0.045))]
+
+
+FOREARM_OUTLINE = np.array([[-0.040, -0.029], [-0.260, -0.034], [-0.260, 0.034], [-0.040, 0.029]])
+"""The bare forearm out of the glove's cuff (hand frame; wrist breadth ≈ 58 mm, Pheasant 1996),
+its surface ``FOREARM_LIFT_M`` behind the palm's."""
+FOREARM_LIFT_M = -0.005
 
 
 def glove_outline(aperture_m: float) -> list[np.ndarray]:
@@ -265,6 +278,7 @@ class GloveRenderer:
         self.depth_sensor = kinect_model.DepthSensor(self.intr, self.rng, self.background_depth_m)
         self.colour_sensor = kinect_model.ColourSensor(self.intr, self.rng)
         self.depth_offset_s = float(self.rng.uniform(-1.0, 1.0) * kinect_model.MAX_DEPTH_OFFSET_S)
+        self.skin = SKIN[int(self.rng.integers(len(SKIN)))]
         self._previous: tuple[float, GloveState] | None = None
         rays_u = (np.arange(self.intr.width, dtype=np.float32) - self.intr.cx) / self.intr.fx
         rays_v = (np.arange(self.intr.height, dtype=np.float32) - self.intr.cy) / self.intr.fy
@@ -323,7 +337,7 @@ class GloveRenderer:
     def _bbox(self, state: GloveState, margin_px: int, left_px: int) -> tuple[int, int, int, int] | None:
         """Pixel box (x0, y0, x1, y1) of the glove with margins, or None if not in view."""
         R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
-        all_2d = np.vstack(glove_outline(state.aperture_m))
+        all_2d = np.vstack([*glove_outline(state.aperture_m), FOREARM_OUTLINE])
         pts3 = p + np.column_stack([all_2d, np.zeros(len(all_2d))]) @ R.T
         if not np.all(pts3[:, 2] > 0.2):
             return None
@@ -357,6 +371,8 @@ class GloveRenderer:
         highlight = 255.0 * specular
         roi = color[y0:y1, x0:x1]
         off = np.array([x0, y0], dtype=float)
+        _fill(roi, self._to_px(state, [FOREARM_OUTLINE], off, FOREARM_LIFT_M), self.skin * diffuse + highlight,
+              cv2.LINE_AA)
         _fill(roi, self._to_px(state, glove_outline(state.aperture_m), off), YELLOW * diffuse + highlight,
               cv2.LINE_AA)
         if facing:
@@ -382,6 +398,9 @@ class GloveRenderer:
         h, w = y1 - y0, x1 - x0
         mask = np.zeros((h, w), np.uint8)
         _fill(mask, self._to_px(state, glove_outline(state.aperture_m), off), 1, cv2.LINE_8)
+        arm_mask = np.zeros((h, w), np.uint8)
+        _fill(arm_mask, self._to_px(state, [FOREARM_OUTLINE], off, FOREARM_LIFT_M), 1, cv2.LINE_8)
+        arm_mask &= 1 - mask
         occl_mask = np.zeros((h, w), np.uint8)
         _fill(occl_mask, self._to_px(state, self._occluders(state, hidden), off, OCCLUDER_OFFSET_M), 1, cv2.LINE_8)
         ru, rv = self._rays
@@ -390,11 +409,12 @@ class GloveRenderer:
         with np.errstate(divide="ignore", invalid="ignore"):
             plane = d / n_dot_r
             lifted = (d + OCCLUDER_OFFSET_M) / n_dot_r
+            arm = (d + FOREARM_LIFT_M) / n_dot_r
         ray_norm = np.sqrt(ru[None, x0:x1] ** 2 + rv[y0:y1, None] ** 2 + 1.0)
         grazing = np.abs(n_dot_r) < kinect_model.GRAZING_COS * ray_norm
         bg = depth[y0:y1, x0:x1]
-        z = np.where(occl_mask > 0, lifted, np.where(mask > 0, plane, bg))
-        fg = (mask | occl_mask) > 0
+        z = np.where(occl_mask > 0, lifted, np.where(mask > 0, plane, np.where(arm_mask > 0, arm, bg)))
+        fg = (mask | occl_mask | arm_mask) > 0
         # depth edges (silhouette, occluder outline): flying pixels (mixed depth) and holes
         fg8 = fg.astype(np.uint8)
         occl_ring = (cv2.dilate(occl_mask, None) > 0) & (cv2.erode(occl_mask, None) == 0)

@@ -198,4 +198,18 @@ def test_specular_highlight_desaturates_markers_at_the_mirror_tilt():
     _, at_mirror = reflected_gain(mirror, p)
     _, facing = reflected_gain(np.array([0.0, 0.0, -1.0]), p)
     _, away = reflected_gain(matrix_from_rotation_vector([0.0, 0.8, 0.0]) @ np.array([0.0, 0.0, -1.0]), p)
-    assert at_mirror == pytest.approx(0.3) and away < facing < at_mirror
+    assert at_mirror == pytest.approx(0.2) and away < facing < at_mirror
+
+
+def test_the_bare_forearm_is_rendered_in_skin_colour_and_depth():
+    from operator_station.camera import project
+    for seed in range(6):
+        renderer = GloveRenderer(seed=seed)
+        state = GloveState(np.array([0.0, -0.05, 1.1]), NEUTRAL_ORIENTATION, 0.08)
+        frame = renderer.render(state, 0.0, 0)
+        u, v = np.round(project(state.palm_position_m + state.orientation @ [-0.15, 0.0, 0.0],
+                                renderer.intr)).astype(int)
+        patch = frame.color_bgr[v - 2:v + 3, u - 2:u + 3]
+        b, g, r = patch.reshape(-1, 3).mean(axis=0)
+        assert r > g > b and not hsv_mask(cv2.cvtColor(patch, cv2.COLOR_BGR2HSV), StationConfig().tracker.glove).any()
+        assert abs(np.nanmedian(frame.depth_m[v - 2:v + 3, u - 2:u + 3]) - 1.105) < 0.02
