@@ -166,6 +166,11 @@ class FilterConfig:
     resample_threshold: float = 0.5
     lost_after_s: float = 0.5
     reinit_distance_m: float = 0.05
+    #: innovation gate (χ², 3 degrees of freedom; 0: none); Student-t ν of the PF's likelihood (0: Gaussian)
+    gate_chi2: float = 16.3
+    likelihood_dof: float = 4.0
+    #: velocity time constant of a marker neither detected nor bridged (0: constant velocity)
+    coast_tau_s: float = 0.5
     seed: int = 0
 
     def validate(self) -> None:
@@ -182,6 +187,10 @@ class FilterConfig:
                              f"got {self.accel_noise_m_s2}")
         if self.sigma_axial_quadratic_m < 0 or self.initial_speed_m_s < 0:
             raise ValueError("sigma_axial_quadratic_m and initial_speed_m_s must be ≥ 0")
+        for name in ("gate_chi2", "likelihood_dof", "coast_tau_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: expected a finite value ≥ 0, got {value}")
         if not 0 < self.resample_threshold <= 1:
             raise ValueError(f"resample_threshold: expected (0, 1], got {self.resample_threshold}")
 

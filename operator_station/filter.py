@@ -8,7 +8,25 @@ with the same constant-velocity (CV) model per marker, state ``[p, v]`` (m, m/s)
 Measurement noise per axis: lateral σ_lat (x, y) and axial σ_ax(z) = σ_ax0 + σ_ax2·(z/1 m − 0.4)²
 (the Kinect's axial noise grows with z², DESIGN §5).
 
-One :meth:`update` per frame with the markers detected in it:
+Kinect errors are not all Gaussian (``kinect_model``): flying pixels, a depth frame half a
+frame late at an edge, and the detector taking the forearm's skin for a hidden palm marker
+give measurements centimetres off. Two things deal with them:
+
+* **gating** (:meth:`gate`, before the hand model bridges hidden markers): a detection whose
+  innovation d² = Σ_axes (z − p̂)² / (σ_p̂² + σ_z²) against the prediction exceeds
+  ``gate_chi2`` (χ² with 3 degrees of freedom) is not used; the hand model bridges it as a
+  hidden marker. The same gate for the particle filter (p̂, σ_p̂² the particles' predicted
+  mean and variance) and the Kalman filter (the predicted state and covariance). A marker
+  whose detections are all rejected for ``lost_after_s`` is re-initialised at the next one;
+* **heavy tails** in the particle filter's likelihood: Student-t with ``likelihood_dof``
+  degrees of freedom per axis (0: Gaussian), so a measurement inside the gate but far out
+  pulls the particles less than a Gaussian would (a Kalman filter cannot do that).
+
+While a marker is neither detected nor bridged its velocity decays with time constant
+``coast_tau_s`` (an Ornstein–Uhlenbeck velocity; Singer 1970), so a prediction through an
+occlusion slows down instead of overshooting.
+
+One :meth:`update` per frame with the markers detected (and passed by the gate) in it:
 
 * no detection of a marker → prediction only (its estimate carries on), or, while other
   markers are seen, the hand model's pseudo-measurement (``pose.HandModel``) with
@@ -21,7 +39,9 @@ One :meth:`update` per frame with the markers detected in it:
 accumulated over the last k frames between the measurements and the particle's positions
 in those frames,
 
-    D_i = (1/n) Σ_{j=0..k−1} Σ_axes ((z_{t−j} − p_i,{t−j}) / σ_{t−j})²,   w_i ∝ w_i · exp(−D_i / 2)
+    D_i = (1/n) Σ_{j=0..k−1} Σ_axes ρ((z_{t−j} − p_i,{t−j}) / σ_{t−j}),   w_i ∝ w_i · exp(−D_i / 2)
+
+with ρ(r) = r² (eq. 19's Gaussian) or ρ(r) = (ν + 1)·ln(1 + r²/ν) (Student-t, ν = ``likelihood_dof``)
 
 (averaged over the n valid frames of the window so that each measurement counts once over
 the k updates it takes part in; k = 1 is the ordinary bootstrap PF). A particle's
@@ -74,9 +94,11 @@ def measurement_sigma(config: FilterConfig, z_m: np.ndarray) -> np.ndarray:
 class _MarkerFilter:
     """What all filters share: timing, measurement noise, lost / re-initialisation logic.
 
-    Subclasses implement ``_initialise(m, z, sigma)``, ``_predict(dt)``,
-    ``_correct(t, z, sigma, used)`` and ``_state() -> (positions, velocities)``, and may
-    override ``_new_frame(t)``, called first in every update.
+    Subclasses implement ``_initialise(m, z, sigma)``, ``_predict(dt, decay)`` (``decay``: (3,)
+    factors on the velocities), ``_predicted(dt) -> (mean, variance)`` of the positions ``dt``
+    ahead without changing anything, ``_correct(t, z, sigma, used)`` and
+    ``_state() -> (positions, velocities)``, and may override ``_new_frame(t)``, called first in
+    every update.
     """
 
     def __init__(self, config: FilterConfig) -> None:
@@ -84,6 +106,23 @@ class _MarkerFilter:
         self.t_s: float | None = None
         self.last_seen_s = np.full(3, -np.inf)
         self.initialised = np.zeros(3, bool)
+        self.coasting = np.zeros(3, bool)  # neither detected nor bridged in the last update
+
+    def gate(self, t_s: float, measured_m: np.ndarray, detected: np.ndarray) -> np.ndarray:
+        """Which ``detected`` markers pass the innovation gate at time ``t_s`` (module
+        docstring); markers not yet initialised, or lost, always pass. Changes nothing."""
+        passed = np.asarray(detected, bool).copy()
+        if self.config.gate_chi2 <= 0 or self.t_s is None or t_s < self.t_s:
+            return passed
+        live = passed & self.initialised & (t_s - self.last_seen_s <= self.config.lost_after_s)
+        if not live.any():
+            return passed
+        mean, var = self._predicted(t_s - self.t_s)
+        z = np.asarray(measured_m, dtype=float)
+        sigma = measurement_sigma(self.config, z)
+        d2 = np.sum((z - mean) ** 2 / (var + sigma**2), axis=1)
+        passed[live] = d2[live] <= self.config.gate_chi2
+        return passed
 
     def update(self, t_s: float, measured_m: np.ndarray, detected: np.ndarray,
                bridged: np.ndarray | None = None) -> FilterEstimate:
@@ -103,7 +142,7 @@ class _MarkerFilter:
         sigma = measurement_sigma(self.config, z)
         sigma[bridged] = np.hypot(sigma[bridged], self.config.sigma_bridge_m)
         if dt > 0:
-            self._predict(dt)
+            self._predict(dt, self._decay(dt))
         predicted, _ = self._state()
         jumped = np.linalg.norm(z - predicted, axis=1) > self.config.reinit_distance_m
         stale = t_s - self.last_seen_s > self.config.lost_after_s
@@ -112,6 +151,7 @@ class _MarkerFilter:
             self._initialise(m, z[m], sigma[m])
         self.initialised |= fresh
         self._correct(t_s, z, sigma, (detected | bridged) & ~fresh)
+        self.coasting = self.initialised & ~(detected | bridged)
         self.last_seen_s[detected] = t_s
         positions, velocities = self._state()
         positions[~self.initialised] = np.nan
@@ -123,6 +163,11 @@ class _MarkerFilter:
 
     def _new_frame(self, t_s: float) -> None:
         pass
+
+    def _decay(self, dt: float) -> np.ndarray:
+        """(3,) factor on each marker's velocity over ``dt``: 1, or exp(−dt/τ) while coasting."""
+        tau = self.config.coast_tau_s
+        return np.where(self.coasting, np.exp(-dt / tau) if tau > 0 else 1.0, 1.0)
 
 
 class ParticleFilter(_MarkerFilter):
@@ -166,11 +211,18 @@ class ParticleFilter(_MarkerFilter):
         self.hist_ok[m] = False
         self.hist_z[m, :, 0], self.hist_sigma[m, :, 0], self.hist_ok[m, 0] = z, sigma, True
 
-    def _predict(self, dt: float) -> None:
+    def _predict(self, dt: float, decay: np.ndarray) -> None:
         a = self.rng.standard_normal(self.weights.shape) * self.accel
+        self.particles[..., 1] *= decay[:, None, None]
         self.particles[..., 0] += self.particles[..., 1] * dt + 0.5 * dt * dt * a
         self.particles[..., 1] += a * dt
         self.trajectory[..., 0] = self.particles[..., 0]
+
+    def _predicted(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        p = self.particles[..., 0] + self._decay(dt)[:, None, None] * self.particles[..., 1] * dt
+        mean = np.einsum("man,man->ma", self.weights, p)
+        var = np.einsum("man,man->ma", self.weights, (p - mean[..., None]) ** 2)
+        return mean, var + (0.5 * dt * dt * self.accel[..., 0]) ** 2
 
     def _correct(self, t_s: float, z: np.ndarray, sigma: np.ndarray, used: np.ndarray) -> None:
         if not used.any():
@@ -179,8 +231,10 @@ class ParticleFilter(_MarkerFilter):
         self.hist_z[ms, :, 0], self.hist_sigma[ms, :, 0], self.hist_ok[ms, 0] = z[ms], sigma[ms], True
         # D: squared differences between the last k measurements and each particle's positions
         r = (self.hist_z[ms][:, :, None, :] - self.trajectory[ms]) / self.hist_sigma[ms][:, :, None, :]
+        nu = self.config.likelihood_dof
+        rho = r * r if nu <= 0 else (nu + 1.0) * np.log1p(r * r / nu)       # Gaussian or Student-t
         ok = self.hist_ok[ms].astype(float)                                   # (M, k)
-        d = np.einsum("manj,manj,mj->man", r, r, ok) / ok.sum(axis=1)[:, None, None]
+        d = np.einsum("manj,mj->man", rho, ok) / ok.sum(axis=1)[:, None, None]
         logw = np.log(self.weights[ms]) - 0.5 * d                             # eq. 19, in logs
         logw -= logw.max(axis=2, keepdims=True)
         w = np.exp(logw)
@@ -216,13 +270,28 @@ class KalmanBaseline(_MarkerFilter):
         kf.x = np.concatenate([z, np.zeros(3)])
         kf.P = np.diag(np.concatenate([sigma**2, np.full(3, self.config.initial_speed_m_s**2 / 3)]))
 
-    def _predict(self, dt: float) -> None:
+    def _model(self, m: int, dt: float, decay: float) -> tuple[np.ndarray, np.ndarray]:
+        """(F, Q) of marker ``m`` over ``dt`` with velocity factor ``decay``."""
         F = np.eye(6)
-        F[:3, 3:] = dt * np.eye(3)
+        F[:3, 3:] = decay * dt * np.eye(3)
+        F[3:, 3:] = decay * np.eye(3)
+        Q = Q_discrete_white_noise(dim=2, dt=dt, var=self.config.accel_noise_m_s2[m] ** 2, block_size=3,
+                                   order_by_dim=False)
+        return F, Q
+
+    def _predict(self, dt: float, decay: np.ndarray) -> None:
         for m in np.flatnonzero(self.initialised):
-            Q = Q_discrete_white_noise(dim=2, dt=dt, var=self.config.accel_noise_m_s2[m] ** 2, block_size=3,
-                                       order_by_dim=False)
+            F, Q = self._model(m, dt, decay[m])
             self.kfs[m].predict(F=F, Q=Q)
+
+    def _predicted(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        mean, var = np.zeros((3, 3)), np.zeros((3, 3))
+        decay = self._decay(dt)
+        for m, kf in enumerate(self.kfs):
+            F, Q = self._model(m, dt, decay[m])
+            mean[m] = (F @ kf.x.ravel())[:3]
+            var[m] = np.diag(F @ kf.P @ F.T + Q)[:3]
+        return mean, var
 
     def _correct(self, t_s: float, z: np.ndarray, sigma: np.ndarray, used: np.ndarray) -> None:
         for m in np.flatnonzero(used):
@@ -243,8 +312,15 @@ class RawMeasurement(_MarkerFilter):
     def _initialise(self, m: int, z: np.ndarray, sigma: np.ndarray) -> None:
         self.positions[m] = z
 
-    def _predict(self, dt: float) -> None:
+    def gate(self, t_s: float, measured_m: np.ndarray, detected: np.ndarray) -> np.ndarray:
+        """No model, no gate: every detection is used."""
+        return np.asarray(detected, bool).copy()
+
+    def _predict(self, dt: float, decay: np.ndarray) -> None:
         pass
+
+    def _predicted(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        return self.positions.copy(), np.zeros((3, 3))
 
     def _correct(self, t_s: float, z: np.ndarray, sigma: np.ndarray, used: np.ndarray) -> None:
         self.positions[used] = z[used]

@@ -107,9 +107,10 @@ class StationPipeline:
         measurement = self.detector.detect(frame, window, self._predicted_px())
         t2 = time.perf_counter()
         z = measurement.positions_m.copy()
-        bridged = self.hand_model.complete(frame.t_capture_s, z, measurement.valid, measurement.palm_normal,
+        accepted = self.filter.gate(frame.t_capture_s, z, measurement.valid)
+        bridged = self.hand_model.complete(frame.t_capture_s, z, accepted, measurement.palm_normal,
                                            measurement.glove_m)
-        est = self.filter.update(frame.t_capture_s, z, measurement.valid, bridged)
+        est = self.filter.update(frame.t_capture_s, z, accepted, bridged)
         t3 = time.perf_counter()
         self._filtered = est.positions_m if np.all(np.isfinite(est.positions_m)) else None
         self._lost = est.lost
@@ -119,7 +120,7 @@ class StationPipeline:
                                                 self.config.pose)
             except ValueError:  # degenerate marker triangle: keep the last orientation
                 pass
-            self.hand_model.observe(frame.t_capture_s, self._filtered, self._R_filtered, measurement.valid,
+            self.hand_model.observe(frame.t_capture_s, self._filtered, self._R_filtered, accepted,
                                     measurement.glove_m)
             if est.tracking:
                 self.markers_m, self.R = self._filtered, self._R_filtered

@@ -65,16 +65,28 @@ def test_pf_resamples_with_filterpy(monkeypatch):
     assert calls and set(calls) == {FilterConfig().n_particles} and pf.resampled == len(calls)
 
 
-def test_pf_predicts_through_missing_detections_then_gives_up():
-    cfg = FilterConfig(accel_noise_m_s2=STEADY, window_k=3)
+@pytest.mark.parametrize("kind", ["pf", "kf"])
+def test_prediction_coasts_through_missing_detections_then_gives_up(kind):
+    """Without any detection the prediction carries on at a velocity decaying with coast_tau_s
+    (the last velocity v travels v·τ·(1 − e^(−t/τ))): well ahead of a frozen estimate, never
+    past the marker's constant-velocity path; a marker that never comes back is lost."""
+    cfg = FilterConfig(kind=kind, accel_noise_m_s2=STEADY, window_k=3)
     t, truth, z = _trajectory(90)
     valid = np.ones((90, 3), bool)
     valid[40:48] = False                  # 0.27 s without any detection: predict only
     valid[60:, 1] = False                 # the thumb never comes back
-    est = _run(ParticleFilter(cfg), t, z, valid)
-    err = np.array([np.linalg.norm(e.positions_m - x, axis=1) for e, x in zip(est, truth)])
-    held = np.linalg.norm(truth[40:48] - truth[39], axis=2)  # the error of freezing the last estimate
-    assert np.all(err[40:48, 0] < 0.005) and np.all(err[40:48] < 0.3 * held + 0.002)
+    est = _run(make_filter(cfg), t, z, valid)
+    velocity = (truth[1] - truth[0]) / DT
+    gap = t[40:48] - t[39]
+    coast = truth[39] + (cfg.coast_tau_s * (1 - np.exp(-gap / cfg.coast_tau_s)))[:, None, None] * velocity
+    predicted = np.array([e.positions_m for e in est[40:48]])
+    held = np.linalg.norm(truth[40:48] - truth[39], axis=2)
+    # the coasting path, up to the velocity estimate's error extrapolated
+    assert np.all(np.linalg.norm(predicted - coast, axis=2) < 0.35 * held + 0.003)
+    assert np.mean(np.linalg.norm(predicted - truth[40:48], axis=2)) < 0.5 * np.mean(held)
+    heading = velocity / np.linalg.norm(velocity, axis=1, keepdims=True)
+    travelled = np.einsum("tmi,mi->tm", predicted - truth[39], heading)
+    assert np.all(travelled <= np.einsum("tmi,mi->tm", truth[40:48] - truth[39], heading) + 0.003)  # never past it
     assert all(e.tracking for e in est[40:48]) and not est[40].detected.any()
     lost = int(np.ceil(cfg.lost_after_s / DT))
     assert est[60 + lost - 2].tracking and not est[60 + lost + 1].tracking
