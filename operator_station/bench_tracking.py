@@ -179,14 +179,21 @@ def run_one(scenario: str, seed: int, filters: list[str], duration_s: float | No
         truth.append(frame.truth)
         for kind, pipeline in pipelines.items():
             results[kind].append(pipeline.process(frame))
+    out = {"scenario": scenario, "seed": seed}
+    out.update(figures(truth, results, source.scenario.occlusion_events(source.duration_s), configs[filters[0]]))
+    return out
+
+
+def figures(truth: list, results: dict[str, list], events: list, config: StationConfig) -> dict:
+    """The figures (module docstring) of each filter's estimates against the frames' ground truth."""
+    filters = list(results)
     t = np.array([tr.t_s for tr in truth])
     true_markers = np.array([tr.markers_m for tr in truth])
     true_R = np.array([tr.state.orientation for tr in truth])
     hidden = np.array([tr.occluded for tr in truth])
-    true_grip = _true_grip(np.array([tr.state.aperture_m for tr in truth]), configs[filters[0]])
+    true_grip = _true_grip(np.array([tr.state.aperture_m for tr in truth]), config)
     flips = t[1:][true_grip[1:] != true_grip[:-1]]
     far = np.array([not np.any(np.abs(flips - ti) <= TRANSITION_MARGIN_S) for ti in t])
-    events = source.scenario.occlusion_events(source.duration_s)
     short = np.zeros(len(t), bool)
     for start, end, _ in events:
         if end - start <= SHORT_OCCLUSION_S:
@@ -194,7 +201,7 @@ def run_one(scenario: str, seed: int, filters: list[str], duration_s: float | No
 
     true_px = np.array([tr.pixels for tr in truth])
     visible = np.array([tr.visible for tr in truth])
-    out = {"scenario": scenario, "seed": seed, "frames": len(t), "duration_s": round(len(t) / FPS, 3),
+    out = {"frames": len(t), "duration_s": round(len(t) / FPS, 3),
            "occlusion_events": len(events),
            "occlusion_events_up_to_0p5s": sum(1 for s, e, _ in events if e - s <= SHORT_OCCLUSION_S),
            "filters": {}}
