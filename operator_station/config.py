@@ -154,7 +154,7 @@ class FilterConfig:
     (the Kinect's axial model; values measured on the marker detector's output).
     """
 
-    kind: str = "pf"
+    kind: str = "kf"
     n_particles: int = 150
     window_k: int = 1
     accel_noise_m_s2: tuple[float, float, float] = (3.0, 5.0, 5.0)
