@@ -134,7 +134,7 @@ def test_time_going_backwards_restarts_the_filter():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 12: under the measured Kinect model (kinect_model) the orientation "
-                   "target is not met before the filter changes of step 2")
+                   "RMSE is ~2.3 deg on wave seed 0 for every filter (target 2 deg): not met, see README")
 def test_tracking_benchmark_meets_the_targets_on_wave():
     """The issue's accuracy targets, as ``hmi-bench tracking --scenario wave --seed 0`` measures them."""
     parser = argparse.ArgumentParser()
@@ -147,3 +147,28 @@ def test_tracking_benchmark_meets_the_targets_on_wave():
     # human reaches without lag, gains ~10 % on it; here: never worse than raw)
     assert pf["hand_position_rmse_mm"] <= 3.0 and pf["hand_position_rmse_mm"] <= raw["hand_position_rmse_mm"]
     assert pf["orientation_rmse_deg"] <= 2.0 and pf["gripper_accuracy_pct"] >= 99.0
+
+
+@pytest.mark.parametrize("kind", ["pf", "kf"])
+def test_the_gate_rejects_an_imposter_and_lets_a_lost_marker_back(kind):
+    """A palm detection 6 cm off a well-tracked prediction (the forearm's skin taken for the palm
+    marker) fails the gate; the true one passes; a marker whose detections fail for lost_after_s is
+    let back (and re-initialised) at the next one."""
+    t, truth, z = _trajectory(60)
+    filt = make_filter(FilterConfig(kind=kind, accel_noise_m_s2=STEADY))
+    _run(filt, t[:30], z[:30])
+    imposter = z[30].copy()
+    imposter[0] += [0.0, 0.06, 0.0]
+    assert filt.gate(t[30], imposter, np.ones(3, bool)).tolist() == [False, True, True]
+    assert filt.gate(t[30], z[30], np.ones(3, bool)).all()
+    assert RawMeasurement(FilterConfig()).gate(t[30], imposter, np.ones(3, bool)).all()
+    moved = z.copy()
+    moved[30:, 0] += [0.0, 0.06, 0.0]      # the palm really is elsewhere now (say, a wrong track before)
+    passed = []
+    for i in range(30, 60):
+        ok = filt.gate(t[i], moved[i], np.ones(3, bool))
+        passed.append(bool(ok[0]))
+        filt.update(t[i], moved[i], ok)
+    first = passed.index(True)
+    assert not any(passed[:first]) and (first - 1) * DT >= FilterConfig().lost_after_s - DT
+    assert np.linalg.norm(filt.update(t[-1] + DT, moved[-1], np.ones(3, bool)).positions_m[0] - moved[-1, 0]) < 0.01
