@@ -455,7 +455,8 @@ class SyntheticSource:
     ``pose_input(t_s) -> GloveState`` (e.g. a simulated operator) replaces the scenario's
     motion; the scenario still decides occlusions. ``t_capture_s`` is the UNIX time at which a
     real-time frame is delivered, else ``t0_s + t_s`` with ``t0_s`` the UNIX time at start unless
-    given. ``realtime`` paces frames at 30 fps.
+    given. ``realtime`` paces frames at 30 fps and, like a camera, drops the frames a slow reader
+    missed (``dropped`` counts them; ``Frame.index`` skips them).
     The stream ends after ``duration_s`` (default: the scenario's 30 s, or never with a
     ``pose_input``).
     """
@@ -476,8 +477,16 @@ class SyntheticSource:
         self.t0_s = time.time() if t0_s is None else t0_s
         self._wall0 = time.monotonic()
         self.index = 0
+        self.dropped = 0
 
     def read(self) -> Frame:
+        if self.realtime:
+            # a camera runs at 30 Hz whether or not it is read: a reader that fell behind gets the
+            # newest frame, the ones in between are dropped (as libfreenect's newest-frame buffers do)
+            due = int((time.monotonic() - self._wall0) * FPS)
+            if due > self.index:
+                self.dropped += due - self.index
+                self.index = due
         t_s = self.index / FPS
         if t_s >= self.duration_s:
             raise EndOfStream(f"synthetic:{self.name}: end of the {self.duration_s:g} s scenario")

@@ -213,3 +213,13 @@ def test_the_bare_forearm_is_rendered_in_skin_colour_and_depth():
         b, g, r = patch.reshape(-1, 3).mean(axis=0)
         assert r > g > b and not hsv_mask(cv2.cvtColor(patch, cv2.COLOR_BGR2HSV), StationConfig().tracker.glove).any()
         assert abs(np.nanmedian(frame.depth_m[v - 2:v + 3, u - 2:u + 3]) - 1.105) < 0.02
+
+
+def test_a_real_time_source_drops_the_frames_a_slow_reader_missed():
+    import time
+    source = SyntheticSource("wave", seed=0, realtime=True, duration_s=5.0)
+    first = source.read()
+    time.sleep(0.3)  # the reader is busy for 9 frame periods
+    second = source.read()
+    assert second.index - first.index >= 8 and source.dropped == second.index - first.index - 1
+    assert second.truth.t_s == pytest.approx(second.index / 30)
