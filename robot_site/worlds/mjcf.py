@@ -28,10 +28,10 @@ What the EE camera sees: the table and the target outline (geom group 0), and ei
 (group 2) with the 50 mm dark square on its top (group 3) or, while the block is grasped, the
 square at the target's centre (group 4); robot geoms (group 1) and sites are hidden from it. The
 held block is hidden too: with the default mount (3 cm beside the tool axis, 0.15 m behind the
-TCP) the 180 mm block below the claws hides the target from the camera, which then sees no
-marker for most of the carry and AMT falls back to its neutral scale (measured in the 5-trial
-lock-step run: AMT's mean placement error 22 mm, against 0.3 mm with the block hidden) -- a
-camera mount problem the kinematic world's camera does not have, kept out of the comparison. 4× multisampling: edge pixels are partly
+TCP) the 180 mm block below the claws hides the target, the camera sees no marker for much of
+the carry and AMT falls back to its neutral scale (a first 5-trial lock-step run with the block
+visible: AMT's operator diverged in seed 4, 109 mm off) -- a camera mount problem the kinematic
+world's camera does not have, kept out of the comparison. 4× multisampling: edge pixels are partly
 dark, as the detector's sub-pixel area expects. Mostly ambient light and no shadows, so that
 every face is lighter than halfway between marker and table and the block's sides never read
 as dark (grey levels: table 220, block top 218, sides 145–180, target outline about 145,
