@@ -7,7 +7,7 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-APT_PKGS := libfreenect0.5 iproute2 chromium chromium-driver
+APT_PKGS := libfreenect0.5 iproute2 chromium chromium-driver libegl1 libegl-mesa0 libgl1-mesa-dri
 
 .PHONY: demo test system-deps install clean
 
@@ -20,7 +20,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # libfreenect (and its fakenect replay library) for the Kinect path; iproute2 for network tests;
-# chromium and its driver for the operator view test.
+# chromium and its driver for the operator view test; EGL and Mesa's software GL for MuJoCo's
+# offscreen EE camera.
 system-deps:
 	@missing=""; for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
