@@ -140,12 +140,18 @@ def test_the_offscreen_ee_camera_reads_the_marker_distance(arm):
     w = arm.world
     yaw = math.atan2(w.block_pose[1, 0], w.block_pose[0, 0])
     top = w.block_pose[:3, 3] + [0, 0, HALF_HEIGHT + 0.001]  # the marker is 1 mm thick
+    def put(T):
+        q = solve_pose(arm.model, arm.q, T)
+        assert q is not None, "pose not reachable"
+        w.reset_arm(q)
+
     for height in (0.05, 0.15, 0.3):
-        T = tool_down(top + [-0.03 * math.cos(yaw), -0.03 * math.sin(yaw), height], yaw)
-        w.reset_arm(solve_pose(arm.model, arm.q, T))
+        put(tool_down(top + [-0.03 * math.cos(yaw), -0.03 * math.sin(yaw), height], yaw))
         assert camera.distance(None) == pytest.approx(height + 0.15, rel=0.02), height
-    w.reset_arm(solve_pose(arm.model, arm.q, tool_down(top + [0.4, 0.0, 0.2], yaw)))
+    put(tool_down(top + [0.0, -0.45, 0.1], yaw))
     assert camera.distance(None) is None  # out of view
+    with pytest.raises(ValueError, match="finite"):
+        w.reset_arm(arm.q + np.nan)
     camera.close()
 
 

@@ -72,6 +72,9 @@ class MujocoWorld:
     # -- state --------------------------------------------------------------------------------
     def reset_arm(self, q: np.ndarray) -> None:
         """Arm at rest at ``q``, gripper open, servos holding there."""
+        q = np.asarray(q, float)
+        if q.shape != self._qadr.shape or not np.isfinite(q).all():
+            raise ValueError(f"MuJoCo world: arm posture {q} is not {len(self._qadr)} finite angles")
         d = self.data
         d.qpos[self._qadr] = q
         d.qvel[self._dadr] = 0.0
