@@ -74,11 +74,35 @@ def run(args: argparse.Namespace) -> dict:
         sub_session = session.open_session(settings)
         try:
             if args.with_video:
-                return _measure_with_video(pub_session, sub_session, args.samples, args.rate)
-            return _measure(pub_session, sub_session, args.samples, args.rate)
+                result = _measure_with_video(pub_session, sub_session, args.samples, args.rate)
+            else:
+                result = _measure(pub_session, sub_session, args.samples, args.rate)
+            return {**result, "codec": codec_cost()}
         finally:
             pub_session.close()
             sub_session.close()
+
+
+def codec_cost(repeats: int = 20_000) -> dict:
+    """The codec alone, without the machine's scheduling noise of the latency run: encode (with its
+    validation) and decode (with full validation) of one HandSample against the bare stack,
+    ``msgpack.packb`` + ``unpackb`` of the same map, best of 5 runs of ``repeats``."""
+    import timeit
+
+    import msgpack
+
+    sample = _sample(1)
+    payload = sample.encode()
+    body = msgpack.unpackb(payload)
+
+    def best_us(fn) -> float:
+        return round(min(timeit.repeat(fn, number=repeats, repeat=5)) / repeats * 1e6, 2)
+
+    encode_us = best_us(sample.encode)
+    decode_us = best_us(lambda: messages.decode(payload, messages.HandSample))
+    bare_us = best_us(lambda: msgpack.unpackb(msgpack.packb(body)))
+    return {"encode_us": encode_us, "decode_us": decode_us, "msgpack_pack_unpack_us": bare_us,
+            "ratio_to_msgpack": round((encode_us + decode_us) / bare_us, 2)}
 
 
 def _measure(pub_session, sub_session, n: int, rate_hz: float) -> dict:
