@@ -269,18 +269,25 @@ def decode(payload: bytes | bytearray | memoryview, expect: type[Message] | None
         raise explain(cls.TYPE, body, exc) from None
 
 
+def pack(struct: msgspec.Struct, what: str, max_bytes: int) -> bytes:
+    """msgpack of a wire struct (numpy values as arrays and numbers), at most ``max_bytes``; not
+    validated yet. Raises ProtocolError."""
+    try:
+        payload = _ENCODER.encode(struct)
+    except (TypeError, ValueError, OverflowError, NotImplementedError) as exc:
+        raise ProtocolError(f"{what}: cannot encode: {exc}") from None
+    if len(payload) > max_bytes:
+        raise ProtocolError(f"encoded {what} is {len(payload)} B > {max_bytes} B")
+    return payload
+
+
 def encode(message: Message) -> bytes:
     """Pack ``message`` and validate what was written; raises ProtocolError for an invalid one.
 
     Fields may hold numpy arrays and scalars; they go on the wire as msgpack arrays and numbers.
     """
     cls = type(message)
-    try:
-        payload = _ENCODER.encode(message)
-    except (TypeError, ValueError, OverflowError, NotImplementedError) as exc:
-        raise ProtocolError(f"{cls.TYPE}: cannot encode: {exc}") from None
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"encoded {cls.TYPE} is {len(payload)} B > {MAX_PAYLOAD_BYTES} B")
+    payload = pack(message, cls.TYPE, MAX_PAYLOAD_BYTES)
     try:
         _OWN_DECODERS[cls].decode(payload)
     except msgspec.ValidationError as exc:

@@ -32,7 +32,7 @@ import msgspec
 from msgspec import Meta
 
 from shared.messages import (
-    MAX_JOINTS, ProtocolError, Quaternion, Real, Text, Vector3, explain, normalise_unit_quaternions, numpy_to_builtin,
+    MAX_JOINTS, ProtocolError, Quaternion, Real, Text, Vector3, explain, normalise_unit_quaternions, pack,
 )
 
 SCHEMA_VERSION: tuple[int, int] = (1, 0)
@@ -173,9 +173,6 @@ def _check_tree(d: RobotDescription) -> None:
         raise ProtocolError(f"model.dh: expected {n} rows, got {len(d.dh)}")
 
 
-_ENCODER = msgspec.msgpack.Encoder(enc_hook=numpy_to_builtin)
-
-
 def validate(description: RobotDescription) -> RobotDescription:
     """``description`` with every field checked, or raise ProtocolError."""
     return decode(encode(description))
@@ -183,12 +180,7 @@ def validate(description: RobotDescription) -> RobotDescription:
 
 def encode(description: RobotDescription) -> bytes:
     """Pack and validate what was written; raises ProtocolError for an invalid description."""
-    try:
-        payload = _ENCODER.encode(description)
-    except (TypeError, ValueError, OverflowError, NotImplementedError) as exc:
-        raise ProtocolError(f"model: cannot encode: {exc}") from None
-    if len(payload) > MAX_DESCRIPTION_BYTES:
-        raise ProtocolError(f"encoded model is {len(payload)} B > {MAX_DESCRIPTION_BYTES} B")
+    payload = pack(description, TYPE, MAX_DESCRIPTION_BYTES)
     decode(payload)
     return payload
 
