@@ -17,6 +17,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from robot_site.driver import BLOCK_SIZE_M
 from robot_site.ee_camera import CameraConfig, mount_transform
@@ -65,6 +66,11 @@ def describe(model: RobotModel, robot: str, camera: CameraConfig | None = None,
         frame = pm.frames[frame_id]
         return rd.FixedFrame(parent=int(frame.parentJoint) - 1, placement=_placement(frame.placement.homogeneous))
 
+    links = ()
+    if urdf_path is not None:  # URDF links: Pinocchio's body frames
+        links = tuple(rd.LinkFrame(name=f.name, parent=int(f.parentJoint) - 1,
+                                   placement=_placement(f.placement.homogeneous))
+                      for f in pm.frames if f.type == pin.FrameType.BODY)[:4 * rd.MAX_JOINTS]
     spec, cell = model.spec, model.cell
     dh = None
     if urdf_path is None:
@@ -80,7 +86,7 @@ def describe(model: RobotModel, robot: str, camera: CameraConfig | None = None,
         home_q_rad=tuple(float(x) for x in model.q_home),
         cell=rd.Cell(table_z_m=float(cell.table_z_m), region_x_m=tuple(cell.region_x_m),
                      region_y_m=tuple(cell.region_y_m), block_size_m=BLOCK_SIZE_M),
-        ee_camera=ee_camera, dh=dh, urdf=None if urdf_path is None else Path(urdf_path).read_text(),
+        ee_camera=ee_camera, dh=dh, urdf=None if urdf_path is None else Path(urdf_path).read_text(), links=links,
     ))
 
 

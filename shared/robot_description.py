@@ -14,7 +14,8 @@ unit ``axis`` in its own frame, so
 
 where ``state_index`` indexes ``RobotState.q_rad``. The flange and the TCP are fixed frames on a
 joint. The source table is sent as well: ``dh`` (standard DH rows) for a DH robot, ``urdf`` (the
-URDF text) for a URDF one.
+URDF text) for a URDF one, with ``links``: where each URDF link's frame sits on the tree (for its
+``<visual>`` geometry).
 
 :func:`decode` validates everything (types, finite numbers, unit quaternions and axes, a tree
 whose parents come first, sizes) and raises :class:`~shared.messages.ProtocolError` for anything
@@ -115,6 +116,16 @@ class FixedFrame:
 
 
 @dataclass(frozen=True)
+class LinkFrame:
+    """Where a URDF link's frame sits: on joint ``parent``'s frame at ``placement`` (a viewer
+    draws the link's ``<visual>`` geometry there)."""
+
+    name: str = wire(text)
+    parent: int = wire(integer(-1, MAX_JOINTS - 1))
+    placement: Placement = wire(_nested(Placement))
+
+
+@dataclass(frozen=True)
 class DHRow:
     """One standard-DH row, ``A_i = Rz(q_i + θ_offset) · Tz(d) · Tx(a) · Rx(α)``."""
 
@@ -165,6 +176,7 @@ class RobotDescription:
     ee_camera: CameraView | None = wire(optional(_nested(CameraView)))
     dh: tuple[DHRow, ...] | None = wire(optional(_many(_nested(DHRow), MAX_JOINTS)))
     urdf: str | None = wire(optional(_long_text))
+    links: tuple[LinkFrame, ...] = wire(_many(_nested(LinkFrame), 4 * MAX_JOINTS), ())
 
     def encode(self) -> bytes:
         return encode(self)
@@ -206,6 +218,9 @@ def _check_tree(d: RobotDescription) -> None:
         raise ProtocolError(f"model: kinematics '{d.kinematics}' needs its table ('dh' rows or 'urdf' text), only")
     if d.dh is not None and len(d.dh) != n:
         raise ProtocolError(f"model.dh: expected {n} rows, got {len(d.dh)}")
+    for i, frame in enumerate(d.links):
+        if frame.parent >= n:
+            raise ProtocolError(f"model.links[{i}].parent: no joint {frame.parent}")
 
 
 def validate(description: RobotDescription) -> RobotDescription:

@@ -67,7 +67,12 @@ class Rig:
 
 
 URDF_ARM = """<robot name="urdf_arm">
-  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="l4"/><link name="l5"/>
+  <link name="base"><visual><geometry><mesh filename="package://not_shipped/base.stl"/></geometry></visual></link>
+  <link name="l1"/>
+  <link name="l2"><visual><origin xyz="0.175 0 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.03" length="0.35"/></geometry></visual></link>
+  <link name="l3"><visual><origin xyz="0.15 0 0"/><geometry><box size="0.3 0.05 0.05"/></geometry></visual>
+    <visual><origin xyz="0.3 0 0"/><geometry><sphere radius="0.035"/></geometry></visual></link>
+  <link name="l4"/><link name="l5"/>
   <link name="flange"/>
   <joint name="yaw" type="revolute"><parent link="base"/><child link="l1"/>
     <origin xyz="0 0 0.1" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>

@@ -69,6 +69,10 @@ def test_description_draws_the_arm_where_the_model_puts_it(robot, urdf_arm):
         np.testing.assert_allclose(tcp_from_description(d, q), model.fk(q), atol=1e-9)
     if urdf:
         assert (0.0, 0.6, 0.8) in [j.axis for j in d.joints]  # an unaligned joint axis kept as it is
+        assert [link.name for link in d.links] == ["base", "l1", "l2", "l3", "l4", "l5", "flange"]
+        assert [link.parent for link in d.links] == [-1, 0, 1, 2, 3, 4, 4]
+    else:
+        assert d.links == ()
 
 
 def test_bad_descriptions_are_refused_with_a_reason():

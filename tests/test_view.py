@@ -406,7 +406,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
 @pytest.mark.slow
 @pytest.mark.parametrize("robot", ["puma560", "urdf"])
 def test_page_draws_other_arms(robot, tmp_path, browser):
-    """The PUMA 560 (DH) and a URDF arm (one joint axis not along x, y or z) on the 3D view."""
+    """The PUMA 560 (DH) and a URDF arm (one joint axis not along x, y or z, primitive visuals) on the 3D view."""
     model = ["--model", robot]
     if robot == "urdf":
         urdf, limits = write_urdf_arm(tmp_path)
@@ -427,6 +427,8 @@ def test_page_draws_other_arms(robot, tmp_path, browser):
             label = browser.find_element("id", "scene3d-label").text
             assert label.startswith(f"{name} ({'URDF' if robot == 'urdf' else 'DH'})")
             assert _drawn(_canvas(browser)) > 0.2
+            # the URDF's <visual> box, cylinder and sphere are drawn (its mesh file is not)
+            assert browser.execute_script("return window.hmi3d.visuals") == (3 if robot == "urdf" else 0)
         finally:
             station.stop()
             site.stop()

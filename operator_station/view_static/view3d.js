@@ -3,7 +3,8 @@
 // description (hmi/<robot>/model, docs/protocol.md "model"): joint i's frame sits on its parent's
 // at its placement and turns about its axis by q[state_index], so
 //   T_i = T_parent · placement_i · motion(axis_i, q),
-// links are cylinders between joint frames, the TCP frame carries its axes, the gripper's claws
+// links are cylinders between joint frames (a URDF link's <visual> boxes, cylinders and spheres
+// instead, where it has them; mesh files are not drawn), the TCP frame carries its axes, the gripper's claws
 // and the EE camera's view cone; table, block and target come from SceneState when present.
 // Mouse: drag to orbit, right-drag (or shift-drag) to pan, wheel to zoom; "reset view".
 import * as THREE from "three";
@@ -123,10 +124,16 @@ function buildRobot(model) {
   if (robot) scene.remove(robot.root);
   const root = new THREE.Group();
   const motions = [];
+  const segments = {};  // the cylinders on each joint's body (-1: the base), hidden where URDF visuals are drawn
   const frame = (parent) => (parent < 0 ? root : motions[parent]);
+  const addLink = (parent, xyz) => {
+    const group = link(xyz);
+    (segments[parent] ??= []).push(group);
+    frame(parent).add(group);
+  };
   for (const j of model.joints) {
     const parent = frame(j.parent);
-    parent.add(link(j.placement.xyz_m));
+    addLink(j.parent, j.placement.xyz_m);
     const node = placed(j.placement);
     const axis = new THREE.Vector3(...j.axis);
     const housing = cylinder(axis.clone().multiplyScalar(-JOINT_LENGTH_M / 2), axis.clone().multiplyScalar(JOINT_LENGTH_M / 2),
@@ -138,7 +145,8 @@ function buildRobot(model) {
     motions.push(motion);
   }
   const flange = placed(model.flange.placement), tcp = placed(model.tcp.placement);
-  frame(model.flange.parent).add(link(model.flange.placement.xyz_m), flange);
+  addLink(model.flange.parent, model.flange.placement.xyz_m);
+  frame(model.flange.parent).add(flange);
   frame(model.tcp.parent).add(tcp);
   const toolAxis = new THREE.Vector3(0, 0, -1);  // the tool: the flange to the claws' base, along the TCP's z
   const tool = cylinder(toolAxis.clone().multiplyScalar(tcpDepth(model)), toolAxis.clone().multiplyScalar(CLAW_LENGTH_M),
@@ -156,6 +164,13 @@ function buildRobot(model) {
   palm.position.set(0, 0, -CLAW_LENGTH_M);
   tcp.add(palm);
   if (model.ee_camera) tcp.add(viewCone(model.ee_camera));
+  status.visuals = 0;
+  if (model.urdf) {
+    for (const body of urdfVisuals(model, frame)) {
+      status.visuals += 1;
+      for (const group of segments[body] || []) group.visible = false;
+    }
+  }
   scene.add(root);
   robot = {root, motions, tcp, claws, model};
   buildWorld(model.cell);
@@ -165,6 +180,49 @@ function buildRobot(model) {
   resetView();
   status.model = model.name;
   showLabel();
+}
+
+function numbers(text, n) {  // "x y z" → [x, y, z], zeros if it is not n finite numbers
+  const v = (text || "").trim().split(/\s+/).map(Number);
+  return v.length === n && v.every(Number.isFinite) ? v : new Array(n).fill(0);
+}
+
+function primitive(geometry) {  // a URDF <geometry> box, cylinder (along z) or sphere; null for a mesh file
+  const mat = material(COLORS.link);
+  const box = geometry?.querySelector("box"), cyl = geometry?.querySelector("cylinder");
+  const sphere = geometry?.querySelector("sphere");
+  if (box) return new THREE.Mesh(new THREE.BoxGeometry(...numbers(box.getAttribute("size"), 3)), mat);
+  if (cyl) {
+    const [r, length] = [numbers(cyl.getAttribute("radius"), 1)[0], numbers(cyl.getAttribute("length"), 1)[0]];
+    const mesh = new THREE.Mesh(new THREE.CylinderGeometry(r, r, length, 24), mat);
+    mesh.rotation.x = Math.PI / 2;
+    return mesh;
+  }
+  if (sphere) return new THREE.Mesh(new THREE.SphereGeometry(numbers(sphere.getAttribute("radius"), 1)[0], 20, 14), mat);
+  return null;
+}
+
+function* urdfVisuals(model, frame) {  // draws each link's <visual> primitives on its frame; yields the body
+  const doc = new DOMParser().parseFromString(model.urdf, "application/xml");
+  const at = Object.fromEntries(model.links.map((l) => [l.name, l]));
+  for (const linkElement of doc.querySelectorAll("robot > link")) {
+    const where = at[linkElement.getAttribute("name")];
+    if (!where) continue;
+    for (const visual of linkElement.querySelectorAll(":scope > visual")) {
+      const mesh = primitive(visual.querySelector(":scope > geometry"));
+      if (!mesh) continue;
+      const origin = visual.querySelector(":scope > origin");
+      const offset = new THREE.Group();
+      offset.position.set(...numbers(origin?.getAttribute("xyz"), 3));
+      const [r, p, y] = numbers(origin?.getAttribute("rpy"), 3);
+      offset.rotation.set(r, p, y, "ZYX");  // URDF rpy: Rz(y) Ry(p) Rx(r)
+      offset.add(mesh);
+      const holder = placed(where.placement);
+      holder.add(offset);
+      frame(where.parent).add(holder);
+      yield where.parent;
+    }
+  }
 }
 
 function tcpDepth(model) {  // distance flange → TCP along the tool axis (the tool's length)
