@@ -44,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=500.0, help="messages per second per stream (default 500)")
     parser.add_argument("--with-video", action="store_true",
                         help="alternate blocks with the EE camera stream off and on (2 Mbit/s of JPEG the other way) "
-                             "and compare the hand latency and the station pipeline's time")
+                             "and compare the hand latency, the station pipeline's time and the site loop's misses")
 
 
 def _sample(seq: int) -> messages.HandSample:

@@ -14,6 +14,10 @@ is doing:
   (no telemetry for more than ``link_timeout_s`` = link down);
 * a plot of the last ``history_s`` seconds of hand speed (station) and end-effector speed
   (site), and of K and d;
+* the remote site (issue 14, :mod:`operator_station.remote_site`): a three.js 3D view of the
+  arm from the site's description (``hmi/<robot>/model``) at the joint positions of every
+  ``RobotState``, with block and target from ``hmi/<robot>/scene``, and the EE camera's JPEG
+  frames from ``hmi/<robot>/camera/ee`` with their age;
 * an E-STOP button (also the Esc key) that publishes ``EStop(engage=True,
   source="station-view")`` on ``hmi/<robot>/estop``, and a RELEASE button (``engage=False``;
   the site then goes to HOLD and resumes TRACK on fresh samples).
@@ -30,7 +34,9 @@ sender task pushes the newest JPEG (binary message) and the newest status (JSON 
 Without a Zenoh session (``--no-publish``) the page shows the camera only and says so.
 A port that cannot be bound is a logged warning and no view (:func:`open_view`), never a
 crash. HTTP API: ``GET /`` the page, ``GET /ws`` the WebSocket (client → server
-``{"type": "view", "kind": "color" | "depth"}``), ``POST /api/estop`` and ``POST
+``{"type": "view", "kind": "color" | "depth"}``; server → client: JSON ``status``, ``history``,
+``model``, ``pose``, ``scene``, ``ee_frame`` texts, station JPEGs as binary messages, and after
+each ``ee_frame`` text its EE camera JPEG), ``POST /api/estop`` and ``POST
 /api/release`` (JSON reply; 503 without a session; 403 from a page of another origin).
 """
 
