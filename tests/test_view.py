@@ -384,12 +384,14 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             browser.find_element("id", "reset-view").click()
             time.sleep(0.3)
             assert np.abs(_canvas(browser) - still[1]).mean() < 0.05, "reset view did not restore the view"
-            _page_only_from_the_station(browser, view_port)
 
             browser.find_element("id", "release").click()
+            _until(lambda: text("estop-result").startswith("release"), 5,
+                   f"the page sending the release (page says {text('estop-result')!r})")
             _until(lambda: watcher.mode in ("HOLD", "TRACK"), 5, f"the site released (mode {watcher.mode})")
             _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, 5,
                    "the page showing HOLD/TRACK")
+            _page_only_from_the_station(browser, view_port)  # last: Chromium fails the page's fetches after it
             assert station.alive() and site.alive()
             assert station.stop() == 0, "the station did not stop cleanly with a browser connected"
         finally:
