@@ -4,7 +4,8 @@ Per trial: an ``hmi-router`` on a free loopback port; ``hmi-site`` (simulated ar
 the trial's mapping and seed); ``hmi-station --source synthetic:operator`` whose frames are
 driven by the simulated operator watching ``hmi/<robot>/scene``. This process only watches: it
 records the scene and the telemetry for the trace, and the station exits when the operator is
-done. The site, station and router logs are kept in the output directory.
+done. The site, station and router logs are kept in the output directory; with ``mcap`` an
+``hmi-record`` process records the whole trial (every message on ``hmi/<robot>/**``) into that file.
 """
 
 from __future__ import annotations
@@ -53,10 +54,10 @@ class _Watcher:
             s.undeclare()
 
 
-def site_toml(mapping: str, seed: int, path: Path) -> Path:
+def site_toml(mapping: str, seed: int, path: Path, world: str = "kinematic") -> Path:
     """The site configuration of a trial (``trial.site_settings``), as a file for ``hmi-site --config``."""
     sections: dict[str, list[str]] = {}
-    for dotted, value in trial.site_settings(mapping, seed).items():
+    for dotted, value in trial.site_settings(mapping, seed, world).items():
         section, key = dotted.split(".")
         sections.setdefault(section, []).append(f"{key} = {json.dumps(value)}")
     path.write_text("".join(f"[{name}]\n" + "\n".join(lines) + "\n\n" for name, lines in sections.items()))
@@ -64,7 +65,8 @@ def site_toml(mapping: str, seed: int, path: Path) -> Path:
 
 
 def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
-              max_time_s: float = trial.MAX_TRIAL_S) -> trial.TrialResult:
+              max_time_s: float = trial.MAX_TRIAL_S, world: str = "kinematic",
+              mcap: Path | None = None) -> trial.TrialResult:
     out_dir.mkdir(parents=True, exist_ok=True)
     tag = f"{mapping}-{seed}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -74,12 +76,20 @@ def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
     with Router(listen=[endpoint], log_file=out_dir / f"router-{tag}.log"):
         watcher_session = session.open_session(session.ZenohSettings(connect=[endpoint]))
         watcher = _Watcher(watcher_session, robot)
-        site = Process("hmi-site", ["--config", str(site_toml(mapping, seed, out_dir / f"site-{tag}.toml")),
+        site = Process("hmi-site", ["--config", str(site_toml(mapping, seed, out_dir / f"site-{tag}.toml", world)),
                                     "--robot", robot, *connect], log_file=out_dir / f"site-{tag}.log")
         station = Process("hmi-station", ["--source", "synthetic:operator", "--seed", str(seed), "--robot", robot,
                                           "--operator-log", str(operator_log), "--no-view", *connect],
                           log_file=out_dir / f"station-{tag}.log")
+        recorder = None
+        if mcap is not None:
+            record_log = out_dir / f"record-{tag}.log"
+            recorder = Process("hmi-record", ["--robot", robot, "--out", str(mcap), *connect], log_file=record_log)
         try:
+            if recorder is not None:
+                recorder.start()
+                _wait(lambda: record_log.is_file() and "recording hmi/" in record_log.read_text(), 30.0,
+                      f"recorder ready (see {record_log})")
             site.start()
             _wait(lambda: watcher.scene is not None, 30.0, "the site's first scene")
             t_start = time.monotonic()
@@ -92,6 +102,8 @@ def run_trial(mapping: str, seed: int, out_dir: Path, robot: str = "arm0",
                 final, trace = watcher.scene, watcher.trace
         finally:
             station.stop()
+            if recorder is not None and recorder.stop() != 0:
+                log.error("hmi-record failed; see %s", record_log)
             site.stop()
             watcher.close()
             watcher_session.close()

@@ -23,7 +23,6 @@ dropped and counted (:attr:`rejected`), never shown.
 from __future__ import annotations
 
 import collections
-import dataclasses
 import json
 import logging
 import threading
@@ -40,7 +39,7 @@ MAX_JPEG_BYTES = 2 * 1024 * 1024
 
 
 def _json(kind: str, body: dict) -> str:
-    return json.dumps({"type": kind, **body}, allow_nan=False)
+    return json.dumps({**body, "type": kind}, allow_nan=False)  # the page's kind, not the wire type
 
 
 class RemoteSite:
@@ -119,7 +118,7 @@ class RemoteSite:
                 log.info("robot %s: description of %s (%s, %d joints) from %s", self.robot, description.name,
                          description.kinematics, len(description.joints), keys.model(self.robot))
             self.description = description
-            self._offer("model", _json("model", dataclasses.asdict(description)))
+            self._offer("model", _json("model", messages.to_dict(description)))
             return True
         return False
 
@@ -135,7 +134,7 @@ class RemoteSite:
         except messages.ProtocolError as exc:
             self._reject("scene", str(exc))
             return
-        self._offer("scene", _json("scene", dataclasses.asdict(scene)))
+        self._offer("scene", _json("scene", messages.to_dict(scene)))
 
     def _on_ee_frame(self, sample) -> None:
         jpeg = sample.payload.to_bytes()
@@ -151,7 +150,7 @@ class RemoteSite:
             self._reject("camera frame", f"payload of {len(jpeg)} B is not a JPEG of at most {MAX_JPEG_BYTES} B")
             return
         self.ee_frames += 1
-        body = {**dataclasses.asdict(meta), "bytes": len(jpeg), "rx_t": time.time()}
+        body = {**messages.to_dict(meta), "bytes": len(jpeg), "rx_t": time.time()}
         self._offer("ee", (_json("ee_frame", body), jpeg))
 
     def close(self) -> None:

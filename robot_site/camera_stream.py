@@ -90,7 +90,7 @@ class SimulatedFrames:
         self._marker: tuple[np.ndarray, np.ndarray] | None = None
 
     def offer(self, t_s: float, world) -> None:
-        """Snapshot of ``world`` (a :class:`~robot_site.driver.SimWorld`) at time ``t_s``."""
+        """Snapshot of ``world`` (a simulated world, :mod:`robot_site.worlds`) at time ``t_s``."""
         centre, R = world.goal_marker()
         with self._lock:
             self._snapshot = (t_s, world.tcp_pose.copy(), centre.copy(), R.copy())

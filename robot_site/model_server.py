@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from robot_site.driver import BLOCK_SIZE_M
+from robot_site.worlds.base import BLOCK_SIZE_M
 from robot_site.ee_camera import CameraConfig, mount_transform
 from robot_site.model import RobotModel
 from shared import keys

@@ -19,20 +19,21 @@ URDF text) for a URDF one, with ``links``: where each URDF link's frame sits on 
 
 :func:`decode` validates everything (types, finite numbers, unit quaternions and axes, a tree
 whose parents come first, sizes) and raises :class:`~shared.messages.ProtocolError` for anything
-else, like the message codec.
+else, like the message codec: the same msgspec field types (``shared.messages``) on msgpack's
+size limits, and the tree's consistency checked after.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Literal
 
 import msgpack
+import msgspec
+from msgspec import Meta
 
 from shared.messages import (
-    MAX_JOINTS, ProtocolError, boolean, integer, one_of, optional, quaternion, real, text, vector, wire,
+    MAX_JOINTS, ProtocolError, Quaternion, Real, Text, Vector3, explain, normalise_unit_quaternions, numpy_to_builtin,
 )
 
 SCHEMA_VERSION: tuple[int, int] = (1, 0)
@@ -44,169 +45,132 @@ KINEMATICS = ("dh", "urdf")
 _LIMIT = 1e6
 _UNIT_AXIS_TOLERANCE = 1e-6
 
-
-def _nested(cls):
-    return lambda name, value: _parse(cls, value, name)
-
-
-def _many(cls, max_len: int):
-    def check(name: str, value: Any) -> tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ProtocolError(f"{name}: expected an array, got {type(value).__name__}")
-        if len(value) > max_len:
-            raise ProtocolError(f"{name}: more than {max_len} elements")
-        return tuple(cls(f"{name}[{i}]", v) for i, v in enumerate(value))
-
-    return check
+JointIndex = Annotated[int, Meta(ge=-1, le=MAX_JOINTS - 1)]
+StateIndex = Annotated[int, Meta(ge=0, le=MAX_JOINTS - 1)]
+Bounded = Real(-_LIMIT, _LIMIT)
+Positive = Real(0.0, _LIMIT)
+Pixels = Annotated[int, Meta(ge=1, le=8192)]
+Interval = tuple[Real(-100.0, 100.0), Real(-100.0, 100.0)]
 
 
-def _unit_axis(name: str, value: Any) -> tuple[float, float, float]:
-    axis = vector(3, 1.0 + _UNIT_AXIS_TOLERANCE)(name, value)
-    if abs(math.hypot(*axis) - 1.0) > _UNIT_AXIS_TOLERANCE:
-        raise ProtocolError(f"{name}: not a unit vector")
-    return axis
+class _Struct(msgspec.Struct, frozen=True, kw_only=True):
+    pass
 
 
-def _long_text(name: str, value: Any) -> str:
-    if not isinstance(value, str):
-        return text(name, value)  # raises: not a string
-    if len(value) > MAX_URDF_CHARS:
-        raise ProtocolError(f"{name}: longer than {MAX_URDF_CHARS} characters")
-    return value
-
-
-def _interval(name: str, value: Any) -> tuple[float, float]:
-    lo, hi = vector(2)(name, value)
-    if not lo < hi:
-        raise ProtocolError(f"{name}: expected [low, high] with low < high")
-    return lo, hi
-
-
-@dataclass(frozen=True)
-class Placement:
+class Placement(_Struct):
     """A rigid transform parent → child: translation (m) then rotation (unit quaternion w, x, y, z)."""
 
-    xyz_m: tuple[float, float, float] = wire(vector(3))
-    wxyz: tuple[float, float, float, float] = wire(quaternion)
+    xyz_m: Vector3
+    wxyz: Quaternion
+
+    def __post_init__(self) -> None:
+        normalise_unit_quaternions(self, ("wxyz",))
 
 
-@dataclass(frozen=True)
-class Joint:
+class Joint(_Struct):
     """One joint of the tree (module docstring); limits in rad (or m for a prismatic joint) and s."""
 
-    name: str = wire(text)
-    type: str = wire(one_of(*JOINT_TYPES))
-    parent: int = wire(integer(-1, MAX_JOINTS - 1))
-    placement: Placement = wire(_nested(Placement))
-    axis: tuple[float, float, float] = wire(_unit_axis)
-    state_index: int = wire(integer(0, MAX_JOINTS - 1))
-    q_min: float = wire(real(-_LIMIT, _LIMIT))
-    q_max: float = wire(real(-_LIMIT, _LIMIT))
-    dq_max: float = wire(real(0.0, _LIMIT))
-    ddq_max: float = wire(real(0.0, _LIMIT))
-    dddq_max: float = wire(real(0.0, _LIMIT))
+    name: Text
+    type: Literal["revolute", "prismatic"]
+    parent: JointIndex
+    placement: Placement
+    axis: tuple[Real(-1.1, 1.1), Real(-1.1, 1.1), Real(-1.1, 1.1)]
+    state_index: StateIndex
+    q_min: Bounded
+    q_max: Bounded
+    dq_max: Positive
+    ddq_max: Positive
+    dddq_max: Positive
+
+    def __post_init__(self) -> None:
+        if abs(math.hypot(*self.axis) - 1.0) > _UNIT_AXIS_TOLERANCE:
+            raise ProtocolError("axis: not a unit vector")
+        if not self.q_min < self.q_max:
+            raise ProtocolError("q_min must be < q_max")
 
 
-@dataclass(frozen=True)
-class FixedFrame:
+class FixedFrame(_Struct):
     """A frame fixed on joint ``parent``'s frame (the flange, the TCP)."""
 
-    parent: int = wire(integer(-1, MAX_JOINTS - 1))
-    placement: Placement = wire(_nested(Placement))
+    parent: JointIndex
+    placement: Placement
 
 
-@dataclass(frozen=True)
-class LinkFrame:
+class LinkFrame(_Struct):
     """Where a URDF link's frame sits: on joint ``parent``'s frame at ``placement`` (a viewer
     draws the link's ``<visual>`` geometry there)."""
 
-    name: str = wire(text)
-    parent: int = wire(integer(-1, MAX_JOINTS - 1))
-    placement: Placement = wire(_nested(Placement))
+    name: Text
+    parent: JointIndex
+    placement: Placement
 
 
-@dataclass(frozen=True)
-class DHRow:
+class DHRow(msgspec.Struct, frozen=True):
     """One standard-DH row, ``A_i = Rz(q_i + θ_offset) · Tz(d) · Tx(a) · Rx(α)``."""
 
-    a_m: float = wire(real(-100.0, 100.0))
-    alpha_rad: float = wire(real(-10.0, 10.0))
-    d_m: float = wire(real(-100.0, 100.0))
-    theta_offset_rad: float = wire(real(-10.0, 10.0))
+    a_m: Real(-100.0, 100.0)
+    alpha_rad: Real(-10.0, 10.0)
+    d_m: Real(-100.0, 100.0)
+    theta_offset_rad: Real(-10.0, 10.0)
 
 
-@dataclass(frozen=True)
-class Cell:
+class Cell(_Struct):
     """The work cell in the base frame: table top height, the region block and target are placed
     in, and the block's size (l, w, h)."""
 
-    table_z_m: float = wire(real(-100.0, 100.0))
-    region_x_m: tuple[float, float] = wire(_interval)
-    region_y_m: tuple[float, float] = wire(_interval)
-    block_size_m: tuple[float, float, float] = wire(vector(3, 10.0))
+    table_z_m: Real(-100.0, 100.0)
+    region_x_m: Interval
+    region_y_m: Interval
+    block_size_m: tuple[Real(-10.0, 10.0), Real(-10.0, 10.0), Real(-10.0, 10.0)]
+
+    def __post_init__(self) -> None:
+        for name in ("region_x_m", "region_y_m"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ProtocolError(f"{name}: expected [low, high] with low < high")
 
 
-@dataclass(frozen=True)
-class CameraView:
+class CameraView(_Struct):
     """A camera's pinhole view: its pose on its carrier (for the EE camera: TCP → camera, OpenCV
     axes: z the optical axis, x right, y down), image size and focal lengths in pixels."""
 
-    mount: Placement = wire(_nested(Placement))
-    width_px: int = wire(integer(1, 8192))
-    height_px: int = wire(integer(1, 8192))
-    fx_px: float = wire(real(1e-3, 1e6))
-    fy_px: float = wire(real(1e-3, 1e6))
+    mount: Placement
+    width_px: Pixels
+    height_px: Pixels
+    fx_px: Real(1e-3, 1e6)
+    fy_px: Real(1e-3, 1e6)
 
 
-@dataclass(frozen=True)
-class RobotDescription:
+class RobotDescription(_Struct, tag_field="type", tag=TYPE):
     """The reply of ``hmi/<robot>/model`` (module docstring)."""
 
-    TYPE: ClassVar[str] = TYPE
-    robot: str = wire(text)
-    name: str = wire(text)
-    description: str = wire(text)
-    nominal_estimate: bool = wire(boolean)
-    kinematics: str = wire(one_of(*KINEMATICS))
-    joints: tuple[Joint, ...] = wire(_many(_nested(Joint), MAX_JOINTS))
-    flange: FixedFrame = wire(_nested(FixedFrame))
-    tcp: FixedFrame = wire(_nested(FixedFrame))
-    home_q_rad: tuple[float, ...] = wire(_many(real(-_LIMIT, _LIMIT), MAX_JOINTS))
-    cell: Cell = wire(_nested(Cell))
-    ee_camera: CameraView | None = wire(optional(_nested(CameraView)))
-    dh: tuple[DHRow, ...] | None = wire(optional(_many(_nested(DHRow), MAX_JOINTS)))
-    urdf: str | None = wire(optional(_long_text))
-    links: tuple[LinkFrame, ...] = wire(_many(_nested(LinkFrame), 4 * MAX_JOINTS), ())
+    robot: Text
+    name: Text
+    description: Text
+    nominal_estimate: bool
+    kinematics: Literal["dh", "urdf"]
+    joints: Annotated[tuple[Joint, ...], Meta(min_length=1, max_length=MAX_JOINTS)]
+    flange: FixedFrame
+    tcp: FixedFrame
+    home_q_rad: Annotated[tuple[Bounded, ...], Meta(max_length=MAX_JOINTS)]
+    cell: Cell
+    ee_camera: CameraView | None
+    dh: Annotated[tuple[DHRow, ...], Meta(max_length=MAX_JOINTS)] | None
+    urdf: Annotated[str, Meta(max_length=MAX_URDF_CHARS)] | None
+    links: Annotated[tuple[LinkFrame, ...], Meta(max_length=4 * MAX_JOINTS)] = ()
+    v: tuple[int, int] = SCHEMA_VERSION
 
     def encode(self) -> bytes:
         return encode(self)
 
 
-def _parse(cls, value: Any, prefix: str):
-    if not isinstance(value, dict):
-        raise ProtocolError(f"{prefix}: expected a map, got {type(value).__name__}")
-    out = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in value:
-            if f.default is not dataclasses.MISSING:
-                out[f.name] = f.default
-                continue
-            raise ProtocolError(f"{prefix}: missing field '{f.name}'")
-        out[f.name] = f.metadata["validate"](f"{prefix}.{f.name}", value[f.name])
-    return cls(**out)
-
-
 def _check_tree(d: RobotDescription) -> None:
     n = len(d.joints)
-    if n == 0:
-        raise ProtocolError("model.joints: at least one joint")
     for i, joint in enumerate(d.joints):
         if joint.parent >= i:
             raise ProtocolError(f"model.joints[{i}].parent: {joint.parent} must name an earlier joint (or -1)")
         if joint.state_index >= n:
             raise ProtocolError(f"model.joints[{i}].state_index: {joint.state_index} ≥ {n} joints")
-        if not joint.q_min < joint.q_max:
-            raise ProtocolError(f"model.joints[{i}]: q_min must be < q_max")
     if sorted(j.state_index for j in d.joints) != list(range(n)):
         raise ProtocolError("model.joints: state_index must number the joints 0..n-1 once each")
     for name in ("flange", "tcp"):
@@ -223,20 +187,23 @@ def _check_tree(d: RobotDescription) -> None:
             raise ProtocolError(f"model.links[{i}].parent: no joint {frame.parent}")
 
 
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=numpy_to_builtin)
+
+
 def validate(description: RobotDescription) -> RobotDescription:
     """``description`` with every field checked, or raise ProtocolError."""
-    d = _parse(RobotDescription, dataclasses.asdict(description), "model")
-    _check_tree(d)
-    return d
+    return decode(encode(description))
 
 
 def encode(description: RobotDescription) -> bytes:
-    """Validate and pack; raises ProtocolError for an invalid description."""
-    body = dataclasses.asdict(validate(description))
-    body["v"], body["type"] = SCHEMA_VERSION, TYPE
-    payload = msgpack.packb(body)
+    """Pack and validate what was written; raises ProtocolError for an invalid description."""
+    try:
+        payload = _ENCODER.encode(description)
+    except (TypeError, ValueError, OverflowError, NotImplementedError) as exc:
+        raise ProtocolError(f"model: cannot encode: {exc}") from None
     if len(payload) > MAX_DESCRIPTION_BYTES:
         raise ProtocolError(f"encoded model is {len(payload)} B > {MAX_DESCRIPTION_BYTES} B")
+    decode(payload)
     return payload
 
 
@@ -258,6 +225,9 @@ def decode(payload: bytes | bytearray | memoryview) -> RobotDescription:
         raise ProtocolError(f"unsupported model schema major version {version[0]} (speak {SCHEMA_VERSION[0]})")
     if body.get("type") != TYPE:
         raise ProtocolError(f"expected a {TYPE!r} reply, got type {body.get('type')!r}")
-    d = _parse(RobotDescription, body, "model")
+    try:
+        d = msgspec.convert(body, RobotDescription)
+    except msgspec.ValidationError as exc:
+        raise explain(TYPE, body, exc) from None
     _check_tree(d)
     return d

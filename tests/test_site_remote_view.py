@@ -15,9 +15,9 @@ from site_support import write_urdf_arm
 
 from experiment.processes import Process
 from robot_site.camera_stream import CameraStreamer, SimulatedFrames, StreamConfig
-from robot_site.driver import SimWorld
+from robot_site.worlds.kinematic import KinematicWorld
 from robot_site.ee_camera import CameraConfig, SimulatedEECamera
-from robot_site.model import load_robot
+from robot_site.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
 from shared import robot_description as rd
@@ -86,7 +86,7 @@ def test_bad_descriptions_are_refused_with_a_reason():
         "not a unit vector": {**good, "joints": [{**good["joints"][0], "axis": [0, 0.5, 0.5]}, *good["joints"][1:]]},
         "not finite": {**good, "cell": {**good["cell"], "table_z_m": float("nan")}},
         "home_q_rad: expected 6": {**good, "home_q_rad": [0.0]},
-        "missing field 'tcp'": {k: v for k, v in good.items() if k != "tcp"},
+        "missing required field `tcp`": {k: v for k, v in good.items() if k != "tcp"},
     }
     for reason, body in cases.items():
         payload = body if isinstance(body, bytes) else msgpack.packb(body)
@@ -187,7 +187,7 @@ def test_stream_stays_under_its_bandwidth_cap_by_lowering_quality(router_endpoin
 def test_simulated_frames_render_the_ee_camera_at_display_size():
     """The same view as the camera that measures d (same field of view), at 320 × 240."""
     model = load_robot("grb3016")
-    world = SimWorld(model.cell, seed=0)
+    world = KinematicWorld(model.cell, seed=0)
     centre, _ = world.goal_marker()
     pose = np.eye(4)
     pose[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool pointing down, camera looking at the marker

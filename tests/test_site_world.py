@@ -7,12 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from robot_site.driver import BLOCK_SIZE_M, SimWorld, placement_error
+from robot_site.worlds.base import BLOCK_SIZE_M, placement_error
+from robot_site.worlds.kinematic import KinematicWorld
 from robot_site.ee_camera import CameraConfig, SimulatedEECamera, TargetDistanceDetector
-from robot_site.model import load_robot
+from robot_site.loader import load_robot
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
 from shared.geometry import rpy_matrix
 from shared.messages import SceneState, decode
+from site_support import example_urdf
 
 
 @pytest.fixture(scope="module")
@@ -33,19 +35,19 @@ def _block_yaw(world):
 
 
 def test_world_is_seeded_inside_the_cell(grb):
-    worlds = [SimWorld(grb.cell, seed=s) for s in range(20)]
+    worlds = [KinematicWorld(grb.cell, seed=s) for s in range(20)]
     for w in worlds:
         for p in (w.block_pose[:3, 3], w.target_pose[:3, 3]):
             assert grb.cell.region_x_m[0] <= p[0] <= grb.cell.region_x_m[1]
             assert grb.cell.region_y_m[0] <= p[1] <= grb.cell.region_y_m[1]
         assert np.hypot(*(w.block_pose[:2, 3] - w.target_pose[:2, 3])) >= 0.22
         assert w.block_pose[2, 3] == pytest.approx(grb.cell.table_z_m + BLOCK_SIZE_M[2] / 2)
-    np.testing.assert_array_equal(SimWorld(grb.cell, seed=3).block_pose, worlds[3].block_pose)
+    np.testing.assert_array_equal(KinematicWorld(grb.cell, seed=3).block_pose, worlds[3].block_pose)
     assert len({round(w.block_pose[0, 3], 6) for w in worlds}) == 20
 
 
 def test_grasp_carry_and_release(grb):
-    w = SimWorld(grb.cell, seed=4)
+    w = KinematicWorld(grb.cell, seed=4)
     block = w.block_pose[:3, 3].copy()
     yaw = _block_yaw(w)
     w.update(_tcp(block + [0, 0, 0.2], yaw), False)
@@ -77,7 +79,7 @@ def test_grasp_carry_and_release(grb):
     ((0.0, 0.0, 0.0), 0.0, 30.0, False),          # tool tilted
 ])
 def test_grasp_tolerances(grb, offset, yaw_error_deg, tilt_deg, grasps):
-    w = SimWorld(grb.cell, seed=1)
+    w = KinematicWorld(grb.cell, seed=1)
     yaw = _block_yaw(w)
     T = _tcp(w.block_pose[:3, 3] + w.block_pose[:3, :3] @ offset, yaw + math.radians(yaw_error_deg))
     T[:3, :3] = T[:3, :3] @ rpy_matrix(math.radians(tilt_deg), 0, 0)
@@ -103,7 +105,7 @@ def test_placement_error_per_target_axis_and_edge_angle():
 
 
 def test_scene_message_is_valid(grb):
-    w = SimWorld(grb.cell, seed=0)
+    w = KinematicWorld(grb.cell, seed=0)
     w.update(grb.fk(grb.q_home), False)
     scene = decode(w.scene(3, 100.0).encode(), SceneState)
     assert scene.block_size_m == BLOCK_SIZE_M and not scene.grasped
@@ -112,7 +114,7 @@ def test_scene_message_is_valid(grb):
 
 # -- EE camera ------------------------------------------------------------------------------------
 def test_detector_reads_distance_by_the_pinhole_model(grb):
-    w = SimWorld(grb.cell, seed=2)
+    w = KinematicWorld(grb.cell, seed=2)
     cam = SimulatedEECamera(w, CameraConfig())
     top = w.block_pose[:3, 3] + [0, 0, BLOCK_SIZE_M[2] / 2]
     for height in (0.0, 0.05, 0.15, 0.3, 0.6):
@@ -123,7 +125,7 @@ def test_detector_reads_distance_by_the_pinhole_model(grb):
 
 
 def test_marker_not_seen_gives_none(grb):
-    w = SimWorld(grb.cell, seed=2)
+    w = KinematicWorld(grb.cell, seed=2)
     cam = SimulatedEECamera(w, CameraConfig())
     top = w.block_pose[:3, 3] + [0, 0, 0.025]
     assert cam.distance(_tcp(top + [0.5, 0, 0.2])) is None            # out of view
@@ -147,20 +149,23 @@ def test_marker_not_seen_gives_none(grb):
 
 
 # -- trajectory -----------------------------------------------------------------------------------
-def test_trajectory_brakes_before_position_limits_for_any_velocity_target(grb):
+@pytest.mark.parametrize("arm", ["grb3016", "panda.urdf"])
+def test_trajectory_brakes_before_position_limits_for_any_velocity_target(arm):
+    """Also for an arm with joints whose range excludes 0 (the Panda's 4th and 6th)."""
+    model = load_robot(example_urdf(arm) if arm.endswith(".urdf") else arm)
     dt = 0.002
-    traj, guard = VelocityTrajectory(grb, dt), CommandGuard(grb, dt)
-    traj.reset(grb.q_home)
+    traj, guard = VelocityTrajectory(model, dt), CommandGuard(model, dt)
+    traj.reset(model.q_home)
     rng = np.random.default_rng(3)
     closest, fastest = np.inf, 0.0
     for k in range(10000):
         if k % 100 == 0:
-            target = rng.uniform(-3, 3, grb.n) * grb.dq_max  # far beyond the limits, any direction
+            target = rng.uniform(-3, 3, model.n) * model.dq_max  # far beyond the limits, any direction
         out = traj.update(target)
         assert out.error is None
         assert guard.check(out.position, out.velocity, out.acceleration) is None
-        closest = min(closest, np.min(np.minimum(out.position - grb.q_min, grb.q_max - out.position)))
-        fastest = max(fastest, np.max(np.abs(out.velocity) / grb.dq_max))
+        closest = min(closest, np.min(np.minimum(out.position - model.q_min, model.q_max - out.position)))
+        fastest = max(fastest, np.max(np.abs(out.velocity) / model.dq_max))
     assert 0.0 <= closest < 1e-4  # it did reach the limits...
     assert fastest > 0.99         # ...and full speed, and never went beyond
 
@@ -184,7 +189,7 @@ def test_video_capture_camera_uses_the_same_detector(grb, tmp_path):
 
     from robot_site.ee_camera import VideoCaptureCamera
 
-    w = SimWorld(grb.cell, seed=2)
+    w = KinematicWorld(grb.cell, seed=2)
     config = CameraConfig()
     sim = SimulatedEECamera(w, config)
     top = w.block_pose[:3, 3] + [0, 0, BLOCK_SIZE_M[2] / 2]

@@ -29,7 +29,7 @@ from operator_station.remote_site import RemoteSite
 from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address
 from operator_station.view_render import render
 from robot_site.ee_camera import CameraConfig
-from robot_site.model import load_robot
+from robot_site.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
 
