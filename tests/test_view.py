@@ -392,7 +392,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, 5,
                    "the page showing HOLD/TRACK")
             _page_only_from_the_station(browser, view_port)  # last: Chromium fails the page's fetches after it
-            assert station.alive() and site.alive()
+            assert site.alive()  # the station may have come to the end of its 30 s scenario meanwhile (exit 0)
             assert station.stop() == 0, "the station did not stop cleanly with a browser connected"
         finally:
             station.stop()
