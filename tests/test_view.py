@@ -375,8 +375,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             still.append(_canvas(browser))
             assert np.abs(still[0] - still[1]).mean() < 0.05, "the 3D view changed while the arm stood still"
             browser.save_screenshot(str(tmp_path / "estop.png"))
-
-            # mouse orbit moves the view; reset view brings it back
+            # mouse orbit moves the view; reset view brings it back (the arm still stands)
             ActionChains(browser).drag_and_drop_by_offset(browser.find_element("css selector", "#scene3d canvas"),
                                                           120, 40).perform()
             time.sleep(0.3)
@@ -384,15 +383,15 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             browser.find_element("id", "reset-view").click()
             time.sleep(0.3)
             assert np.abs(_canvas(browser) - still[1]).mean() < 0.05, "reset view did not restore the view"
-
             browser.find_element("id", "release").click()
             _until(lambda: text("estop-result").startswith("release"), 5,
                    f"the page sending the release (page says {text('estop-result')!r})")
             _until(lambda: watcher.mode in ("HOLD", "TRACK"), 5, f"the site released (mode {watcher.mode})")
             _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, 5,
                    "the page showing HOLD/TRACK")
-            _page_only_from_the_station(browser, view_port)  # last: Chromium fails the page's fetches after it
-            assert site.alive()  # the station may have come to the end of its 30 s scenario meanwhile (exit 0)
+
+            _page_only_from_the_station(browser, view_port)  # needs only the loaded page
+            assert site.alive()  # the station's 30 s scenario may be over by now on a loaded machine (exit 0)
             assert station.stop() == 0, "the station did not stop cleanly with a browser connected"
         finally:
             station.stop()
