@@ -14,7 +14,8 @@ unit ``axis`` in its own frame, so
 
 where ``state_index`` indexes ``RobotState.q_rad``. The flange and the TCP are fixed frames on a
 joint. The source table is sent as well: ``dh`` (standard DH rows) for a DH robot, ``urdf`` (the
-URDF text) for a URDF one.
+URDF text) for a URDF one, with ``links``: where each URDF link's frame sits on the tree (for its
+``<visual>`` geometry).
 
 :func:`decode` validates everything (types, finite numbers, unit quaternions and axes, a tree
 whose parents come first, sizes) and raises :class:`~shared.messages.ProtocolError` for anything
@@ -95,6 +96,15 @@ class FixedFrame(_Struct):
     placement: Placement
 
 
+class LinkFrame(_Struct):
+    """Where a URDF link's frame sits: on joint ``parent``'s frame at ``placement`` (a viewer
+    draws the link's ``<visual>`` geometry there)."""
+
+    name: Text
+    parent: JointIndex
+    placement: Placement
+
+
 class DHRow(msgspec.Struct, frozen=True):
     """One standard-DH row, ``A_i = Rz(q_i + θ_offset) · Tz(d) · Tx(a) · Rx(α)``."""
 
@@ -147,6 +157,7 @@ class RobotDescription(_Struct, tag_field="type", tag=TYPE):
     ee_camera: CameraView | None
     dh: Annotated[tuple[DHRow, ...], Meta(max_length=MAX_JOINTS)] | None
     urdf: Annotated[str, Meta(max_length=MAX_URDF_CHARS)] | None
+    links: Annotated[tuple[LinkFrame, ...], Meta(max_length=4 * MAX_JOINTS)] = ()
     v: tuple[int, int] = SCHEMA_VERSION
 
     def encode(self) -> bytes:
@@ -171,6 +182,9 @@ def _check_tree(d: RobotDescription) -> None:
         raise ProtocolError(f"model: kinematics '{d.kinematics}' needs its table ('dh' rows or 'urdf' text), only")
     if d.dh is not None and len(d.dh) != n:
         raise ProtocolError(f"model.dh: expected {n} rows, got {len(d.dh)}")
+    for i, frame in enumerate(d.links):
+        if frame.parent >= n:
+            raise ProtocolError(f"model.links[{i}].parent: no joint {frame.parent}")
 
 
 def validate(description: RobotDescription) -> RobotDescription:

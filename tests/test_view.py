@@ -375,8 +375,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             still.append(_canvas(browser))
             assert np.abs(still[0] - still[1]).mean() < 0.05, "the 3D view changed while the arm stood still"
             browser.save_screenshot(str(tmp_path / "estop.png"))
-
-            # mouse orbit moves the view; reset view brings it back
+            # mouse orbit moves the view; reset view brings it back (the arm still stands)
             ActionChains(browser).drag_and_drop_by_offset(browser.find_element("css selector", "#scene3d canvas"),
                                                           120, 40).perform()
             time.sleep(0.3)
@@ -384,13 +383,15 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             browser.find_element("id", "reset-view").click()
             time.sleep(0.3)
             assert np.abs(_canvas(browser) - still[1]).mean() < 0.05, "reset view did not restore the view"
-            _page_only_from_the_station(browser, view_port)
-
             browser.find_element("id", "release").click()
+            _until(lambda: text("estop-result").startswith("release"), 5,
+                   f"the page sending the release (page says {text('estop-result')!r})")
             _until(lambda: watcher.mode in ("HOLD", "TRACK"), 5, f"the site released (mode {watcher.mode})")
             _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, 5,
                    "the page showing HOLD/TRACK")
-            assert station.alive() and site.alive()
+
+            _page_only_from_the_station(browser, view_port)  # needs only the loaded page
+            assert site.alive()  # the station's 30 s scenario may be over by now on a loaded machine (exit 0)
             assert station.stop() == 0, "the station did not stop cleanly with a browser connected"
         finally:
             station.stop()
@@ -406,7 +407,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
 @pytest.mark.slow
 @pytest.mark.parametrize("robot", ["puma560", "urdf"])
 def test_page_draws_other_arms(robot, tmp_path, browser):
-    """The PUMA 560 (DH) and a URDF arm (one joint axis not along x, y or z) on the 3D view."""
+    """The PUMA 560 (DH) and a URDF arm (one joint axis not along x, y or z, primitive visuals) on the 3D view."""
     model = ["--model", robot]
     if robot == "urdf":
         urdf, limits = write_urdf_arm(tmp_path)
@@ -427,6 +428,8 @@ def test_page_draws_other_arms(robot, tmp_path, browser):
             label = browser.find_element("id", "scene3d-label").text
             assert label.startswith(f"{name} ({'URDF' if robot == 'urdf' else 'DH'})")
             assert _drawn(_canvas(browser)) > 0.2
+            # the URDF's <visual> box, cylinder and sphere are drawn (its mesh file is not)
+            assert browser.execute_script("return window.hmi3d.visuals") == (3 if robot == "urdf" else 0)
         finally:
             station.stop()
             site.stop()
