@@ -67,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default=None, help=f"robot id: keys hmi/<robot>/… (default: {keys.DEFAULT_ROBOT})")
     p.add_argument("--frames", type=int, default=None, metavar="N", help="stop after N frames")
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds of capture time")
+                   help="stop after S seconds of capture time (a synthetic scenario then lasts S s, "
+                        "instead of its own 30 s)")
     p.add_argument("--seed", type=int, default=0, help="seed of a synthetic source and of the particle filter")
     p.add_argument("--filter", choices=FILTER_KINDS, default=None,
                    help="marker filter: pf particle filter, kf Kalman baseline, none raw (default: config, pf)")
@@ -237,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
             def reopen() -> FrameSource:
                 # a live RealSense records from its first opening only: a reopening must not overwrite it
                 return open_source(args.source, config, seed=args.seed, realtime=not args.fast,
-                                   record_to=record_to.pop() if record_to else None)
+                                   record_to=record_to.pop() if record_to else None, duration_s=args.duration)
 
             # a live camera that goes away is reported (tracking = false) and retried with back-off
             source = RetryingSource(reopen, stop) if kind in LIVE_SOURCES else reopen()

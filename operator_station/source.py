@@ -54,10 +54,11 @@ class FrameSource(Protocol):
 
 
 def open_source(spec: str, config: StationConfig, seed: int = 0, realtime: bool = True,
-                record_to: str | None = None) -> FrameSource:
+                record_to: str | None = None, duration_s: float | None = None) -> FrameSource:
     """Open the source named by ``spec`` (see module docstring); ``realtime=False`` delivers
     synthetic and replayed frames as fast as they are read; ``record_to`` makes a live RealSense
-    record its streams in the SDK's format. Raises SourceError."""
+    record its streams in the SDK's format; ``duration_s`` makes a synthetic scenario last that
+    long (default its own 30 s). Raises SourceError."""
     kind, _, arg = spec.partition(":")
     if kind == "synthetic":
         from operator_station import synthetic
@@ -65,7 +66,10 @@ def open_source(spec: str, config: StationConfig, seed: int = 0, realtime: bool 
         if arg not in synthetic.SCENARIOS:
             raise SourceError(f"source {spec!r}: unknown scenario {arg!r}; "
                               f"scenarios: {', '.join(synthetic.SCENARIOS)}")
-        return synthetic.SyntheticSource(arg, seed=seed, intrinsics=config.camera.color, realtime=realtime)
+        if duration_s is not None and not 0 < duration_s <= synthetic.Scenario.horizon_s:
+            raise SourceError(f"source {spec!r}: a synthetic scenario lasts at most {synthetic.Scenario.horizon_s:.0f} s")
+        return synthetic.SyntheticSource(arg, seed=seed, intrinsics=config.camera.color, realtime=realtime,
+                                         duration_s=duration_s)
     if kind == "replay" and arg:
         from operator_station.replay import ReplaySource
 

@@ -312,7 +312,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
     with Router(listen=[endpoint], log_file=tmp_path / "router.log"):
         zs = session.open_session(session.ZenohSettings(connect=[endpoint]))
         site = Process("hmi-site", ["--connect", endpoint], log_file=tmp_path / "site.log")
-        station = Process("hmi-station", ["--source", "synthetic:wave", "--view", f"127.0.0.1:{view_port}",
+        station = Process("hmi-station", ["--source", "synthetic:wave", "--duration", "300", "--view", f"127.0.0.1:{view_port}",
                                           "--connect", endpoint], log_file=tmp_path / "station.log")
         watcher = _StateWatcher(zs)
         try:
@@ -391,7 +391,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
                    "the page showing HOLD/TRACK")
 
             _page_only_from_the_station(browser, view_port)  # needs only the loaded page
-            assert site.alive()  # the station's 30 s scenario may be over by now on a loaded machine (exit 0)
+            assert site.alive()  # the station's scenario lasts 300 s: still streaming on a slow machine
             assert station.stop() == 0, "the station did not stop cleanly with a browser connected"
         finally:
             station.stop()
@@ -415,7 +415,7 @@ def test_page_draws_other_arms(robot, tmp_path, browser):
     endpoint, view_port = f"tcp/127.0.0.1:{free_port()}", free_port()
     with Router(listen=[endpoint], log_file=tmp_path / "router.log"):
         site = Process("hmi-site", ["--connect", endpoint, *model], log_file=tmp_path / "site.log")
-        station = Process("hmi-station", ["--source", "synthetic:wave", "--view", f"127.0.0.1:{view_port}",
+        station = Process("hmi-station", ["--source", "synthetic:wave", "--duration", "300", "--view", f"127.0.0.1:{view_port}",
                                           "--connect", endpoint], log_file=tmp_path / "station.log")
         try:
             site.start()
