@@ -260,13 +260,14 @@ class HandLink:
         """Admit one e-stop payload; True if it was queued."""
         return self._admit(payload, EStop, self._queue_estop)
 
-    def _drain(self, channel, key: str, limit: int) -> list[bytes]:
-        """At most ``limit`` payloads waiting in ``channel``, oldest first."""
-        payloads = []
-        while len(payloads) < limit and (sample := channel.try_recv()) is not None:
-            payloads.append(sample.payload.to_bytes())
-        self.received[key] += len(payloads)
-        return payloads
+    def _drain(self, channel, key: str, limit: int) -> list:
+        """At most ``limit`` Zenoh samples waiting in ``channel``, oldest first (their payloads are
+        copied out only when decoded)."""
+        samples = []
+        while len(samples) < limit and (sample := channel.try_recv()) is not None:
+            samples.append(sample)
+        self.received[key] += len(samples)
+        return samples
 
     def take(self) -> HandSample | None:
         """The newest admissible sample not taken yet, or None (once per control cycle).
@@ -276,11 +277,11 @@ class HandLink:
         (``unexamined``). ``superseded`` grows by the ``seq`` gap to the
         sample used before."""
         if self._hand_channel is not None:
-            payloads = self._drain(self._hand_channel, "hand", HAND_RING_CAPACITY)
-            oldest = max(0, len(payloads) - MAX_HAND_DECODES_PER_CYCLE)
+            samples = self._drain(self._hand_channel, "hand", HAND_RING_CAPACITY)
+            oldest = max(0, len(samples) - MAX_HAND_DECODES_PER_CYCLE)
             self.unexamined += oldest
-            for i in range(len(payloads) - 1, oldest - 1, -1):
-                if self.receive_hand(payloads[i]):
+            for i in range(len(samples) - 1, oldest - 1, -1):
+                if self.receive_hand(samples[i].payload.to_bytes()):
                     self.unexamined += i - oldest
                     break
         sample, self._newest = self._newest, None
@@ -295,8 +296,8 @@ class HandLink:
         came, as many as the pending queue has room for (the rest wait, in order, in the FIFO).
         Once per control cycle."""
         if self._estop_channel is not None:
-            for payload in self._drain(self._estop_channel, "estop", MAX_PENDING_ESTOPS - len(self._estops)):
-                self.receive_estop(payload)
+            for sample in self._drain(self._estop_channel, "estop", MAX_PENDING_ESTOPS - len(self._estops)):
+                self.receive_estop(sample.payload.to_bytes())
         return self._estops.popleft() if self._estops else None
 
     def counters(self) -> dict:
