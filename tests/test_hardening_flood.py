@@ -1,4 +1,4 @@
-"""Flood (issues 7, 11): 20,000 hand samples per second at a running ``hmi-site`` through a real
+"""Flood (issues 7, 11): 5,000 hand samples per second at a running ``hmi-site`` through a real
 router, and e-stops sent into it (``experiment.flood``; the 10 s run with its timing targets is
 ``hmi-bench flood``)."""
 
@@ -13,7 +13,10 @@ from experiment.live import LiveSite
 @pytest.mark.slow
 def test_a_flooded_site_steps_only_with_the_newest_sample_and_keeps_its_memory(tmp_path):
     with LiveSite(tmp_path, "floodt") as live:
-        result = flood.run_flood(live, flood.FloodConfig(rate_hz=20_000.0, seconds=3.0, baseline_s=1.5))
+        # 5,000 samples/s (≈ 10 per control cycle, 170 × the camera rate): a flood for the site's intake
+        # that leaves the 2-core machine's CPU to the site; 20,000/s is the benchmark's (hmi-bench flood),
+        # where this test's own Python flooder takes a whole core and the check becomes the machine's
+        result = flood.run_flood(live, flood.FloodConfig(rate_hz=5_000.0, seconds=3.0, baseline_s=1.5))
     problems = flood.failures(result, targets=False)  # timing is judged by the benchmark, not here
     assert problems == [], f"{problems}\n{result}"
     # the flood really was one: most samples were superseded without being stepped with
