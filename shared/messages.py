@@ -294,7 +294,3 @@ def encode(message: Message) -> bytes:
         raise explain(cls.TYPE, msgpack.unpackb(payload), exc) from None
     return payload
 
-
-def validate(message: Message) -> Message:
-    """Return ``message`` with every field checked (and normalised), or raise ProtocolError."""
-    return _OWN_DECODERS[type(message)].decode(encode(message))

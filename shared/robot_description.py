@@ -187,16 +187,20 @@ def _check_tree(d: RobotDescription) -> None:
             raise ProtocolError(f"model.links[{i}].parent: no joint {frame.parent}")
 
 
+def _packed(description: RobotDescription) -> tuple[bytes, RobotDescription]:
+    """The payload of ``description`` and the description decoded (checked) from it."""
+    payload = pack(description, TYPE, MAX_DESCRIPTION_BYTES)
+    return payload, decode(payload)
+
+
 def validate(description: RobotDescription) -> RobotDescription:
     """``description`` with every field checked, or raise ProtocolError."""
-    return decode(encode(description))
+    return _packed(description)[1]
 
 
 def encode(description: RobotDescription) -> bytes:
     """Pack and validate what was written; raises ProtocolError for an invalid description."""
-    payload = pack(description, TYPE, MAX_DESCRIPTION_BYTES)
-    decode(payload)
-    return payload
+    return _packed(description)[0]
 
 
 def decode(payload: bytes | bytearray | memoryview) -> RobotDescription:
