@@ -94,8 +94,8 @@ class OperatorParameters:
     travel_tolerance_m: float = 6.0e-3
     travel_tolerance_rad: float = math.radians(3.0)
     max_corrections_per_phase: int = 12
-    #: The operator corrects only once the robot looks still (it is watched moving on the video),
-    #: its speed judged over ``motion_integration_s``: vision integrates velocity over about
+    #: The operator corrects only once the robot looks still (it is watched moving on the video,
+    #: the claws closing or opening too), its speed judged over ``motion_integration_s``: vision integrates velocity over about
     #: 0.1–0.3 s (McKee & Welch 1985; Snowden & Braddick 1991), so sub-millimetre jitter of the
     #: robot does not look like motion while a drift does.
     settle_speed_m_s: float = 0.005
@@ -249,7 +249,9 @@ class SimulatedOperator:
         speed = np.linalg.norm(np.subtract(b.ee_position_m, a.ee_position_m)) / dt_s
         Ra, Rb = matrix_from_quat(a.ee_orientation_wxyz), matrix_from_quat(b.ee_orientation_wxyz)
         rate = abs(_wrap_half_turn(_yaw_of(Rb) - _yaw_of(Ra))) / dt_s
-        return speed <= self.params.settle_speed_m_s and rate <= self.params.settle_rate_rad_s
+        claws = abs(b.gripper_opening_m - a.gripper_opening_m) / dt_s
+        return (speed <= self.params.settle_speed_m_s and rate <= self.params.settle_rate_rad_s
+                and claws <= self.params.settle_speed_m_s)
 
     def _noisy(self, error: np.ndarray, floor: float) -> np.ndarray:
         sigma = self.params.perception_fraction * np.abs(error) + floor

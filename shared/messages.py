@@ -153,6 +153,8 @@ class SceneState(Message, tag="scene"):
     block_size_m: tuple[Real(-10.0, 10.0), Real(-10.0, 10.0), Real(-10.0, 10.0)]
     target_position_m: Vector3
     target_yaw_rad: Real(-100.0, 100.0)
+    #: how far apart the claws are (m); the operator watches them close and open
+    gripper_opening_m: Real(0.0, 1.0) = 0.0
 
 
 class EStop(Message, tag="estop"):

@@ -167,22 +167,13 @@ def test_the_mujoco_driver_refuses_commands_beyond_the_limits(arm):
     np.testing.assert_allclose(driver.read_joints()[0], q, atol=1e-6)  # the arm stayed
 
 
-#: Since the simulated operator clutches and keeps to a comfortable workspace (issue 13), no
-#: mapping places the block within these tolerances in the MuJoCo world: AMT and direct mapping
-#: do not complete seeds 1-3 in 120 s (31-292 mm off), position control completes seed 2 61.7 mm
-#: off (seed 1: 1.4 / 1.0 mm). Not fixed yet (README, "Simulated worlds"); strict, so that a fix shows.
-MUJOCO_TRIALS_FAIL = pytest.mark.xfail(strict=True, reason="no mapping places the block in MuJoCo with the "
-                                       "clutching operator of issue 13 (README, Simulated worlds)")
-
-
 @pytest.mark.slow
-@MUJOCO_TRIALS_FAIL
 @pytest.mark.parametrize("mapping", ["amt", "direct"])
 def test_a_lockstep_trial_completes_in_the_mujoco_world(mapping):
-    """Seed 2, within the kinematic world's tolerances (tests/test_experiment.py). Not every seed
-    is: in the MuJoCo world (before the clutching operator) AMT's seeds 3-5 and direct mapping's
-    seed 1 ended 2-333 mm off (the block nudged by the open claws, sliding in the closed ones,
-    shifted on release; README)."""
+    """Seed 2, within the kinematic world's tolerances (tests/test_experiment.py). The operator
+    judges a grasp only once the claws look still (``SceneState.gripper_opening_m``): MuJoCo's
+    fingers take about 0.1 s to close, and an operator who looked earlier saw "closed, nothing
+    held", opened again and never completed (README, Simulated worlds)."""
     r = lockstep.run_trial(mapping, seed=2, max_time_s=120.0, world="mujoco")
     assert r.completed, r.summary()
     assert r.error_x_mm < 3.0 and r.error_y_mm < 3.0 and r.error_rotation_deg < 1.5, r.summary()

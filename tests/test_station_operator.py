@@ -109,3 +109,22 @@ def test_a_closed_glove_leaving_the_view_keeps_the_gripper_closed():
     assert not any(e.tracking for e in estimates[36:40]), "out of view: not tracked (after lost_after_s)"
     assert estimates[-1].tracking
     assert all(e.grip_closed for e in estimates[10:])
+
+
+def test_the_operator_judges_a_grasp_only_once_the_claws_look_still():
+    """The claws are commanded closed at once but take 0.3 s to close on the block (MuJoCo's take
+    about 0.1 s): an operator who judged them while they moved saw "closed, nothing held", opened
+    the glove again and started over; one who waits until they look still sees the grasp."""
+    op = SimulatedOperator(seed=3)
+    op.phase, op._aperture_m = "grasp", PARAMS.aperture_closed_m  # the glove has just closed
+    block = (0.4, 0.0, 0.025)
+    for seq in range(100):  # 2 s of scenes at 50 Hz
+        t = seq * 0.02
+        closing = min(t / 0.3, 1.0)
+        scene = _scene(seq, (0.4, 0.0, 0.025), block)
+        scene = SceneState(**{**{f: getattr(scene, f) for f in scene.__struct_fields__},
+                              "gripper_closed": True, "grasped": closing >= 1.0,
+                              "gripper_opening_m": 0.13 - 0.04 * closing})
+        op.observe(t, scene)
+        op.step(t)
+    assert op.phase == "lift" and not op.log.corrections.get("grasp"), (op.phase, op.log.corrections)

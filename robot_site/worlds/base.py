@@ -33,6 +33,8 @@ class World(Protocol):
     tcp_pose: np.ndarray
     gripper_closed: bool
     grasped: bool
+    #: how far apart the claws are (m)
+    gripper_opening_m: float
 
     def goal_marker(self) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -90,6 +92,7 @@ def scene(world: World, seq: int, t: float) -> SceneState:
         block_size_m=BLOCK_SIZE_M,
         target_position_m=tuple(world.target_pose[:3, 3].tolist()),
         target_yaw_rad=yaw_of(world.target_pose[:3, :3]),
+        gripper_opening_m=world.gripper_opening_m,
     )
 
 

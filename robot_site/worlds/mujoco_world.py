@@ -110,6 +110,11 @@ class MujocoWorld:
         """Measured arm joint positions (rad) and velocities (rad/s), the site's order."""
         return self.data.qpos[self._qadr].copy(), self.data.qvel[self._dadr].copy()
 
+    @property
+    def gripper_opening_m(self) -> float:
+        """How far apart the finger pads' inner faces are (m): each slides ``FINGER_OPEN_M`` out."""
+        return float(self.data.qpos[self._fingers].sum())
+
     def block_speed_m_s(self) -> float:
         dof = self.mj.jnt_dofadr[self.mj.joint("block").id]
         return float(np.linalg.norm(self.data.qvel[dof:dof + 3]))
