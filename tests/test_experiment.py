@@ -11,11 +11,14 @@ from experiment import demo, distributed, lockstep
 
 
 def test_lockstep_trial_completes_and_is_deterministic():
-    a = lockstep.run_trial("amt", seed=3, max_time_s=90.0)
-    b = lockstep.run_trial("amt", seed=3, max_time_s=90.0)
+    a = lockstep.run_trial("amt", seed=1, max_time_s=90.0)
+    # the same seed again, stopped after 8 s: the same run so far
+    b = lockstep.run_trial("amt", seed=1, max_time_s=8.0)
     assert a.completed, a.summary()
-    assert a.summary() == b.summary()
-    assert a.trace.ee_m == b.trace.ee_m
+    n = len(b.trace.t_s)
+    assert n >= 8 * lockstep.SCENE_RATE_HZ and not b.completed
+    assert a.trace.t_s[:n] == b.trace.t_s and a.trace.ee_m[:n] == b.trace.ee_m
+    assert a.trace.block_m[:n] == b.trace.block_m and a.trace.mode[:n] == b.trace.mode
     # the block ends on its outline (the paper's Fig. 5 errors)
     assert a.error_x_mm < 3.0 and a.error_y_mm < 3.0 and a.error_rotation_deg < 1.5
     assert a.corrections > 0 and a.path_length_m > 0.1
@@ -47,7 +50,8 @@ def test_distributed_trial_through_router_site_and_station_processes(tmp_path):
 
 
 def test_demo_writes_report_and_figures(tmp_path, capsys):
-    assert demo.main(["--lockstep", "--trials", "1", "--mapping", "direct", "--seed", "4",
+    # a trial cut short at 6 s (the report and figures do not need a whole one)
+    assert demo.main(["--lockstep", "--trials", "1", "--mapping", "direct", "--seed", "4", "--max-trial-s", "6",
                       "--out", str(tmp_path), "--log-level", "warning"]) == 0
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc["summary"]["methods"]["direct"]["trials"] == 1

@@ -47,15 +47,24 @@ sun.position.set(2, -1.5, 4);
 scene.add(sun);
 scene.add(new THREE.AxesHelper(0.15));  // base frame
 
-let renderPending = false;
+// One render per animation frame at most, and never more than half of the page's time: after a
+// render that took r ms the next waits r ms. With a GPU that changes nothing; with software GL
+// (a PC without one, headless Chromium) it keeps the page answering clicks and the e-stop button.
+let renderPending = false, nextRenderAt = 0;
 function requestRender() {
   if (renderPending) return;
   renderPending = true;
-  requestAnimationFrame(() => {
+  const draw = () => requestAnimationFrame(() => {
     renderPending = false;
+    const start = performance.now();
     renderer.render(scene, camera);
+    renderer.getContext().finish();  // wait for the GL work, so that r is what the render cost
+    const end = performance.now();
+    nextRenderAt = end + (end - start);
     status.renders += 1;
   });
+  const wait = nextRenderAt - performance.now();
+  if (wait > 0) setTimeout(draw, wait); else draw();
 }
 controls.addEventListener("change", requestRender);
 new ResizeObserver(() => {
