@@ -98,7 +98,7 @@ def test_site_side_router_restarted_both_sides_reconnect(deployed):
         fault=lambda: deployed.topo.stop(deployed.router_b, signal.SIGKILL), repair=restart)
     assert_holds_then_resumes(states, t_kill, t_restart, hold_within_s=HOLD_WITHIN_S)
     # The station's side sees the site again (telemetry through B, the link, then A).
-    after = [d for d in deployed.state.snapshot() if "msg" in d and d["rx_t"] > t_restart]
+    after = [d for d in deployed.state.snapshot() if "msg" in d and d["rx_t"] > t_restart[1]]
     assert after, "the station-side listener got no telemetry after router B restarted"
 
 

@@ -78,20 +78,22 @@ class Deployed:
         return self.state.wait_for(lambda d: "msg" in d and d["msg"]["mode"] == mode and d["rx_t"] >= since,
                                    timeout_s)
 
-    def track_through(self, fault, repair, fault_s: float = 2.0) -> tuple[list[dict], float, float]:
+    def track_through(self, fault, repair, fault_s: float = 2.0) -> tuple[list[dict], float, tuple[float, float]]:
         """Track the station's path, call ``fault()``, ``repair()`` ``fault_s`` later, go on
-        tracking; the site's states and the times of fault and repair."""
+        tracking; the site's states, the time of the fault, and the times the repair began and
+        was done (a restarted router may carry traffic before ``repair()`` returns)."""
         station, _ = self.stream("station")
         assert self.wait_mode("TRACK", 10), f"site never tracked: {self.logs()}"
         time.sleep(1.5)
         t_fault = time.time()
         fault()
         time.sleep(fault_s)
+        t_repair_begun = time.time()
         repair()
-        t_repair = time.time()
+        t_repaired = time.time()
         time.sleep(RESUME_WITHIN_S + 1.0)
         self.topo.stop(station)
-        return self.finish(), t_fault, t_repair
+        return self.finish(), t_fault, (t_repair_begun, t_repaired)
 
     def finish(self) -> list[dict]:
         """Stop the site (it then closes its telemetry log); the site's states, in order."""
@@ -208,21 +210,25 @@ def test_site_tracks_the_stations_hand_path_and_ignores_another_user(deployed):
     assert_no_ee_jump(states)
 
 
-def assert_holds_then_resumes(states: list[dict], t_fault: float, t_repair: float,
+def assert_holds_then_resumes(states: list[dict], t_fault: float, t_repair: tuple[float, float],
                               hold_within_s: float = HOLD_WITHIN_S) -> None:
-    """HOLD within ``hold_within_s`` (200 ms) of the fault, HOLD until the repair, TRACK within 3 s of it."""
+    """HOLD within ``hold_within_s`` (200 ms) of the fault, HOLD until the repair began, TRACK
+    within 3 s of its end (``t_repair``: when it began and when it was done)."""
+    t_repair_begun, t_repaired = t_repair
     before = [s for s in states if t_fault - 1.0 <= s["t"] < t_fault]
     assert before and all(s["mode"] == "TRACK" for s in before), "not tracking before the fault"
     hold = first_at_or_after(states, t_fault, "HOLD")
     assert hold is not None, "the site never held"
     print(f"HOLD {(hold['t'] - t_fault) * 1e3:.0f} ms after the fault ({hold['reason']})")
     assert hold["t"] - t_fault <= hold_within_s
-    assert all(s["mode"] == "HOLD" for s in states if hold["t"] <= s["t"] < t_repair), \
-        "the site left HOLD before the repair"
-    resumed = first_at_or_after(states, t_repair, "TRACK")
+    left = [(round(s["t"] - t_fault, 3), s["mode"]) for s in states
+            if hold["t"] <= s["t"] < t_repair_begun and s["mode"] != "HOLD"]
+    assert not left, f"the site left HOLD before the repair began (s after the fault, mode): {left[:5]}"
+    resumed = first_at_or_after(states, t_repair_begun, "TRACK")
     assert resumed is not None, "tracking never resumed"
-    print(f"TRACK {resumed['t'] - t_repair:.2f} s after the repair; {states[-1]['rejected']} samples rejected")
-    assert resumed["t"] - t_repair <= RESUME_WITHIN_S
+    print(f"TRACK {resumed['t'] - t_repaired:.2f} s after the repair was done "
+          f"({t_repaired - t_repair_begun:.2f} s to repair); {states[-1]['rejected']} samples rejected")
+    assert resumed["t"] - t_repaired <= RESUME_WITHIN_S
     after = [s for s in states if s["t"] >= resumed["t"]]
     assert all(s["mode"] == "TRACK" for s in after[:50]), "tracking did not hold after resuming"
     assert after[-1]["hand_seq"] > resumed["hand_seq"], "no new hand samples after resuming"

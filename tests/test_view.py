@@ -277,7 +277,9 @@ def browser(tmp_path):
     for flag in (*CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'chromium-profile'}"):
         options.add_argument(flag)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
-    driver.set_page_load_timeout(20)
+    # the page loads three.js (1 MB of modules) and starts WebGL in software: on a loaded 2-core
+    # machine that has taken longer than 20 s
+    driver.set_page_load_timeout(60)
     driver.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", VIEWPORT)  # the layout's target size
     try:
         yield driver
