@@ -47,6 +47,9 @@ CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
                   "--window-size=1280,1000",
                   # no network but the station's: every name unresolvable, every non-loopback URL to a dead proxy
                   "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1", "--proxy-server=http://127.0.0.1:9")
+#: how long the page may take to show something (s): under load every WebDriver call on this page
+#: has taken 1-2 s, so a few seconds allowed only two or three looks
+PAGE_WAIT_S = 20.0
 VIEWPORT = {"width": 1280, "height": 800, "deviceScaleFactor": 1, "mobile": False}
 
 
@@ -326,7 +329,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             text = lambda element_id: browser.find_element("id", element_id).text  # noqa: E731
             script = browser.execute_script
             camera = browser.find_element("id", "camera")
-            _until(lambda: script("return arguments[0].naturalWidth", camera) == 640, 15,
+            _until(lambda: script("return arguments[0].naturalWidth", camera) == 640, PAGE_WAIT_S,
                    "a camera frame on the page")
             first = _image(camera.screenshot_as_png)
             time.sleep(0.6)
@@ -340,15 +343,15 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
 
             # the mode shown is the site's (the site tracks the synthetic hand)
             _until(lambda: watcher.mode == "TRACK", 20, f"the site in TRACK (last mode {watcher.mode})")
-            _until(lambda: text("mode") == watcher.mode, 5, "the page showing the site's mode")
+            _until(lambda: text("mode") == watcher.mode, PAGE_WAIT_S, "the page showing the site's mode")
             assert text("link") == "LINK UP" and text("tracking") == "TRACKING"
             assert float(text("amt-scale")) > 0
 
             # the 3D view: the arm from the site's description, moving with its joint positions
-            _until(lambda: script("return window.hmi3d.model") == "grb3016", 15, "the 3D view built from hmi/arm0/model")
+            _until(lambda: script("return window.hmi3d.model") == "grb3016", PAGE_WAIT_S, "the 3D view built from hmi/arm0/model")
             assert script("return window.hmi3d.error") is None
             assert text("scene3d-label").startswith("grb3016 (DH, nominal estimate) · ")
-            _until(lambda: f" · {watcher.mode} · " in text("scene3d-label"), 5, "the site's mode on the 3D view")
+            _until(lambda: f" · {watcher.mode} · " in text("scene3d-label"), PAGE_WAIT_S, "the site's mode on the 3D view")
             _until(lambda: watcher.mode == "TRACK", 20, f"the site in TRACK (last mode {watcher.mode})")
             poses = script("return window.hmi3d.poses")
             moving = [_canvas(browser)]
@@ -360,16 +363,16 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
 
             # the EE camera image updates and shows its age
             ee = browser.find_element("id", "ee-camera")
-            _until(lambda: script("return arguments[0].naturalWidth", ee) == 320, 10, "an EE camera frame")
+            _until(lambda: script("return arguments[0].naturalWidth", ee) == 320, PAGE_WAIT_S, "an EE camera frame")
             src = ee.get_attribute("src")
-            _until(lambda: ee.get_attribute("src") != src, 5, "a new EE camera frame")
+            _until(lambda: ee.get_attribute("src") != src, PAGE_WAIT_S, "a new EE camera frame")
             assert re.search(r"EE camera · age \d+ ms · \d+\.\d fps", text("ee-caption")), text("ee-caption")
             fps = float(re.search(r"(\d+\.\d) fps", text("ee-caption")).group(1))
             assert 3.0 <= fps <= 15.0 * 1.1
 
             browser.find_element("id", "estop").click()
-            _until(lambda: watcher.mode == "ESTOP", 5, f"the site in ESTOP (mode {watcher.mode})")
-            _until(lambda: text("mode") == "ESTOP", 5, "the page showing ESTOP")
+            _until(lambda: watcher.mode == "ESTOP", PAGE_WAIT_S, f"the site in ESTOP (mode {watcher.mode})")
+            _until(lambda: text("mode") == "ESTOP", PAGE_WAIT_S, "the page showing ESTOP")
             assert "station-view" in text("reason")
             time.sleep(1.5)  # the arm comes to its jerk-limited stop
             still = [_canvas(browser)]
@@ -386,10 +389,10 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             time.sleep(0.3)
             assert np.abs(_canvas(browser) - still[1]).mean() < 0.05, "reset view did not restore the view"
             browser.find_element("id", "release").click()
-            _until(lambda: text("estop-result").startswith("release"), 5,
+            _until(lambda: text("estop-result").startswith("release"), PAGE_WAIT_S,
                    f"the page sending the release (page says {text('estop-result')!r})")
-            _until(lambda: watcher.mode in ("HOLD", "TRACK"), 5, f"the site released (mode {watcher.mode})")
-            _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, 5,
+            _until(lambda: watcher.mode in ("HOLD", "TRACK"), PAGE_WAIT_S, f"the site released (mode {watcher.mode})")
+            _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, PAGE_WAIT_S,
                    "the page showing HOLD/TRACK")
 
             _page_only_from_the_station(browser, view_port)  # needs only the loaded page
