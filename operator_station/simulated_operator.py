@@ -95,8 +95,8 @@ class OperatorParameters:
     travel_tolerance_rad: float = math.radians(3.0)
     max_corrections_per_phase: int = 12
     #: The operator corrects only once the robot looks still (it is watched moving on the video,
-    #: the claws closing or opening too), its speed judged over ``motion_integration_s``: vision integrates velocity over about
-    #: 0.1–0.3 s (McKee & Welch 1985; Snowden & Braddick 1991), so sub-millimetre jitter of the
+    #: the claws closing or opening too), its speed judged over ``motion_integration_s``: vision
+    #: integrates velocity over about 0.1–0.3 s (McKee & Welch 1985; Snowden & Braddick 1991), so sub-millimetre jitter of the
     #: robot does not look like motion while a drift does.
     settle_speed_m_s: float = 0.005
     settle_rate_rad_s: float = math.radians(2.0)

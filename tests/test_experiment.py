@@ -32,9 +32,10 @@ def test_distributed_trial_through_router_site_and_station_processes(tmp_path):
     How precisely it ends there is not asserted here: the simulated operator works on the wall
     clock, watching scenes and moving the glove in real time, so on a machine that is short of CPU
     it sees late scenes and its corrections go astray (suite runs with one core hogged ended 3.5,
-    5.5 and 13.6 mm off; this trial alone, with one or two cores hogged: 0.1-1.3 mm). Precision is asserted where the same station,
-    site and world code runs on the simulated clock (the lock-step tests here and in
-    test_site_mujoco.py, < 3 mm and < 1.5 deg), and measured in real time by ``hmi-demo``."""
+    5.5 and 13.6 mm off; this trial alone, with one or two cores hogged: 0.1-1.3 mm). Precision
+    is asserted where the same station, site and world code runs on the simulated clock (the
+    lock-step tests here and in test_site_mujoco.py, < 3 mm and < 1.5 deg), and measured in real
+    time by ``hmi-demo``."""
     r = distributed.run_trial("direct", seed=2, out_dir=tmp_path, max_time_s=120.0, mcap=tmp_path / "trial.mcap")
     assert r.completed, (tmp_path / "station-direct-2.log").read_text()[-2000:]
     on_target = r.error_x_mm < 20.0 and r.error_y_mm < 20.0 and r.error_rotation_deg < 5.0

@@ -15,10 +15,12 @@ from shared.messages import SceneState
 PARAMS = OperatorParameters()
 
 
-def _scene(seq: int, ee, block) -> SceneState:
+def _scene(seq: int, ee, block, **claws) -> SceneState:
+    """A scene at 50 Hz; ``claws``: ``gripper_closed``, ``grasped``, ``gripper_opening_m``."""
     return SceneState(seq=seq, t=seq * 0.02, ee_position_m=tuple(ee), ee_orientation_wxyz=(0.0, 1.0, 0.0, 0.0),
-                      gripper_closed=False, grasped=False, block_position_m=tuple(block), block_yaw_rad=0.0,
-                      block_size_m=(0.18, 0.09, 0.05), target_position_m=(0.5, 0.0, 0.0), target_yaw_rad=0.0)
+                      block_position_m=tuple(block), block_yaw_rad=0.0, block_size_m=(0.18, 0.09, 0.05),
+                      target_position_m=(0.5, 0.0, 0.0), target_yaw_rad=0.0,
+                      **{"gripper_closed": False, "grasped": False, **claws})
 
 
 def _hands(ee, block, seconds: float, seed: int = 7):
@@ -121,10 +123,7 @@ def test_the_operator_judges_a_grasp_only_once_the_claws_look_still():
     for seq in range(100):  # 2 s of scenes at 50 Hz
         t = seq * 0.02
         closing = min(t / 0.3, 1.0)
-        scene = _scene(seq, (0.4, 0.0, 0.025), block)
-        scene = SceneState(**{**{f: getattr(scene, f) for f in scene.__struct_fields__},
-                              "gripper_closed": True, "grasped": closing >= 1.0,
-                              "gripper_opening_m": 0.13 - 0.04 * closing})
-        op.observe(t, scene)
+        op.observe(t, _scene(seq, (0.4, 0.0, 0.025), block, gripper_closed=True, grasped=closing >= 1.0,
+                             gripper_opening_m=0.13 - 0.04 * closing))
         op.step(t)
     assert op.phase == "lift" and not op.log.corrections.get("grasp"), (op.phase, op.log.corrections)

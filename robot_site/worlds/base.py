@@ -20,6 +20,8 @@ from shared.geometry import quat_from_matrix, rpy_matrix
 from shared.messages import SceneState
 
 BLOCK_SIZE_M = (0.18, 0.09, 0.05)
+#: how far apart the open claws are (m): 130 mm around the block's 90 mm width
+GRIPPER_OPEN_M = 0.130
 #: least distance between block and target centres when they are placed (m)
 MIN_SEPARATION_M = 0.22
 

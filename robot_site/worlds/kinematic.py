@@ -30,8 +30,6 @@ GRASP_ALONG_M = 0.030
 GRASP_ACROSS_M = 0.020
 GRASP_BELOW_MID_M = 0.020
 GRASP_ABOVE_MID_M = 0.015
-#: the claws' opening (m): open, and closed on the block (its width); closed on nothing they meet
-GRIPPER_OPEN_M = 0.130
 
 
 class KinematicWorld:
@@ -63,9 +61,10 @@ class KinematicWorld:
 
     @property
     def gripper_opening_m(self) -> float:
-        """How far apart the claws are (m): they open and close at once in this world."""
+        """How far apart the claws are (m): they open and close at once in this world, and closed
+        they meet unless the block's width is between them."""
         if not self.gripper_closed:
-            return GRIPPER_OPEN_M
+            return base.GRIPPER_OPEN_M
         return base.BLOCK_SIZE_M[1] if self.grasped else 0.0
 
     def can_grasp(self, tcp_pose: np.ndarray) -> bool:
