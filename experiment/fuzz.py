@@ -69,11 +69,11 @@ from experiment.live import Checklist, LiveSite, rss_kib
 from robot_site.amt import AMTConfig
 from robot_site.link import LinkConfig
 from shared import keys, messages
-from shared.messages import EStop, HandSample, ProtocolError, decode
+from shared.messages import EStop, HandSample, ProtocolError, Rejection, decode
 
 log = logging.getLogger("hmi.fuzz")
 
-INVALID, STALE, FUTURE, REPLAYED = "invalid", "stale", "future", "replayed or out of order"
+INVALID, STALE, FUTURE, REPLAYED = Rejection.INVALID, Rejection.STALE, Rejection.FUTURE, Rejection.REPLAYED
 ACCEPTED = "accepted"
 #: the fuzzer's clock and the site's are this machine's; delivery takes less than this (s)
 DELIVERY_MARGIN_S = 0.2

@@ -51,7 +51,7 @@ from robot_site.worlds.factory import WORLD_KINDS, build_world
 from shared import keys
 from shared.config import require_positive
 from shared.geometry import quat_from_matrix
-from shared.messages import MAX_TEXT, EStop, HandSample, RobotState
+from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +139,7 @@ class CycleOutput:
     """What one cycle did. One object, overwritten by every ``step``."""
 
     def __init__(self, n: int):
-        self.mode = "HOLD"
+        self.mode = Mode.HOLD
         self.reason = ""
         self.q = np.zeros(n)
         self.dq = np.zeros(n)

@@ -52,11 +52,11 @@ from typing import Callable
 
 from shared import keys
 from shared.config import require_positive
-from shared.messages import EStop, HandSample, Message, ProtocolError, decode
+from shared.messages import EStop, HandSample, Message, Mode, ProtocolError, Rejection, decode
 
 log = logging.getLogger(__name__)
 
-TRACK, HOLD, ESTOP, FAULT = "TRACK", "HOLD", "ESTOP", "FAULT"
+TRACK, HOLD, ESTOP, FAULT = Mode.TRACK, Mode.HOLD, Mode.ESTOP, Mode.FAULT
 MAX_PENDING_ESTOPS = 64
 #: hand payloads kept in Zenoh's native ring between two control cycles (the newest kept): a
 #: stall of 50 ms at 5,000 payloads/s, or one 2 ms cycle of a 128,000/s flood
@@ -95,7 +95,7 @@ class HoldOnDropout:
         self._last_fresh_s: float | None = None
         self._fresh = 0
 
-    def _stop(self, mode: str, reason: str) -> None:
+    def _stop(self, mode: Mode, reason: str) -> None:
         self._fresh = 0
         if self.mode != mode:
             log.warning("%s -> %s: %s", self.mode, mode, reason)
@@ -108,7 +108,7 @@ class HoldOnDropout:
         self.mode, self.reason = FAULT, reason
 
     def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
-               estop: EStop | None = None) -> str:
+               estop: EStop | None = None) -> Mode:
         if self.mode == FAULT:
             return FAULT
         if estop is not None:
@@ -144,18 +144,18 @@ class _Admission:
         self.last_seq: int | None = None
         self.last_t: float | None = None
 
-    def check(self, seq: int, t: float, now: float) -> str | None:
+    def check(self, seq: int, t: float, now: float) -> Rejection | None:
         cfg = self.config
         if now - t > cfg.max_age_s:
-            return "stale"
+            return Rejection.STALE
         if t - now > cfg.max_future_s:
-            return "future"
+            return Rejection.FUTURE
         if self.last_seq is not None and seq <= self.last_seq:
             if t < self.last_t + cfg.restart_after_s:
-                return "replayed or out of order"
+                return Rejection.REPLAYED
             log.info("sender restarted (seq %d after %d)", seq, self.last_seq)
         elif self.last_t is not None and t <= self.last_t:
-            return "replayed or out of order"
+            return Rejection.REPLAYED
         self.last_seq, self.last_t = seq, t
         return None
 
@@ -220,7 +220,7 @@ class HandLink:
         try:
             msg = decode(payload, expect=cls)
         except ProtocolError as exc:
-            self._reject("invalid", str(exc))
+            self._reject(Rejection.INVALID, str(exc))
             return False
         with self._lock:
             if cls is HandSample:

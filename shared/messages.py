@@ -12,7 +12,7 @@ Every message is a msgpack map with an envelope and a body:
 
 The messages are `msgspec <https://jcristharif.com/msgspec/>`_ structs: each field's type carries
 its wire rule (``Annotated[float, Meta(ge=…, le=…)]`` for a bounded finite number, fixed-length
-tuples for vectors, ``Literal`` for enumerations, ``max_length`` for strings and joint arrays), and
+tuples for vectors, string enums (``Mode``) for enumerations, ``max_length`` for strings and joint arrays), and
 msgspec's compiled validator checks them all in one pass. Decoding is two compiled steps:
 ``msgpack.unpackb`` with the protocol's size limits (no ``bin``/``ext``, ≤ 64 array elements and map
 keys, short strings), then ``msgspec.convert`` into the struct of the message's ``type``; unit
@@ -26,9 +26,10 @@ valid message, with the offending field named. A receiver drops and counts such 
 
 from __future__ import annotations
 
+import enum
 import math
 import re
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar
 
 import msgpack
 import msgspec
@@ -40,7 +41,31 @@ MAX_POSITION_M = 100.0
 MAX_JOINTS = 16
 MAX_TEXT = 256
 UNIT_QUATERNION_TOLERANCE = 1e-3
-MODES = ("TRACK", "HOLD", "ESTOP", "FAULT")
+
+
+class Mode(enum.StrEnum):
+    """The site's control mode (``docs/design.md``, "Modes"); on the wire, the member's name.
+
+    A ``StrEnum``: ``Mode.TRACK == "TRACK"``, so a decoded message, a JSON telemetry line and the
+    code compare alike.
+    """
+
+    TRACK = "TRACK"  #: following the hand
+    HOLD = "HOLD"  #: no fresh hand sample (or not tracked): jerk-limited stop, desired pose frozen
+    ESTOP = "ESTOP"  #: latched by an e-stop until a release
+    FAULT = "FAULT"  #: latched by a limit violation, a Ruckig error or a driver fault until restart
+
+
+MODES = tuple(m.value for m in Mode)
+
+
+class Rejection(enum.StrEnum):
+    """Why the site's intake refused a payload (``RobotState.rejected``, ``rejected_by_reason``)."""
+
+    INVALID = "invalid"  #: does not decode or validate (``ProtocolError``)
+    STALE = "stale"  #: older than ``link.max_age_s``
+    FUTURE = "future"  #: stamped more than ``link.max_future_s`` ahead of the site's clock
+    REPLAYED = "replayed or out of order"  #: ``seq`` not rising within ``link.restart_after_s``
 
 
 class ProtocolError(ValueError):
@@ -120,7 +145,7 @@ class RobotState(Message, tag="state"):
     """Robot-site telemetry, site → any (default 50 Hz), in the robot base frame."""
 
     QUATERNIONS: ClassVar[tuple[str, ...]] = ("ee_orientation_wxyz",)
-    mode: Literal["TRACK", "HOLD", "ESTOP", "FAULT"]
+    mode: Mode
     reason: Text
     q_rad: Joints
     dq_rad_s: Joints
