@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import time
 
+import cv2
 import numpy as np
 import pyrealsense2  # noqa: F401  (a test dependency: these tests run, they do not skip)
 import pytest
@@ -20,6 +21,7 @@ from operator_station.config import StationConfig
 from operator_station.cameras.realsense import RealSenseRecorder, RealSenseSource, truth_path
 from operator_station.cameras.synthetic import SyntheticSource
 from shared.geometry import matrix_from_quat, rotation_angle_rad
+from realsense_support import record_glove, write_unreadable
 
 N_FRAMES = 45  # 1.5 s of the wave scenario
 
@@ -98,3 +100,72 @@ def test_no_camera_or_a_bad_record_path_exits_2(tmp_path, caplog):
     caplog.clear()
     assert main(["--source", "synthetic:wave", "--fast", *argv, "--record", str(tmp_path / "no" / "dir.db3")]) == 2
     assert "no such directory" in caplog.text
+
+
+# --- recordings as a D435 and realsense-viewer make them (tests/realsense_support.py) ----------
+SDK_FRAMES = 60  # 2 s of the wave scenario
+
+
+@pytest.fixture(scope="module", params=[("rgb8", (640, 480), (640, 480)), ("bgr8", (640, 480), (640, 480)),
+                                        ("rgb8", (1280, 720), (848, 480)), ("bgr8", (1280, 720), (848, 480))],
+                ids=lambda p: f"{p[0]}-{p[1][0]}x{p[1][1]}-depth{p[2][0]}x{p[2][1]}")
+def sdk_recording(request, tmp_path_factory):
+    color_format, color_size, depth_size = request.param
+    path = tmp_path_factory.mktemp("sdk") / f"{color_format}.db3"
+    return record_glove(path, color_format, color_size, depth_size, SDK_FRAMES)
+
+
+def test_sdk_recordings_of_any_colour_format_and_size_are_tracked(sdk_recording, tmp_path):
+    out = tmp_path / "estimates.jsonl"
+    assert main(["--source", f"realsense-file:{sdk_recording.path}", "--no-realtime", "--no-publish", "--no-view",
+                 "--jsonl", str(out)]) == 0
+    estimates = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [e["frame"] for e in estimates] == list(range(SDK_FRAMES))
+    tracked = [e for e in estimates if e["tracking"]]
+    # the glove's markers lie in its surface: no marker offset to allow for
+    err_mm = [1e3 * np.linalg.norm(np.subtract(e["position_m"], sdk_recording.palm_m[e["frame"]])) for e in tracked]
+    print(f"{sdk_recording.path.name}: {len(tracked)} / {SDK_FRAMES} tracked, palm median {np.median(err_mm):.2f} mm")
+    assert len(tracked) >= 0.95 * SDK_FRAMES
+    assert np.median(err_mm) <= 3.0
+
+
+def test_a_large_colour_stream_is_scaled_to_the_working_size_with_its_intrinsics(sdk_recording):
+    source = RealSenseSource(path=sdk_recording.path, realtime=False)
+    try:
+        frame = source.read()
+    finally:
+        source.close()
+    intr = source.intrinsics
+    assert frame.color_bgr.shape == (480, 640, 3) and frame.depth_m.shape == (480, 640)
+    assert (intr.width, intr.height) == (640, 480)
+    if sdk_recording.first_bgr.shape[:2] == (480, 640):  # nothing to scale: the colour comes back bit for bit
+        assert np.array_equal(frame.color_bgr, sdk_recording.first_bgr)
+        assert intr.fx == 615.0 and intr.cx == 319.5
+    else:  # 1280 × 720 → 640 × 360, 60 rows above and below without colour or depth
+        assert intr.fx == pytest.approx(455.0) and intr.cy == pytest.approx(239.5)
+        assert not frame.color_bgr[:60].any() and not frame.color_bgr[420:].any()
+        assert np.isnan(frame.depth_m[:60]).all() and np.isnan(frame.depth_m[420:]).all()
+        assert np.isfinite(frame.depth_m[60:420]).mean() > 0.9
+        half = cv2.resize(sdk_recording.first_bgr, (640, 360), interpolation=cv2.INTER_AREA)
+        assert np.array_equal(frame.color_bgr[60:420], half)
+
+
+@pytest.mark.parametrize("color_format", ["rgba8", "bgra8", "yuyv"])
+def test_every_readable_colour_format_comes_back_as_bgr(color_format, tmp_path):
+    recorded = record_glove(tmp_path / f"{color_format}.db3", color_format, (640, 480), (640, 480), 2)
+    source = RealSenseSource(path=recorded.path, realtime=False)
+    try:
+        bgr = source.read().color_bgr
+    finally:
+        source.close()
+    diff = np.abs(bgr.astype(int) - recorded.first_bgr)
+    if color_format == "yuyv":  # 4:2:2 chroma: colour is halved across, edges blur a little
+        assert np.median(diff) <= 2 and np.percentile(diff, 99) <= 40
+    else:
+        assert not diff.any()
+
+
+def test_a_colour_format_the_station_cannot_read_is_refused_by_name(tmp_path, caplog):
+    path = write_unreadable(tmp_path / "raw16.db3", "raw16")
+    assert main(["--source", f"realsense-file:{path}", "--no-realtime", "--no-publish", "--no-view"]) == 2
+    assert f"realsense-file:{path}: the colour stream's format is raw16" in caplog.text, caplog.text

@@ -1,12 +1,22 @@
 """``realsense[:SERIAL]`` and ``realsense-file:PATH``: Intel RealSense D4xx through librealsense.
 
 The station reads a RealSense camera through the SDK's Python binding ``pyrealsense2`` (the
-``hmi-teleop[realsense]`` extra): a ``rs.pipeline`` streaming colour (BGR8) and depth (Z16), both
-640 × 480 at 30 Hz, with depth aligned to the colour image by the SDK (``rs.align``), so that every
-3D point is in the colour camera's frame as with the Kinect (DESIGN §3). Depth in metres is Z16
-times the stream's depth units (1 mm on a D4xx by default); 0 is "no reading" (NaN). Intrinsics
-come from the colour stream (:attr:`RealSenseSource.intrinsics`); the station uses them unless
-its configuration's ``[camera.color]`` differs from the built-in defaults (a calibration).
+``hmi-teleop[realsense]`` extra): a ``rs.pipeline`` streaming colour and depth (Z16), with depth
+aligned to the colour image by the SDK (``rs.align``), so that every 3D point is in the colour
+camera's frame as with the Kinect (``docs/design.md``). A live camera streams BGR8 and Z16 at
+640 × 480, 30 Hz; a recording may hold any size the SDK records (colour and depth of different
+sizes, e.g. depth 848 × 480 beside colour 1280 × 720) and any colour format of
+:data:`COLOUR_FORMATS`: the colour frame is converted to BGR from the format its stream reports
+(``rgb8``, what ``realsense-viewer`` records, ``bgr8``, ``rgba8``, ``bgra8``, ``yuyv``); any other
+format is refused by name before the first frame. Depth in metres is Z16 times the stream's
+depth units (1 mm on a D4xx by default); 0 is "no reading" (NaN).
+
+Working size: the station's pipeline runs at 640 × 480 (:class:`WorkingSize`). A colour stream of
+another size is scaled by one factor to fit (1280 × 720 and 848 × 480 to 640 × 360, 640 × 480
+unchanged) and centred, with the rows or columns left over black (no hue) and without depth (NaN);
+the intrinsics (:attr:`RealSenseSource.intrinsics`) are scaled and shifted to match. The station
+uses them unless its configuration's ``[camera.color]`` differs from the built-in defaults (a
+calibration).
 
 ``realsense-file:PATH`` plays back a recording in the SDK's own format (``.db3`` from librealsense
 2.59 on) through ``rs.config.enable_device_from_file``, in real time (stamped with the wall clock,
@@ -18,7 +28,8 @@ may repeat one of them. ``--record PATH`` with a live camera makes the SDK recor
 a file, through a ``rs.software_device`` and ``rs.recorder``, with the ground truth of a synthetic
 source in ``PATH.truth.jsonl`` (attached again on playback).
 
-No device, a missing, corrupt or truncated file: ``SourceError`` with the SDK's reason.
+No device, a missing, corrupt or truncated file, a colour format the station cannot convert:
+``SourceError`` with the reason.
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ import logging
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from operator_station.config import CameraConfig, CameraIntrinsics
@@ -37,10 +49,15 @@ from operator_station.cameras.base import EndOfStream, Frame, SourceError
 
 log = logging.getLogger("hmi.station.realsense")
 
-WIDTH, HEIGHT, FPS = 640, 480, 30
+WIDTH, HEIGHT, FPS = 640, 480, 30  # the station's working size, and what a live camera streams
 DEPTH_UNITS_M = 0.001  # what a D4xx streams by default, and what RealSenseRecorder writes
 FRAME_TIMEOUT_S = 3.0  # as the Kinect source
 RECORDING_SUFFIX = ".db3"
+
+#: colour formats the station reads, by the SDK's name: the OpenCV conversion to BGR (None: none)
+COLOUR_FORMATS: dict[str, int | None] = {
+    "bgr8": None, "rgb8": cv2.COLOR_RGB2BGR, "bgra8": cv2.COLOR_BGRA2BGR, "rgba8": cv2.COLOR_RGBA2BGR,
+    "yuyv": cv2.COLOR_YUV2BGR_YUYV}
 
 
 def _rs():
@@ -58,11 +75,53 @@ def truth_path(recording: str | Path) -> Path:
 
 
 def intrinsics_of(profile) -> CameraIntrinsics:
-    """The :class:`CameraIntrinsics` of a video stream profile (SourceError unless 640 × 480)."""
+    """The :class:`CameraIntrinsics` of a video stream profile, at the stream's own size."""
     i = profile.as_video_stream_profile().get_intrinsics()
-    if (i.width, i.height) != (WIDTH, HEIGHT):
-        raise SourceError(f"realsense: the colour stream is {i.width} × {i.height}; the station needs {WIDTH} × {HEIGHT}")
     return CameraIntrinsics(fx=i.fx, fy=i.fy, cx=i.ppx, cy=i.ppy, width=i.width, height=i.height)
+
+
+class WorkingSize:
+    """Colour and aligned depth of a stream's size → the station's 640 × 480 (module docstring).
+
+    One scale factor ``s = min(640 / width, 480 / height)`` keeps the pixels square; the scaled
+    image (``round(s·width) × round(s·height)``) is centred, the rest is black colour and NaN depth.
+    With the per-axis factors ``sx, sy`` that rounding leaves and the offsets ``ox, oy``, a pixel
+    centre ``u`` maps to ``sx·(u + ½) − ½ + ox``: ``fx' = sx·fx``, ``cx' = sx·(cx + ½) − ½ + ox``
+    (likewise in y). Colour is averaged over the source pixels (``INTER_AREA``; bilinear when
+    enlarging), depth taken from the nearest one (no depth between a hand and the wall behind it).
+    """
+
+    def __init__(self, native: CameraIntrinsics) -> None:
+        self.native = native
+        s = min(WIDTH / native.width, HEIGHT / native.height)
+        self.size = (int(round(s * native.width)), int(round(s * native.height)))
+        self.offset = ((WIDTH - self.size[0]) // 2, (HEIGHT - self.size[1]) // 2)
+        sx, sy = self.size[0] / native.width, self.size[1] / native.height
+        self.identity = self.size == (native.width, native.height)
+        self.interpolation = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+        self.intrinsics = CameraIntrinsics(
+            fx=sx * native.fx, fy=sy * native.fy, cx=sx * (native.cx + 0.5) - 0.5 + self.offset[0],
+            cy=sy * (native.cy + 0.5) - 0.5 + self.offset[1], width=WIDTH, height=HEIGHT)
+
+    def apply(self, bgr: np.ndarray, depth_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(colour, depth) at 640 × 480 from the stream's colour and aligned depth."""
+        if self.identity:
+            return bgr, depth_m
+        (w, h), (ox, oy) = self.size, self.offset
+        color = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+        depth = np.full((HEIGHT, WIDTH), np.nan, np.float32)
+        color[oy:oy + h, ox:ox + w] = cv2.resize(bgr, (w, h), interpolation=self.interpolation)
+        depth[oy:oy + h, ox:ox + w] = cv2.resize(depth_m, (w, h), interpolation=cv2.INTER_NEAREST)
+        return color, depth
+
+
+def colour_conversion(profile, name: str) -> int | None:
+    """The OpenCV conversion to BGR of a colour stream's format; SourceError naming an unknown one."""
+    fmt = profile.format().name
+    if fmt not in COLOUR_FORMATS:
+        raise SourceError(f"{name}: the colour stream's format is {fmt}; the station reads "
+                          f"{', '.join(COLOUR_FORMATS)}")
+    return COLOUR_FORMATS[fmt]
 
 
 class RealSenseSource:
@@ -105,7 +164,10 @@ class RealSenseSource:
             if rs.stream.color not in streams or rs.stream.depth not in streams:
                 raise SourceError(f"{self.name}: needs a colour and a depth stream, has "
                                   f"{', '.join(str(s) for s in streams) or 'none'}")
-            self.intrinsics = intrinsics_of(streams[rs.stream.color])
+            color_profile = streams[rs.stream.color].as_video_stream_profile()
+            self.conversion = colour_conversion(color_profile, self.name)
+            self.working = WorkingSize(intrinsics_of(color_profile))
+            self.intrinsics = self.working.intrinsics
         except (SourceError, RuntimeError) as exc:
             self.pipeline.stop()
             raise SourceError(str(exc) if isinstance(exc, SourceError) else f"{self.name}: {exc}") from None
@@ -115,8 +177,12 @@ class RealSenseSource:
         self._last = (None, None)  # frame numbers of the last delivered colour and depth
         self._clock: tuple[float, float] | None = None  # first recorded time, wall clock then
         self.index = 0
-        log.info("%s: colour %s, fx %.1f fy %.1f cx %.1f cy %.1f", self.name, streams[rs.stream.color],
-                 self.intrinsics.fx, self.intrinsics.fy, self.intrinsics.cx, self.intrinsics.cy)
+        native = self.working.native
+        log.info("%s: colour %s, depth %s%s; fx %.1f fy %.1f cx %.1f cy %.1f at %d × %d", self.name,
+                 streams[rs.stream.color], streams[rs.stream.depth],
+                 "" if self.working.identity else
+                 f"; {native.width} × {native.height} scaled to {self.working.size[0]} × {self.working.size[1]}",
+                 self.intrinsics.fx, self.intrinsics.fy, self.intrinsics.cx, self.intrinsics.cy, WIDTH, HEIGHT)
 
     def _wait(self):
         """The next frameset; EndOfStream at the end of a recording, SourceError on a timeout."""
@@ -153,7 +219,14 @@ class RealSenseSource:
     def _frame(self, color, depth) -> Frame:
         z = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(depth.get_units())
         z[z == 0] = np.nan
-        bgr = np.array(np.asanyarray(color.get_data()), copy=True)
+        native = self.working.native
+        try:  # the SDK hands YUYV over as one uint16 per pixel: bytes, as OpenCV takes them
+            pixels = np.asanyarray(color.get_data()).view(np.uint8).reshape(native.height, native.width, -1)
+        except ValueError:
+            raise SourceError(f"{self.name}: colour frame {color.get_frame_number()} is not "
+                              f"{native.width} × {native.height}") from None
+        bgr = np.array(pixels, copy=True) if self.conversion is None else cv2.cvtColor(pixels, self.conversion)
+        bgr, z = self.working.apply(bgr, z)
         t = color.get_timestamp() * 1e-3
         if self.realtime:
             if self._clock is None:
