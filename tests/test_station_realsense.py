@@ -146,7 +146,7 @@ def test_a_large_colour_stream_is_scaled_to_the_working_size_with_its_intrinsics
         assert not frame.color_bgr[:60].any() and not frame.color_bgr[420:].any()
         assert np.isnan(frame.depth_m[:60]).all() and np.isnan(frame.depth_m[420:]).all()
         assert np.isfinite(frame.depth_m[60:420]).mean() > 0.9
-        half = cv2.resize(sdk_recording.first_bgr, (640, 360), interpolation=cv2.INTER_AREA)
+        half = cv2.resize(sdk_recording.first_bgr, (640, 360), interpolation=cv2.INTER_LINEAR)
         assert np.array_equal(frame.color_bgr[60:420], half)
 
 

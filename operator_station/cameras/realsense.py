@@ -87,8 +87,9 @@ class WorkingSize:
     image (``round(s·width) × round(s·height)``) is centred, the rest is black colour and NaN depth.
     With the per-axis factors ``sx, sy`` that rounding leaves and the offsets ``ox, oy``, a pixel
     centre ``u`` maps to ``sx·(u + ½) − ½ + ox``: ``fx' = sx·fx``, ``cx' = sx·(cx + ½) − ½ + ox``
-    (likewise in y). Colour is averaged over the source pixels (``INTER_AREA``; bilinear when
-    enlarging), depth taken from the nearest one (no depth between a hand and the wall behind it).
+    (likewise in y). Colour is interpolated bilinearly, which down to half size still weighs every
+    source pixel (``INTER_AREA`` below half; at 848 → 640 it takes 10 ms, bilinear 0.6 ms); depth
+    is taken from the nearest pixel (no depth between a hand and the wall behind it).
     """
 
     def __init__(self, native: CameraIntrinsics) -> None:
@@ -98,7 +99,7 @@ class WorkingSize:
         self.offset = ((WIDTH - self.size[0]) // 2, (HEIGHT - self.size[1]) // 2)
         sx, sy = self.size[0] / native.width, self.size[1] / native.height
         self.identity = self.size == (native.width, native.height)
-        self.interpolation = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+        self.interpolation = cv2.INTER_LINEAR if s >= 0.5 else cv2.INTER_AREA
         self.intrinsics = CameraIntrinsics(
             fx=sx * native.fx, fy=sy * native.fy, cx=sx * (native.cx + 0.5) - 0.5 + self.offset[0],
             cy=sy * (native.cy + 0.5) - 0.5 + self.offset[1], width=WIDTH, height=HEIGHT)
