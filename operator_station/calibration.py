@@ -13,8 +13,10 @@ opening and pinching; :func:`calibrate` learns the thresholds from those frames:
    glove of a frame their largest connected region. A frame whose glove touches the box's edge
    (the hand partly out of the box) is not used;
 3. **the markers**: the saturated pixels inside the glove's convex hull whose hue is more than
-   ``HUE_BAND`` from the glove's: the two strongest peaks of their hue histogram are the two marker
-   colours, the palm marker's the one whose largest blob is the larger (10 mm radius against the
+   ``HUE_BAND`` from the glove's: the two strongest peaks of the hue histogram of their cores (less
+   the outer pixel, where a marker's colour blends with the glove's into a hue of neither: a ring
+   that is no marker) are the two marker colours, each colour's pixels those within ``HUE_BAND`` of
+   its peak; the palm marker's colour is the one whose largest blob is the larger (10 mm radius against the
    tips' 7 mm, README "Making the glove");
 4. **each colour's range**: its pixels' hues from the 1st to the 99th percentile (on the hue
    circle) widened by ``HUE_MARGIN`` but not past half-way to another colour; ``s_min`` and
@@ -35,9 +37,11 @@ glove, a failed check) raises :class:`CalibrationError` with the reason; nothing
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -46,6 +50,7 @@ import tomlkit
 from operator_station.cameras.base import Frame
 from operator_station.config import CameraIntrinsics, HsvRange, StationConfig
 from operator_station.markers import MarkerDetector
+from operator_station.pipeline import HandEstimate
 from operator_station.pose import INDEX, PALM, THUMB
 from operator_station.tracker import CamShiftTracker, hsv_mask
 
@@ -60,7 +65,7 @@ HUE_MARGIN = 4                 # added either side of the observed hues (the lig
 S_FRACTION = 0.6               # s_min = S_FRACTION · 5th percentile of the colour's saturation
 V_FRACTION = 0.45              # v_min = V_FRACTION · 5th percentile of its value (light 0.5× dimmer)
 MIN_GLOVE_PX = 300             # a glove region smaller than this is not the glove
-MIN_MARKER_PX = 8              # a marker colour needs this many pixels per frame on average
+MIN_CORE_PX = 2                # a marker colour needs this many core pixels per frame on average
 USABLE_FRACTION = 0.5          # of the frames must have the whole glove in the box
 CHECK_FRACTION = 0.8           # of the usable frames must give the glove, palm and both tips
 HULL_MARGIN_PX = 5             # off-glove pixels start this far from the glove's hull (edges blend)
@@ -89,6 +94,37 @@ class Calibration:
         out.tracker.glove, out.markers.palm, out.markers.tips = (copy.deepcopy(r) for r in (self.glove, self.palm,
                                                                                            self.tips))
         return out
+
+
+class CalibrationCapture:
+    """Consumer of the station's frame loop: keeps the frames that come ``lead_s`` or more after the
+    first (time for the operator to bring the hand into the box), for :func:`calibrate`."""
+
+    def __init__(self, lead_s: float) -> None:
+        self.lead_s = lead_s
+        self.frames: list[Frame] = []
+        self._t_first: float | None = None
+
+    def __call__(self, frame: Frame, estimate: HandEstimate) -> None:
+        if self._t_first is None:
+            self._t_first = frame.t_capture_s
+            log.info("hold the gloved hand, markers towards the camera, in the box shown on the operator view; "
+                     "open and pinch%s", f": the capture starts in {self.lead_s:g} s" if self.lead_s > 0 else "")
+        if frame.t_capture_s - self._t_first >= self.lead_s - 1e-6:
+            self.frames.append(frame)
+
+
+def showing_box(consumer: Callable[[Frame, HandEstimate], None], intr: CameraIntrinsics
+                ) -> Callable[[Frame, HandEstimate], None]:
+    """``consumer`` (the operator view) given each frame with the calibration box drawn on a copy."""
+    x0, y0, x1, y1 = calibration_box(intr)
+
+    def show(frame: Frame, estimate: HandEstimate) -> None:
+        color = frame.color_bgr.copy()
+        cv2.rectangle(color, (x0, y0), (x1 - 1, y1 - 1), (255, 255, 255), 2)
+        consumer(dataclasses.replace(frame, color_bgr=color), estimate)
+
+    return show
 
 
 def calibration_box(intr: CameraIntrinsics) -> tuple[int, int, int, int]:
@@ -217,17 +253,20 @@ def calibrate(frames: list[Frame], config: StationConfig) -> Calibration:
         out = sum(r == "out of the box" for r in reasons)
         raise CalibrationError(f"the glove was out of the box (or not found) in {len(frames) - len(used)} of "
                                f"{len(frames)} frames ({out} partly out of the box): hold the whole hand inside it")
-    candidates, glove_px, off_px = [], [], []
+    candidates, cores, glove_px, off_px = [], [], [], []
     for _, v in used:
         d = np.abs(_hue_offset(v.hsv[..., 0], glove_hue))
-        # not the room behind the hand, seen between the fingers
-        candidates.append(v.hsv[v.hull & ~v.glove & (d > HUE_BAND) & _saturated(v.hsv) & ~v.far])
+        # not the room behind the hand seen between the fingers; eroded: a marker's edge blends its colour
+        # with the glove's into a hue of neither, a ring that is no marker
+        distinct = v.hull & ~v.glove & (d > HUE_BAND) & _saturated(v.hsv) & ~v.far
+        candidates.append(v.hsv[distinct])
+        cores.append(v.hsv[..., 0][cv2.erode(distinct.view(np.uint8), np.ones((3, 3), np.uint8)) > 0])
         glove_px.append(v.hsv[v.glove])
         beside = ~cv2.dilate(v.hull.view(np.uint8), np.ones((2 * HULL_MARGIN_PX + 1,) * 2, np.uint8)).astype(bool)
         off_px.append(v.hsv[beside & v.near])
     candidates_hsv = np.concatenate(candidates)
     off = np.concatenate(off_px)
-    marker_peaks = [p for p in _peaks(candidates_hsv[:, 0], 2, [glove_hue]) if p[1] >= MIN_MARKER_PX * len(used)]
+    marker_peaks = [p for p in _peaks(np.concatenate(cores), 2, [glove_hue]) if p[1] >= MIN_CORE_PX * len(used)]
     if len(marker_peaks) < 2:
         raise CalibrationError(f"{len(marker_peaks)} marker colour(s) distinct from the glove's found on it, "
                                "2 needed (the palm marker and the tip markers): markers towards the camera, "
@@ -284,16 +323,20 @@ def describe(calibration: Calibration) -> str:
 def write_config(calibration: Calibration, out: str | Path, base: str | Path | None, source: str) -> None:
     """``base`` (a station TOML, or none) with the learnt thresholds, written to ``out``."""
     document = tomlkit.parse(Path(base).read_text()) if base is not None else tomlkit.document()
-    document.body.insert(0, (None, tomlkit.comment(
-        f"colour thresholds by hmi-station --calibrate from {calibration.frames_used} frames of {source}: "
-        f"glove, palm and both tips found in {100 * calibration.detected_fraction:.0f} % of them")))
     for table, key, r in (("tracker", "glove", calibration.glove), ("markers", "palm", calibration.palm),
                           ("markers", "tips", calibration.tips)):
-        section = document.setdefault(table, tomlkit.table())
-        entry = section.setdefault(key, tomlkit.table())
+        if table not in document:
+            document[table] = tomlkit.table(is_super_table=True)
+        if key not in document[table]:
+            document[table][key] = tomlkit.table()
+        entry = document[table][key]
+        entry.comment(f"{key}: learnt by hmi-station --calibrate")
         entry["hue_ranges"] = [list(pair) for pair in r.hue_ranges]
         entry["s_min"], entry["v_min"] = r.s_min, r.v_min
-    Path(out).write_text(tomlkit.dumps(document))
+    header = (f"# colour thresholds by hmi-station --calibrate from {calibration.frames_used} frames of {source} "
+              f"(glove, palm and both tips found in {100 * calibration.detected_fraction:.0f} % of them)"
+              f"{f'; every other setting from {base}' if base is not None else ''}\n")
+    Path(out).write_text(header + tomlkit.dumps(document))
 
 
 def mask_image(calibration: Calibration, config: StationConfig) -> np.ndarray:

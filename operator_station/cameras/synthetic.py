@@ -59,6 +59,17 @@ _MARKER_RADII_M = (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_
 YELLOW = np.array([40.0, 200.0, 235.0])
 RED = np.array([40.0, 40.0, 205.0])
 BLUE = np.array([200.0, 90.0, 25.0])
+
+
+@dataclass(frozen=True)
+class GlovePalette:
+    """BGR albedo of the glove, the palm marker and the tip markers (the defaults: yellow, red, blue)."""
+
+    glove: tuple[float, float, float] = tuple(YELLOW)
+    palm: tuple[float, float, float] = tuple(RED)
+    tips: tuple[float, float, float] = tuple(BLUE)
+
+
 #: skin of the forearm, one per seed: the ColorChecker's "dark skin" and "light skin" patches
 #: (McCamy, Marcus & Davidson 1976; sRGB values of BabelColor), BGR. Its hue lies next to the red
 #: marker's: an imposter for the palm threshold under warm light and noise.
@@ -270,8 +281,10 @@ class GloveRenderer:
     motion blur. ``depth_offset_s`` is fixed per seed, within ±half a frame.
     """
 
-    def __init__(self, intrinsics: CameraIntrinsics | None = None, seed: int = 0) -> None:
+    def __init__(self, intrinsics: CameraIntrinsics | None = None, seed: int = 0,
+                 palette: GlovePalette = GlovePalette()) -> None:
         self.intr = intrinsics or CameraIntrinsics()
+        self.palette = tuple(np.array(c) for c in (palette.glove, palette.palm, palette.tips))
         self.rng = np.random.default_rng(seed)
         self.background_bgr, self.background_depth_m = _background(self.rng, self.intr)
         cv2.setRNGSeed(int(seed))
@@ -369,19 +382,20 @@ class GloveRenderer:
         R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
         diffuse, specular = kinect_model.reflected_gain(R[:, 2], p)
         highlight = 255.0 * specular
+        glove, palm, tips = self.palette
         roi = color[y0:y1, x0:x1]
         off = np.array([x0, y0], dtype=float)
         _fill(roi, self._to_px(state, [FOREARM_OUTLINE], off, FOREARM_LIFT_M), self.skin * diffuse + highlight,
               cv2.LINE_AA)
-        _fill(roi, self._to_px(state, glove_outline(state.aperture_m), off), YELLOW * diffuse + highlight,
+        _fill(roi, self._to_px(state, glove_outline(state.aperture_m), off), glove * diffuse + highlight,
               cv2.LINE_AA)
         if facing:
             discs = [_disc(m[:2], r) for m, r in zip(hand_markers(state.aperture_m), _MARKER_RADII_M)]
             for i, poly in enumerate(self._to_px(state, discs, off)):
                 if not hidden[i]:
-                    _fill(roi, [poly], (RED if i == PALM else BLUE) * diffuse + highlight, cv2.LINE_AA)
+                    _fill(roi, [poly], (palm if i == PALM else tips) * diffuse + highlight, cv2.LINE_AA)
             _fill(roi, self._to_px(state, self._occluders(state, hidden), off, OCCLUDER_OFFSET_M),
-                  YELLOW * diffuse * 0.95 + highlight, cv2.LINE_AA)
+                  glove * diffuse * 0.95 + highlight, cv2.LINE_AA)
         roi[:] = cv2.GaussianBlur(roi, (3, 3), 0.7)
         kinect_model.motion_blur(roi, velocity_px)
 
@@ -453,7 +467,7 @@ class SyntheticSource:
     """Frames of a scenario at 30 fps with ground truth (``Frame.truth``).
 
     ``pose_input(t_s) -> GloveState`` (e.g. a simulated operator) replaces the scenario's
-    motion; the scenario still decides occlusions. ``t_capture_s`` is the UNIX time at which a
+    motion; ``palette`` colours the glove and its markers; the scenario still decides occlusions. ``t_capture_s`` is the UNIX time at which a
     real-time frame is delivered, else ``t0_s + t_s`` with ``t0_s`` the UNIX time at start unless
     given. ``realtime`` paces frames at 30 fps and, like a camera, drops the frames a slow reader
     missed (``dropped`` counts them; ``Frame.index`` skips them).
@@ -463,12 +477,13 @@ class SyntheticSource:
 
     def __init__(self, scenario: str = "wave", seed: int = 0, intrinsics: CameraIntrinsics | None = None,
                  realtime: bool = False, duration_s: float | None = None,
-                 pose_input: Callable[[float], GloveState] | None = None, t0_s: float | None = None) -> None:
+                 pose_input: Callable[[float], GloveState] | None = None, t0_s: float | None = None,
+                 palette: GlovePalette = GlovePalette()) -> None:
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; scenarios: {', '.join(SCENARIOS)}")
         self.name = scenario
         self.scenario = SCENARIOS[scenario](seed)
-        self.renderer = GloveRenderer(intrinsics, seed)
+        self.renderer = GloveRenderer(intrinsics, seed, palette)
         self.pose_input = pose_input
         self.realtime = realtime
         if duration_s is None:
