@@ -104,15 +104,15 @@ class WorkingSize:
             fx=sx * native.fx, fy=sy * native.fy, cx=sx * (native.cx + 0.5) - 0.5 + self.offset[0],
             cy=sy * (native.cy + 0.5) - 0.5 + self.offset[1], width=WIDTH, height=HEIGHT)
 
-    def apply(self, bgr: np.ndarray, depth_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(colour, depth) at 640 × 480 from the stream's colour and aligned depth."""
+    def apply(self, bgr: np.ndarray, z16: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(colour, raw depth) at 640 × 480 from the stream's colour and aligned raw depth (Z16, 0 = none)."""
         if self.identity:
-            return bgr, depth_m
+            return bgr, z16
         (w, h), (ox, oy) = self.size, self.offset
         color = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
-        depth = np.full((HEIGHT, WIDTH), np.nan, np.float32)
+        depth = np.zeros((HEIGHT, WIDTH), z16.dtype)
         color[oy:oy + h, ox:ox + w] = cv2.resize(bgr, (w, h), interpolation=self.interpolation)
-        depth[oy:oy + h, ox:ox + w] = cv2.resize(depth_m, (w, h), interpolation=cv2.INTER_NEAREST)
+        depth[oy:oy + h, ox:ox + w] = cv2.resize(z16, (w, h), interpolation=cv2.INTER_NEAREST)
         return color, depth
 
 
@@ -218,8 +218,6 @@ class RealSenseSource:
             return self._frame(color, depth)
 
     def _frame(self, color, depth) -> Frame:
-        z = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(depth.get_units())
-        z[z == 0] = np.nan
         native = self.working.native
         try:  # the SDK hands YUYV over as one uint16 per pixel: bytes, as OpenCV takes them
             pixels = np.asanyarray(color.get_data()).view(np.uint8).reshape(native.height, native.width, -1)
@@ -227,7 +225,9 @@ class RealSenseSource:
             raise SourceError(f"{self.name}: colour frame {color.get_frame_number()} is not "
                               f"{native.width} × {native.height}") from None
         bgr = np.array(pixels, copy=True) if self.conversion is None else cv2.cvtColor(pixels, self.conversion)
-        bgr, z = self.working.apply(bgr, z)
+        bgr, z16 = self.working.apply(bgr, np.asanyarray(depth.get_data()))
+        z = z16.astype(np.float32) * np.float32(depth.get_units())
+        z[z16 == 0] = np.nan
         t = color.get_timestamp() * 1e-3
         if self.realtime:
             if self._clock is None:
