@@ -9,13 +9,14 @@ opening and pinching; :func:`calibrate` learns the thresholds from those frames:
 1. **the hand**: the box's pixels within ``HAND_DEPTH_SPAN_M`` of the nearest surface in it (the
    2nd percentile of its depth), so that the room behind does not count;
 2. **the glove**: the strongest peak of the hue histogram of the hand's saturated pixels
-   (S ≥ ``SATURATED``) over every frame; its pixels are those within ``HUE_BAND`` of that hue, the
-   glove of a frame their largest connected region. A frame whose glove touches the box's edge
+   (S ≥ ``SATURATED``) over every frame; its pixels are those within ``HUE_BAND`` of that hue and at
+   least ``S_FRACTION`` of their median saturation, the glove of a frame their largest connected
+   region after a morphological opening (not isolated pixels of skin), with the pixels the opening
+   took from its thin edges. A frame whose glove touches the box's edge
    (the hand partly out of the box) is not used;
-3. **the markers**: the saturated pixels inside the glove's convex hull whose hue is more than
-   ``HUE_BAND`` from the glove's: the two strongest peaks of the hue histogram of their cores (less
-   the outer pixel, where a marker's colour blends with the glove's into a hue of neither: a ring
-   that is no marker) are the two marker colours, each colour's pixels those within ``HUE_BAND`` of
+3. **the markers**: the blobs of saturated pixels on the glove (:func:`_marker_blobs`) whose hue is
+   more than ``HUE_BAND`` from the glove's: the two strongest peaks of the hue histogram of their
+   cores are the two marker colours, each colour's pixels those of the blobs within ``HUE_BAND`` of
    its peak; the palm marker's colour is the one whose largest blob is the larger (10 mm radius against the
    tips' 7 mm, README "Making the glove");
 4. **each colour's range**: its pixels' hues from the 1st to the 99th percentile (on the hue
@@ -68,7 +69,8 @@ MIN_GLOVE_PX = 300             # a glove region smaller than this is not the glo
 MIN_CORE_PX = 2                # a marker colour needs this many core pixels per frame on average
 USABLE_FRACTION = 0.5          # of the frames must have the whole glove in the box
 CHECK_FRACTION = 0.8           # of the usable frames must give the glove, palm and both tips
-HULL_MARGIN_PX = 5             # off-glove pixels start this far from the glove's hull (edges blend)
+MARKER_REACH_PX = 15           # a marker may stick out this far beyond the glove's hull (a tip marker 14 mm
+                               # across at 0.6 m); off the glove starts there
 
 
 class CalibrationError(ValueError):
@@ -160,13 +162,15 @@ def _peaks(hues: np.ndarray, n: int, exclude: list[float]) -> list[tuple[int, in
 
 @dataclass
 class _View:
-    """One frame's box: HSV, the hand (near) mask, the glove region and its hull (None: unusable)."""
+    """One frame's box: HSV, the hand (near) and the room (far) masks, the glove region, its hull and
+    the hull widened by ``MARKER_REACH_PX`` (None until found)."""
 
     hsv: np.ndarray
     near: np.ndarray
     far: np.ndarray
     glove: np.ndarray | None = None
     hull: np.ndarray | None = None
+    reach: np.ndarray | None = None
 
 
 def _hand(frame: Frame, box) -> _View | None:
@@ -188,7 +192,10 @@ def _saturated(hsv: np.ndarray) -> np.ndarray:
 def _find_glove(view: _View, glove_hue: int) -> str | None:
     """Sets the view's glove region and hull; the reason it is unusable, or None."""
     band = _saturated(view.hsv) & (np.abs(_hue_offset(view.hsv[..., 0], glove_hue)) <= HUE_BAND) & view.near
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(band.view(np.uint8), connectivity=8)
+    if band.any():  # the glove is as saturated as its median pixel allows; not the odd noisy pixel of skin
+        band &= view.hsv[..., 1] >= S_FRACTION * np.median(view.hsv[..., 1][band])
+    opened = cv2.morphologyEx(band.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
     if n < 2:
         return "no glove"
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
@@ -198,12 +205,30 @@ def _find_glove(view: _View, glove_hue: int) -> str | None:
     height, width = band.shape
     if x == 0 or y == 0 or x + w == width or y + h == height:
         return "out of the box"
-    view.glove = labels == best
+    # the region with the thin glove edges the opening took back (beside a tip marker, 1–2 px)
+    view.glove = band & (cv2.dilate((labels == best).view(np.uint8), np.ones((3, 3), np.uint8)) > 0)
     points = cv2.findNonZero(view.glove.view(np.uint8))
     hull = np.zeros(band.shape, np.uint8)
     cv2.fillConvexPoly(hull, cv2.convexHull(points), 1)
-    view.hull = cv2.dilate(hull, np.ones((5, 5), np.uint8)) > 0
+    view.hull = hull > 0
+    view.reach = cv2.dilate(hull, np.ones((2 * MARKER_REACH_PX + 1,) * 2, np.uint8)) > 0
     return None
+
+
+def _marker_blobs(view: _View, glove_hue: int) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels of the distinct-colour blobs on the glove, their cores) of one frame (module docstring, 3).
+
+    A blob is on the glove if it lies within ``MARKER_REACH_PX`` of the glove's hull (a tip marker
+    reaches the finger's end) without reaching that far (the forearm, a sleeve: they go on), and has a
+    core: a pixel whose 3 × 3 neighbourhood is all of it (a marker's edge blends its colour with the
+    glove's into a hue of neither, a ring that is no marker). Not the room seen between the fingers."""
+    d = np.abs(_hue_offset(view.hsv[..., 0], glove_hue))
+    distinct = (view.reach & ~view.glove & (d > HUE_BAND) & _saturated(view.hsv) & ~view.far).view(np.uint8)
+    core = cv2.erode(distinct, np.ones((3, 3), np.uint8)) > 0
+    _, labels = cv2.connectedComponents(distinct, connectivity=8)
+    edge = view.reach & ~(cv2.erode(view.reach.view(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    keep = np.setdiff1d(np.unique(labels[core]), np.unique(labels[edge]))
+    return np.isin(labels, keep[keep > 0]), core & np.isin(labels, keep[keep > 0])
 
 
 def _hsv_range(pixels: np.ndarray, peak: int, half_width: float, off: np.ndarray) -> HsvRange:
@@ -255,15 +280,11 @@ def calibrate(frames: list[Frame], config: StationConfig) -> Calibration:
                                f"{len(frames)} frames ({out} partly out of the box): hold the whole hand inside it")
     candidates, cores, glove_px, off_px = [], [], [], []
     for _, v in used:
-        d = np.abs(_hue_offset(v.hsv[..., 0], glove_hue))
-        # not the room behind the hand seen between the fingers; eroded: a marker's edge blends its colour
-        # with the glove's into a hue of neither, a ring that is no marker
-        distinct = v.hull & ~v.glove & (d > HUE_BAND) & _saturated(v.hsv) & ~v.far
-        candidates.append(v.hsv[distinct])
-        cores.append(v.hsv[..., 0][cv2.erode(distinct.view(np.uint8), np.ones((3, 3), np.uint8)) > 0])
+        blobs, core = _marker_blobs(v, glove_hue)
+        candidates.append(v.hsv[blobs])
+        cores.append(v.hsv[..., 0][core])
         glove_px.append(v.hsv[v.glove])
-        beside = ~cv2.dilate(v.hull.view(np.uint8), np.ones((2 * HULL_MARGIN_PX + 1,) * 2, np.uint8)).astype(bool)
-        off_px.append(v.hsv[beside & v.near])
+        off_px.append(v.hsv[~v.reach & v.near])
     candidates_hsv = np.concatenate(candidates)
     off = np.concatenate(off_px)
     marker_peaks = [p for p in _peaks(np.concatenate(cores), 2, [glove_hue]) if p[1] >= MIN_CORE_PX * len(used)]
@@ -318,6 +339,31 @@ def describe(calibration: Calibration) -> str:
 
     return "; ".join(f"{name} {one(r)}" for name, r in (("glove", calibration.glove), ("palm", calibration.palm),
                                                         ("tips", calibration.tips)))
+
+
+def output_problem(out: str | Path) -> str | None:
+    """Why the calibration cannot be written to ``out`` (checked before the capture), or None."""
+    out = Path(out)
+    if out.suffix != ".toml":
+        return f"--calibrate {out}: the station configuration needs the .toml suffix"
+    if out.exists():
+        return f"--calibrate {out}: already exists; use a new file name"
+    if not out.parent.is_dir():
+        return f"--calibrate {out}: no such directory {out.parent}"
+    return None
+
+
+def masks_path(out: str | Path) -> Path:
+    """Where the mask image of a calibration written to ``out`` goes: ``OUT.masks.png``."""
+    return Path(out).with_suffix(".masks.png")
+
+
+def save(calibration: Calibration, out: str | Path, base: str | Path | None, source: str,
+         config: StationConfig) -> None:
+    """The thresholds as a station TOML (:func:`write_config`) and their masks (:func:`mask_image`)
+    as ``OUT.masks.png``."""
+    write_config(calibration, out, base, source)
+    cv2.imwrite(str(masks_path(out)), mask_image(calibration, config))
 
 
 def write_config(calibration: Calibration, out: str | Path, base: str | Path | None, source: str) -> None:
