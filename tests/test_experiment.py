@@ -1,4 +1,4 @@
-"""The closed-loop experiment (issue 5): the whole pipeline, lock-step and distributed."""
+"""The closed-loop experiment (README, "The experiment"): the whole pipeline, lock-step and distributed."""
 
 from __future__ import annotations
 
@@ -40,6 +40,10 @@ def test_distributed_trial_through_router_site_and_station_processes(tmp_path):
     assert r.completed, (tmp_path / "station-direct-2.log").read_text()[-2000:]
     on_target = r.error_x_mm < 20.0 and r.error_y_mm < 20.0 and r.error_rotation_deg < 5.0
     assert on_target, r.summary()
+    # the block travelled: where it ends (on the target) is at least 220 mm from where it started
+    start_m, end_m = r.trace.block_m[0], r.trace.block_m[-1]
+    moved_mm = 1e3 * sum((a - b) ** 2 for a, b in zip(start_m[:2], end_m[:2])) ** 0.5
+    assert moved_mm >= 220.0, (start_m, end_m)
     assert "joined" in (tmp_path / "router-direct-2.log").read_text()
     # the trial's MCAP recording (hmi-record): the whole run, readable with the mcap library
     with open(tmp_path / "trial.mcap", "rb") as f:

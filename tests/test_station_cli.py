@@ -77,6 +77,7 @@ def test_station_publishes_hand_samples_through_a_router(router_endpoint, tmp_pa
 
     subs = [client.declare_subscriber(keys.hand("arm7"), on_hand),
             client.liveliness().declare_subscriber(keys.alive("arm7", "station"), on_alive)]
+    started = time.monotonic()
     station = subprocess.Popen(
         [sys.executable, "-c", "import sys; from operator_station.cli import main; sys.exit(main())",
          "--source", "synthetic:wave", "--frames", "60", "--robot", "arm7", "--no-view", "--connect", router_endpoint],
@@ -86,6 +87,7 @@ def test_station_publishes_hand_samples_through_a_router(router_endpoint, tmp_pa
         while time.monotonic() < deadline and station.poll() is None:
             time.sleep(0.05)
         output = station.communicate(timeout=10)[0]
+        run_s = time.monotonic() - started
         assert station.returncode == 0, output
         time.sleep(0.5)
     finally:
@@ -97,7 +99,11 @@ def test_station_publishes_hand_samples_through_a_router(router_endpoint, tmp_pa
     with lock:
         got, kinds = list(samples), list(presence)
     assert len(got) >= 50  # express, real-time samples over loopback: practically none lost
-    assert [s.seq for s in got] == sorted(s.seq for s in got) and got[-1].frame <= 59
+    # --frames 60: 60 frames processed, one sample each; the real-time source numbers its frames by
+    # the wall clock at 30 fps and skips the ones a slow station missed, as a camera does
+    assert [s.seq for s in got] == sorted(s.seq for s in got) and got[-1].seq <= 59
+    frames = [s.frame for s in got]
+    assert frames == sorted(set(frames)) and frames[-1] <= 30.0 * run_s
     assert sum(s.tracking for s in got) >= len(got) - 2
     assert all(0.0 < s.aperture_m < 0.2 and 0.7 < s.position_m[2] < 1.6 for s in got)
     assert kinds[:1] == [zenoh.SampleKind.PUT] and kinds[-1] == zenoh.SampleKind.DELETE

@@ -40,8 +40,9 @@ except ImportError:  # the Chromium tests are skipped without selenium too
 
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 needs_chromium = pytest.mark.skipif(
-    CHROMIUM is None or CHROMEDRIVER is None,
-    reason="Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
+    CHROMIUM is None or CHROMEDRIVER is None or ActionChains is None,
+    reason="needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver) and the "
+           "selenium package (pip install -e '.[test]')")
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
                   "--window-size=1280,1000",
