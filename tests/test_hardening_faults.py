@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from experiment.flood import Flooder
+from experiment.hardening.flood import Flooder
 from experiment.live import LiveSite
 from operator_station.config import StationConfig
 from operator_station.pipeline import to_message

@@ -1,12 +1,12 @@
 """Flood (issues 7, 11): 5,000 hand samples per second at a running ``hmi-site`` through a real
-router, and e-stops sent into it (``experiment.flood``; the 10 s run with its timing targets is
+router, and e-stops sent into it (``experiment.hardening.flood``; the 10 s run with its timing targets is
 ``hmi-bench flood``)."""
 
 from __future__ import annotations
 
 import pytest
 
-from experiment import flood
+from experiment.hardening import flood
 from experiment.live import LiveSite
 
 

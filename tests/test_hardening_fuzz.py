@@ -1,5 +1,5 @@
 """Fuzzing (issue 7): random and mutated payloads at a running ``hmi-site`` through a real router,
-with a legitimate station interleaved (``experiment.fuzz``; the long run is ``hmi-bench fuzz``),
+with a legitimate station interleaved (``experiment.hardening.fuzz``; the long run is ``hmi-bench fuzz``),
 and the admission fixes the fuzzing asked for (HandLink without Zenoh)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import collections
 import pytest
 from site_support import hand_sample
 
-from experiment import fuzz
+from experiment.hardening import fuzz, fuzz_oracle, fuzz_payloads
 from experiment.live import LiveSite
 from robot_site.link import MAX_ESTOP_SOURCES, MAX_PENDING_ESTOPS, HandLink, LinkConfig
 from shared.messages import EStop
@@ -19,17 +19,17 @@ NOW = 1_700_000_000.0
 
 def test_the_fuzzer_predicts_the_sites_admission():
     cfg = LinkConfig()
-    verdict = lambda seq, t, last=(10, NOW - 0.01): fuzz.order_verdict(seq, t, *last, NOW, cfg)  # noqa: E731
-    assert verdict(11, NOW) == fuzz.ACCEPTED
-    assert verdict(10, NOW) == verdict(3, NOW - 0.2) == verdict(12, NOW - 0.05) == fuzz.REPLAYED
-    assert verdict(11, NOW - 0.6) == fuzz.STALE and verdict(11, NOW + 0.35) == fuzz.FUTURE
+    verdict = lambda seq, t, last=(10, NOW - 0.01): fuzz_oracle.order_verdict(seq, t, *last, NOW, cfg)  # noqa: E731
+    assert verdict(11, NOW) == fuzz_oracle.ACCEPTED
+    assert verdict(10, NOW) == verdict(3, NOW - 0.2) == verdict(12, NOW - 0.05) == fuzz_oracle.REPLAYED
+    assert verdict(11, NOW - 0.6) == fuzz_oracle.STALE and verdict(11, NOW + 0.35) == fuzz_oracle.FUTURE
     assert verdict(11, NOW - 0.4) is None and verdict(11, NOW + 0.2) is None  # delivery time decides
     for seq, t in ((11, NOW), (10, NOW), (3, NOW - 0.2), (11, NOW - 0.6), (11, NOW + 0.35)):
         expected = verdict(seq, t)
         link = HandLink(None, "arm0", cfg, clock=lambda: NOW)
         link.receive_hand(hand_sample(10, NOW - 0.01).encode())
-        assert link.receive_hand(hand_sample(seq, t).encode()) == (expected == fuzz.ACCEPTED)
-        assert expected == fuzz.ACCEPTED or link.rejected_by_reason == {expected: 1}
+        assert link.receive_hand(hand_sample(seq, t).encode()) == (expected == fuzz_oracle.ACCEPTED)
+        assert expected == fuzz_oracle.ACCEPTED or link.rejected_by_reason == {expected: 1}
 
 
 def test_estop_sources_cannot_grow_the_sites_memory():
@@ -64,7 +64,7 @@ def test_a_running_site_survives_fuzz_and_keeps_tracking_the_station(tmp_path):
     assert problems == [], f"{problems}\n{result}\n{(tmp_path / 'site.log').read_text()[-3000:]}"
     sent = collections.Counter({name: n for name, n in result["fuzz_by_category"].items()})
     for key in ("hand", "estop"):
-        missing = [name for name, _, _ in fuzz.CATEGORIES if sent[f"{key}/{name}"] == 0]
+        missing = [name for name, _, _ in fuzz_payloads.CATEGORIES if sent[f"{key}/{name}"] == 0]
         assert not missing, f"no {key} payloads of {missing}"
     print(f"{result['fuzz_messages_sent']} payloads, {result['site_rejected']} rejected "
           f"{result['site_rejected_by_reason']}; EE follow error max {result['ee_follow_error_max_mm']} mm; "

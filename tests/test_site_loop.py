@@ -37,7 +37,7 @@ def _no_real_time_limit() -> None:  # runs in the child before exec
 def test_a_refused_real_time_priority_is_reported_and_the_loop_runs_normally():
     # RLIMIT_RTPRIO 0, and for root no CAP_SYS_NICE (util-linux's setpriv): SCHED_FIFO is refused
     unprivileged = ["setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice"] if os.geteuid() == 0 else []
-    command = [*unprivileged, sys.executable, "-m", "experiment.idle_loop", "--rt-priority", "50", "--seconds", "0.2"]
+    command = [*unprivileged, sys.executable, "-m", "experiment.bench.idle_loop", "--rt-priority", "50", "--seconds", "0.2"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=60, preexec_fn=_no_real_time_limit,
                             cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert result.returncode == 0, result.stderr[-2000:]

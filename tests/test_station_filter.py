@@ -7,7 +7,7 @@ import argparse
 import numpy as np
 import pytest
 
-from operator_station import bench_tracking
+from experiment.bench import tracking as bench_tracking
 from operator_station import filter as marker_filter
 from operator_station.config import FilterConfig
 from operator_station.filter import KalmanBaseline, ParticleFilter, RawMeasurement, make_filter

@@ -19,8 +19,10 @@ import time
 
 import numpy as np
 
+from experiment.bench.stats import percentile
 from experiment.processes import Process, Router, free_port
 from shared import keys, messages, session
+from shared.messages import Mode
 
 log = logging.getLogger("hmi.bench.e2e")
 
@@ -43,7 +45,7 @@ def run(args: argparse.Namespace) -> dict:
         state = messages.decode(sample.payload.to_bytes(), messages.RobotState)
         with lock:
             modes[state.mode] = modes.get(state.mode, 0) + 1
-            if state.mode == "TRACK" and state.hand_seq is not None and state.hand_latency_s is not None:
+            if state.mode == Mode.TRACK and state.hand_seq is not None and state.hand_latency_s is not None:
                 latencies.setdefault(state.hand_seq, state.hand_latency_s)
 
     with Router(listen=[endpoint]):
@@ -70,8 +72,8 @@ def run(args: argparse.Namespace) -> dict:
     return {
         "samples": int(lat_ms.size),
         "site_rate_hz": args.rate,
-        "capture_to_command_median_ms": round(float(np.median(lat_ms)), 3),
-        "capture_to_command_p99_ms": round(float(np.percentile(lat_ms, 99)), 3),
+        "capture_to_command_median_ms": percentile(lat_ms, 50),
+        "capture_to_command_p99_ms": percentile(lat_ms, 99),
         "capture_to_command_max_ms": round(float(lat_ms.max()), 3),
         "telemetry_modes_seen": seen_modes,
         "targets": {"median_ms_max": 4.0, "p99_ms_max": 8.0},

@@ -1,4 +1,4 @@
-"""Fuzzing a running robot site over Zenoh (issue 7).
+"""Fuzzing a running robot site over Zenoh.
 
 :func:`run_fuzz` sends random and mutated payloads through the real router to a running
 ``hmi-site`` (a :class:`~experiment.live.LiveSite`) on its two input keys, ``hmi/<robot>/hand``
@@ -7,30 +7,12 @@ token and 30 Hz ``HandSample`` s moving the hand around a 3 cm square) is interl
 on the same key. :func:`failures` checks the result; the test suite and ``hmi-bench fuzz`` both
 use the two.
 
-What is sent (``CATEGORIES``; each payload's expected verdict is worked out by this module
-with the same codec and admission rules as the site's, so every rejection is accounted for):
-
-* bytes: random bytes, truncated messages, bit flips / byte edits / insertions / deletions of
-  a valid message, two messages glued together, nesting 100–60,000 deep, huge payloads
-  (64 KiB + 1 to 300 KiB);
-* structure: wrong types in any field, missing fields, too many keys, non-string keys, too long
-  arrays and strings, unknown schema versions (``[2, 0]``, ``[0, 9]``, ``"1.0"``, ``[1]``, …),
-  unknown or mismatched message types (a ``RobotState`` on the hand key, a hand on the e-stop
-  key);
-* values: valid-but-extreme (±100 m, aperture 0 and 1, quaternions at the 10⁻³ norm tolerance,
-  ``seq`` 2⁶³−1, ``t`` 0 and 10¹¹, a newer minor version with unknown keys, float32 encoding)
-  and just beyond (NaN, ±inf, 100.000001 m, norm 1 ± 1.1·10⁻³, ``seq`` 2⁶³, …);
-* envelopes: exact replays of the legitimate samples, out-of-order ``seq`` (lower ``seq`` with a
-  fresh time, or a higher ``seq`` with an older time), stale (0.6 s to 10⁶ s old) and future
-  (0.35 s to 10⁶ s ahead) capture times.
-
-A fuzzed payload that would be *admitted* -- well-formed, fresh and newer than the station's
-last sample -- is by definition indistinguishable from the station's own: it is never sent (a
-valid-but-extreme sample is given a replayed or stale envelope instead). Keeping strangers off
-the keys is the router's access control (``docs/across_networks.md``), not the decoder's.
-What extreme values do when they ARE admitted is the ``wild`` phase: the legitimate station
-itself sends 2 s of samples jumping anywhere within ±100 m, in any orientation, with the
-gripper toggling at 100 Hz; the site must keep every command within the arm's limits.
+What is sent is :mod:`experiment.hardening.fuzz_payloads`' ``CATEGORIES`` (random and mutated
+bytes, structures, values and envelopes), each with the verdict the site must give it, worked out
+by :mod:`experiment.hardening.fuzz_oracle`. No payload that the site would admit is sent; what
+extreme values do when they ARE admitted is the ``wild`` phase: the legitimate station itself
+sends 2 s of samples jumping anywhere within ±100 m, in any orientation, with the gripper
+toggling at 100 Hz; the site must keep every command within the arm's limits.
 
 E-stop key. A well-formed, fresh ``EStop(engage=True)`` is a legitimate-looking message and
 correctly stops the arm, so the fuzzer never sends one during the campaign: it sends malformed
@@ -59,30 +41,25 @@ import math
 import random
 import time
 from dataclasses import dataclass, field
-from typing import Callable
 
 import msgpack
 import numpy as np
 import zenoh
 
+from experiment.hardening.fuzz_oracle import INVALID, REPLAYED, SenderOrder, Verdicts
+from experiment.hardening.fuzz_payloads import P0_M, Fuzzer, estop_body, hand_body
 from experiment.live import Checklist, LiveSite, rss_kib
 from robot_site.amt import AMTConfig
 from robot_site.link import LinkConfig
-from shared import keys, messages
-from shared.messages import EStop, HandSample, ProtocolError, Rejection, decode
+from shared import keys
+from shared.messages import EStop, Mode
 
 log = logging.getLogger("hmi.fuzz")
 
-INVALID, STALE, FUTURE, REPLAYED = Rejection.INVALID, Rejection.STALE, Rejection.FUTURE, Rejection.REPLAYED
-ACCEPTED = "accepted"
-#: the fuzzer's clock and the site's are this machine's; delivery takes less than this (s)
-DELIVERY_MARGIN_S = 0.2
-FUZZ_SOURCE = "fuzz"
 RELEASE_EVERY_S = 0.25
 ESTOP_SHARE = 0.2
 #: the engage and the release of the e-stop check after the campaign
 ESTOP_CHECK_MESSAGES = 2
-P0_M = (0.0, 0.0, 0.8)
 MOVES_M = ((0.03, 0.0, 0.0), (0.0, 0.03, 0.0), (-0.03, 0.0, 0.0), (0.0, -0.03, 0.0))
 MOVE_S, STILL_S, SETTLED_WINDOW_S = 1.0, 1.2, 0.25
 LEGIT_RATE_HZ = 30.0
@@ -98,314 +75,6 @@ class FuzzConfig:
     rate_hz: float = 5000.0
     seed: int = 0
     link: LinkConfig = field(default_factory=LinkConfig)
-
-
-# -- verdicts -------------------------------------------------------------------------------------
-def order_verdict(seq: int, t: float, last_seq: int | None, last_t: float | None, now: float,
-                  cfg: LinkConfig) -> str | None:
-    """What ``robot_site.link``'s admission does with a well-formed message, seen from a sender
-    whose clock is the site's and whose payload arrives within ``DELIVERY_MARGIN_S``: a rejection
-    reason, ``ACCEPTED``, or None where delivery time could decide either way."""
-    age = now - t
-    if age > cfg.max_age_s:
-        return STALE
-    if -age > cfg.max_future_s + DELIVERY_MARGIN_S:
-        return FUTURE
-    if age > cfg.max_age_s - DELIVERY_MARGIN_S or -age > cfg.max_future_s:
-        return None
-    if last_seq is not None and seq <= last_seq:
-        return REPLAYED if t < last_t + cfg.restart_after_s else None
-    if last_t is not None and t <= last_t:
-        return REPLAYED
-    return ACCEPTED
-
-
-@dataclass
-class SenderOrder:
-    """The newest ``seq`` and time one sender sent, and the ones before (as that sender knows
-    them): the site may not have used the newest yet when a fuzzed payload overtakes it."""
-
-    seq: int | None = None
-    t: float | None = None
-    previous_seq: int | None = None
-    previous_t: float | None = None
-
-    def sent(self, seq: int, t: float) -> None:
-        self.previous_seq, self.previous_t = self.seq, self.t
-        self.seq, self.t = seq, t
-
-
-class Verdicts:
-    """Expected verdict of a fuzzed payload on each key, from the codec and the admission rules."""
-
-    def __init__(self, cfg: LinkConfig, hand: SenderOrder, estop: SenderOrder):
-        self.cfg, self.hand, self.estop = cfg, hand, estop
-
-    def of(self, key: str, payload: bytes, now: float) -> str | None:
-        try:
-            msg = decode(payload, expect=HandSample if key == "hand" else EStop)
-        except ProtocolError:
-            return INVALID
-        if key == "hand":  # the site decodes its hand ring newest first: the newest legitimate
-            # sample may still wait behind this payload, then the one before is its reference
-            verdict = order_verdict(msg.seq, msg.t_capture, self.hand.seq, self.hand.t, now, self.cfg)
-            before = order_verdict(msg.seq, msg.t_capture, self.hand.previous_seq, self.hand.previous_t, now, self.cfg)
-            return verdict if before == verdict else None
-        known = self.estop if msg.source == FUZZ_SOURCE else SenderOrder()
-        return order_verdict(msg.seq, msg.t, known.seq, known.t, now, self.cfg)
-
-
-# -- payload generators ----------------------------------------------------------------------------
-@dataclass
-class Context:
-    """What the generators build on: the key, a well-formed body with a replayed envelope (the
-    sender's last ``seq``, a fresh time), the legitimate payloads of the last second, the time."""
-
-    key: str
-    body: dict
-    recent: list[bytes]
-    now: float
-    rng: random.Random
-
-
-Generator = Callable[[Context], bytes | None]
-NAN, INF = float("nan"), float("inf")
-WRONG_VALUES = (None, True, False, "", "x" * 300, [], [1, 2], [[1, 2, 3]] * 3, {}, {"x": 1}, 2**64 - 1, -(2**63),
-                NAN, INF, -INF, 1e308, b"\x00\x01", msgpack.ExtType(5, b"xyz"), [None] * 3, ["a", "b", "c"], 0, -1,
-                3.5, [NAN] * 3, [[NAN] * 3] * 3, [[0.0] * 3] * 65, "TRACK")
-#: numbers at and just beyond the codec's limits (±100 m, [0, 1], 1e11 s, finite)
-EXTREME_REALS = (0.0, -0.0, 5e-324, 1e-300, 100.0, -100.0, 100.000001, -100.000001, 1e11, 1e11 + 1, -1e-12,
-                 1.0, 1.0000001, 1e308, -1e308, NAN, INF, -INF, 2.0**53 + 1)
-EXTREME_INTS = (0, 2**63 - 1, 2**63, 2**64 - 1, -1, -(2**63))
-VERSIONS = ([2, 0], [0, 9], [1], [1, 0, 0], "1.0", [1.0, 0], [True, 0], [-1, 0], [255, 255], None, [1, 1], [1, 99],
-            [1, -1], {"major": 1})
-TYPES = ("estop", "state", "scene", "hand", "HAND", "", None, 1, ["hand"])
-
-
-def _pack(body, **kw) -> bytes | None:
-    try:
-        return msgpack.packb(body, **kw)
-    except (TypeError, ValueError, OverflowError):
-        return None
-
-
-def _numeric_fields(body: dict) -> list[str]:
-    return [k for k, v in body.items() if k not in ("v", "type") and isinstance(v, (int, float, list))
-            and not isinstance(v, bool)]
-
-
-def g_random_bytes(c: Context) -> bytes:
-    n = c.rng.choice((c.rng.randrange(0, 16), c.rng.randrange(16, 512), c.rng.randrange(512, 4096)))
-    lead = c.rng.choice((b"", b"\x8b", b"\x81", b"\xde\x00\x10", b"\x92", b"\xc1"))  # map / array / never-used headers
-    return lead + c.rng.randbytes(n)
-
-
-def g_truncated(c: Context) -> bytes:
-    payload = _pack(c.body)
-    return payload[: c.rng.randrange(len(payload))]
-
-
-def g_byte_edit(c: Context) -> bytes:
-    data = bytearray(_pack(c.body) if c.rng.random() < 0.7 or not c.recent else c.rng.choice(c.recent))
-    for _ in range(c.rng.randint(1, 6)):
-        i = c.rng.randrange(len(data))
-        op = c.rng.randrange(5)
-        if op == 0:
-            data[i] ^= 1 << c.rng.randrange(8)
-        elif op == 1:
-            data[i] = c.rng.randrange(256)
-        elif op == 2:
-            data[i:i] = c.rng.randbytes(c.rng.randint(1, 8))
-        elif op == 3:
-            del data[i : i + c.rng.randint(1, 8)]
-        else:
-            data[i:i] = data[i : i + c.rng.randint(1, 16)]
-        if not data:
-            data = bytearray(b"\xc0")
-    return bytes(data)
-
-
-def g_glued(c: Context) -> bytes:
-    return _pack(c.body) + c.rng.choice((_pack(c.body), b"\x00", c.rng.randbytes(c.rng.randint(1, 32))))
-
-
-def g_deep(c: Context) -> bytes:
-    depth = c.rng.choice((100, 1000, 5000, 60000))
-    return c.rng.choice((b"\x91", b"\x81\xa1a")) * depth + b"\x01"
-
-
-def g_huge(c: Context) -> bytes | None:
-    n = c.rng.randint(messages.MAX_PAYLOAD_BYTES + 1, 300_000)
-    if c.rng.random() < 0.5:
-        return c.rng.randbytes(n)
-    return _pack({**c.body, "reason" if c.key == "estop" else "pad": "x" * n})
-
-
-def g_wrong_type(c: Context) -> bytes | None:
-    body = dict(c.body)
-    body[c.rng.choice(list(body))] = c.rng.choice(WRONG_VALUES)
-    return _pack(body)
-
-
-def g_missing(c: Context) -> bytes | None:
-    body = dict(c.body)
-    for k in c.rng.sample(list(body), c.rng.randint(1, 3)):
-        del body[k]
-    return _pack(body)
-
-
-def g_shape(c: Context) -> bytes | None:
-    """Too many keys, non-string keys, too long arrays or strings, or short/long vectors."""
-    body = dict(c.body)
-    choice = c.rng.randrange(4)
-    if choice == 0:
-        body.update({f"k{i}": i for i in range(c.rng.randint(55, 200))})
-    elif choice == 1:
-        body[c.rng.randrange(100)] = 1
-    elif choice == 2:
-        body[c.rng.choice(list(body))] = [0.5] * c.rng.choice((0, 2, 4, 64, 65, 1000))
-    else:
-        body["source" if c.key == "estop" else "type"] = "s" * c.rng.choice((257, 1025, 5000))
-    return _pack(body)
-
-
-def g_version(c: Context) -> bytes | None:
-    body = dict(c.body)
-    if c.rng.random() < 0.1:
-        del body["v"]
-    else:
-        body["v"] = c.rng.choice(VERSIONS)
-        if body["v"] in ([1, 1], [1, 99]):
-            body["added_in_a_newer_minor"] = c.rng.choice((1, "x", [1.0, 2.0]))
-    return _pack(body)
-
-
-def g_message_type(c: Context) -> bytes | None:
-    if c.rng.random() < 0.3:  # a whole other message, valid, on the wrong key
-        other = _OTHER_MESSAGES[c.key]
-        return c.rng.choice(other)
-    body = dict(c.body)
-    body["type"] = c.rng.choice(TYPES)
-    return _pack(body)
-
-
-def g_extreme(c: Context) -> bytes | None:
-    body = dict(c.body)
-    name = c.rng.choice(_numeric_fields(body))
-    value = body[name]
-    if isinstance(value, list):
-        flat = value and isinstance(value[0], list)
-        rows = [list(r) for r in value] if flat else [list(value)]
-        r = c.rng.randrange(len(rows))
-        if name == "orientation_wxyz" and c.rng.random() < 0.6:
-            scale = 1.0 + c.rng.choice((0.0009, -0.0009, 0.0011, -0.0011, 0.5, -2.0))
-            rows[r] = [x * scale for x in rows[r]]
-        else:
-            rows[r][c.rng.randrange(len(rows[r]))] = c.rng.choice(EXTREME_REALS)
-        body[name] = rows if flat else rows[0]
-    elif isinstance(value, int) and name in ("seq", "frame"):
-        body[name] = c.rng.choice(EXTREME_INTS)
-    else:
-        body[name] = c.rng.choice(EXTREME_REALS)
-    return _pack(body, use_single_float=c.rng.random() < 0.1)
-
-
-def g_replayed(c: Context) -> bytes | None:
-    return c.rng.choice(c.recent) if c.recent else None
-
-
-def g_out_of_order(c: Context) -> bytes | None:
-    body = dict(c.body)
-    stamp = "t_capture" if c.key == "hand" else "t"
-    if c.rng.random() < 0.5:  # a lower seq, stamped now
-        body["seq"] = max(0, body["seq"] - c.rng.randint(0, 200))
-        body[stamp] = c.now - c.rng.uniform(0.0, 0.1)
-    else:  # a higher seq, stamped before the sender's last
-        body["seq"] += c.rng.randint(1, 10)
-        body[stamp] = body[stamp] - c.rng.uniform(0.05, 0.25)
-    body["t"] = body[stamp]
-    return _pack(body)
-
-
-def g_stale_or_future(c: Context) -> bytes | None:
-    body = dict(c.body)
-    body["seq"] += c.rng.randint(1, 1000)
-    if c.rng.random() < 0.5:
-        t = max(0.0, c.now - c.rng.choice((c.rng.uniform(0.6, 5.0), c.rng.uniform(5.0, 1e6))))
-    else:
-        t = min(1e11, c.now + c.rng.choice((c.rng.uniform(0.35, 5.0), c.rng.uniform(5.0, 1e6))))
-    body["t"] = t
-    if c.key == "hand":
-        body["t_capture"] = t
-    else:
-        body["source"] = c.rng.choice((FUZZ_SOURCE, f"panel-{c.rng.randrange(10**6)}", "x" * 256))
-    return _pack(body)
-
-
-#: (name, weight, generator); the weights are shares of the payloads on each key
-CATEGORIES: tuple[tuple[str, float, Generator], ...] = (
-    ("random_bytes", 8, g_random_bytes), ("truncated", 8, g_truncated), ("byte_edit", 14, g_byte_edit),
-    ("glued", 3, g_glued), ("deep_nesting", 1, g_deep), ("huge", 0.5, g_huge), ("wrong_type", 12, g_wrong_type),
-    ("missing_field", 5, g_missing), ("shape", 5, g_shape), ("schema_version", 6, g_version),
-    ("message_type", 4, g_message_type), ("extreme_value", 14, g_extreme), ("replayed", 6, g_replayed),
-    ("out_of_order", 7, g_out_of_order), ("stale_or_future", 7, g_stale_or_future),
-)
-
-
-def _hand_body(seq: int, t: float, position) -> dict:
-    p = [float(x) for x in position]
-    return {"v": list(messages.SCHEMA_VERSION), "type": HandSample.TYPE, "seq": seq, "t": t, "t_capture": t,
-            "frame": seq, "tracking": True, "position_m": p, "orientation_wxyz": [1.0, 0.0, 0.0, 0.0],
-            "grip_closed": False, "aperture_m": 0.08, "markers_m": [p, [p[0] + 0.05, p[1] - 0.03, p[2]],
-                                                                 [p[0] + 0.02, p[1] - 0.08, p[2]]]}
-
-
-def _estop_body(seq: int, t: float, engage: bool = True) -> dict:
-    return {"v": list(messages.SCHEMA_VERSION), "type": EStop.TYPE, "seq": seq, "t": t, "engage": engage,
-            "source": FUZZ_SOURCE, "reason": "fuzz"}
-
-
-def _other_messages() -> dict[str, list[bytes]]:
-    t = 1.7e9
-    state = messages.RobotState(seq=1, t=t, mode="TRACK", reason="", q_rad=(0.0,) * 6, dq_rad_s=(0.0,) * 6,
-                                ee_position_m=(0.4, 0.0, 0.25), ee_orientation_wxyz=(1.0, 0.0, 0.0, 0.0),
-                                distance_m=None, amt_scale=1.0, gripper_closed=False, hand_age_s=None,
-                                overruns=0, rejected=0)
-    scene = messages.SceneState(seq=1, t=t, ee_position_m=(0.4, 0.0, 0.25), ee_orientation_wxyz=(1.0, 0.0, 0.0, 0.0),
-                                gripper_closed=False, grasped=False, block_position_m=(0.4, 0.1, 0.025),
-                                block_yaw_rad=0.0, block_size_m=(0.18, 0.09, 0.05),
-                                target_position_m=(0.4, -0.1, 0.0), target_yaw_rad=0.0)
-    hand = msgpack.packb(_hand_body(1, t, P0_M))
-    estop = msgpack.packb(_estop_body(1, t))
-    return {"hand": [state.encode(), scene.encode(), estop], "estop": [state.encode(), scene.encode(), hand]}
-
-
-_OTHER_MESSAGES = _other_messages()
-
-
-class Fuzzer:
-    """Draws fuzzed payloads (CATEGORIES) that the site must reject, with their expected verdict."""
-
-    def __init__(self, seed: int, verdicts: Verdicts):
-        self.rng = random.Random(seed)
-        self.verdicts = verdicts
-        self._names = [n for n, _, _ in CATEGORIES]
-        self._weights = [w for _, w, _ in CATEGORIES]
-        self._generators = {n: g for n, _, g in CATEGORIES}
-        self.sent = collections.Counter()      # (key, category) → payloads sent
-        self.expected = collections.Counter()  # verdict → payloads sent
-        self.skipped = collections.Counter()   # category → drawn but admissible or undecidable
-
-    def draw(self, key: str, body: dict, recent: list[bytes], now: float) -> tuple[str, bytes, str]:
-        """(category, payload, expected rejection reason) of one payload for ``key``."""
-        ctx = Context(key, body, recent, now, self.rng)
-        while True:
-            name = self.rng.choices(self._names, self._weights)[0]
-            payload = self._generators[name](ctx)
-            verdict = None if payload is None else self.verdicts.of(key, payload, now)
-            if verdict not in (None, ACCEPTED):
-                return name, payload, verdict
-            self.skipped[name] += 1
 
 
 # -- the legitimate station ---------------------------------------------------------------------
@@ -466,11 +135,11 @@ class LegitStation(Sender):
         if position is not None:
             self.position = np.asarray(position, float)
         seq = self._next_seq()
-        self._put(msgpack.packb({**_hand_body(seq, now, self.position), **fields}), seq, now)
+        self._put(msgpack.packb({**hand_body(seq, now, self.position), **fields}), seq, now)
 
     def replay_body(self, now: float) -> dict:
         """A body with the last ``seq`` sent, stamped ``now`` (what the site must refuse)."""
-        return _hand_body(self.order.seq or 0, now, self.position)
+        return hand_body(self.order.seq or 0, now, self.position)
 
     def close(self) -> None:
         self.token.undeclare()
@@ -485,10 +154,10 @@ class FuzzEStopSource(Sender):
 
     def release(self, now: float) -> None:
         seq = self._next_seq()
-        self._put(msgpack.packb(_estop_body(seq, now, engage=False)), seq, now)
+        self._put(msgpack.packb(estop_body(seq, now, engage=False)), seq, now)
 
     def replay_body(self, now: float) -> dict:
-        return _estop_body(self.order.seq or 0, now)
+        return estop_body(self.order.seq or 0, now)
 
 
 # -- the campaign ---------------------------------------------------------------------------------
@@ -505,7 +174,7 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
         # warm-up: the station alone until the site tracks
         t_warm = time.time()
         start = tel.count()
-        while tel.wait_for(lambda s: s.mode == "TRACK", 0.0, start) is None and time.time() - t_warm < 15.0:
+        while tel.wait_for(lambda s: s.mode == Mode.TRACK, 0.0, start) is None and time.time() - t_warm < 15.0:
             station.send(time.time(), P0_M)
             time.sleep(1.0 / LEGIT_RATE_HZ)
         for _ in range(15):
@@ -584,7 +253,7 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
         "estop_releases_admitted": estops.sent,
         "violations": max((s.violations or 0) for s in states),
         "driver_commands": counters.get("commands"),
-        "fault_states": sum(s.mode == "FAULT" for s in states),
+        "fault_states": sum(s.mode == Mode.FAULT for s in states),
         "campaign_modes": dict(collections.Counter(s.mode for s in campaign)),
         "site_alive_at_end": alive,
         "site_exit_code": code,
@@ -653,18 +322,18 @@ def _estop_check(station: LegitStation, zs, robot: str, tel) -> dict:
         stopped = None
         for _ in range(int(1.5 * LEGIT_RATE_HZ)):  # the station streams on: the e-stop latches anyway
             station.send(time.time(), P0_M)
-            stopped = stopped or tel.wait_for(lambda s: s.mode == "ESTOP", 0.0, start)
+            stopped = stopped or tel.wait_for(lambda s: s.mode == Mode.ESTOP, 0.0, start)
             time.sleep(1.0 / LEGIT_RATE_HZ)
         last = tel.latest()
         out["engage_to_estop_ms"] = None if stopped is None else round((stopped.t - t_engage) * 1e3, 1)
-        out["still_estop_after_1_5_s"] = last.mode == "ESTOP"
+        out["still_estop_after_1_5_s"] = last.mode == Mode.ESTOP
         out["joint_speed_after_1_5_s_rad_s"] = max(map(abs, last.dq_rad_s))
         start = tel.count()
         pub.put(EStop(seq=2, t=time.time(), engage=False, source="fuzz-check").encode())
         resumed = None
         for _ in range(int(LEGIT_RATE_HZ)):
             station.send(time.time(), P0_M)
-            resumed = resumed or tel.wait_for(lambda s: s.mode == "TRACK", 0.0, start)
+            resumed = resumed or tel.wait_for(lambda s: s.mode == Mode.TRACK, 0.0, start)
             time.sleep(1.0 / LEGIT_RATE_HZ)
         out["tracking_after_release"] = resumed is not None
     finally:
@@ -694,10 +363,10 @@ def failures(result: dict) -> list[str]:
     need(r["site_accepted"] <= r["legit_samples_sent"] + replays,
          f"site accepted {r['site_accepted']} hand samples: the station sent {r['legit_samples_sent']}")
     modes = r["campaign_modes"]
-    need(set(modes) == {"TRACK"}, f"modes during the campaign: {modes}")
+    need(set(modes) == {Mode.TRACK}, f"modes during the campaign: {modes}")
     need(r["moves_checked"] >= 1 and r["ee_follow_error_max_mm"] <= MAX_FOLLOW_ERROR_MM,
          f"EE did not follow the hand: errors {r['ee_follow_error_mm']} mm (max {MAX_FOLLOW_ERROR_MM})")
-    need(r["wild"]["violations"] == 0 and "FAULT" not in r["wild"]["modes"], f"wild phase: {r['wild']}")
+    need(r["wild"]["violations"] == 0 and Mode.FAULT not in r["wild"]["modes"], f"wild phase: {r['wild']}")
     e = r["estop_check"]
     need(e["engage_to_estop_ms"] is not None and e["still_estop_after_1_5_s"]
          and e["joint_speed_after_1_5_s_rad_s"] < 1e-6 and e["tracking_after_release"], f"e-stop check: {e}")

@@ -34,6 +34,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from experiment.bench.stats import percentile
 from operator_station.config import FILTER_KINDS, StationConfig
 from operator_station.pipeline import StationPipeline
 from operator_station.pose import INDEX, MARKER_NAMES, THUMB, GripperHysteresis
@@ -221,9 +222,9 @@ def figures(truth: list, results: dict[str, list], events: list, config: Station
         out["filters"][kind] = {
             "marker_rmse_mm": {name: round(_rms(err[ok, i]) * 1e3, 3) for i, name in enumerate(MARKER_NAMES)},
             "hand_position_rmse_mm": round(_rms(err[ok, 0]) * 1e3, 3),
-            "hand_position_p99_mm": round(float(np.percentile(err[ok, 0], 99)) * 1e3, 3) if ok.any() else None,
+            "hand_position_p99_mm": percentile(err[ok, 0] * 1e3, 99),
             "orientation_rmse_deg": round(_rms(ang[ok]), 3),
-            "orientation_p99_deg": round(float(np.percentile(ang[ok], 99)), 3) if ok.any() else None,
+            "orientation_p99_deg": percentile(ang[ok], 99),
             "occlusion_max_error_mm": round(float(hidden_err[short].max(initial=0.0)) * 1e3, 3),
             "occlusion_max_error_all_mm": round(float(hidden_err.max(initial=0.0)) * 1e3, 3),
             "gripper_accuracy_pct": round(100.0 * float(np.mean(grip[far & ok] == true_grip[far & ok])), 3)

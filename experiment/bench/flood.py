@@ -1,5 +1,5 @@
 """``hmi-bench flood``: ≥ 20,000 hand samples per second for 10 s at a running ``hmi-site`` through a
-real router (``experiment.flood``).
+real router (``experiment.hardening.flood``).
 
 Router and site (simulated arm) run as subprocesses on a free loopback port. The JSON has the
 rate achieved, the site's deadline misses during the flood and during a 30 Hz baseline, how many
@@ -15,7 +15,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from experiment import flood
+from experiment.hardening import flood
 from experiment.live import LiveSite
 
 

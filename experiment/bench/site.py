@@ -9,21 +9,24 @@
    ``VelocityTrajectory.update``).
 2. Deadline misses: the CLI's :class:`~robot_site.cli.FixedRateLoop` at 500 Hz and at 1 kHz for
    ``--seconds`` each, running the same step plus the CLI's 50 Hz telemetry (RobotState and
-   SceneState built and encoded), with samples arriving at 30 Hz. A miss is a cycle that ends
-   after the next cycle's release.
+   SceneState built and encoded), with samples arriving at 30 Hz
+   (:func:`experiment.bench.site_loop.deadline_misses`). A miss is a cycle that ends after the
+   next cycle's release.
 
-Targets (issue 4): median ≤ 100 µs; misses ≤ 0.1 % at 500 Hz and ≤ 1 % at 1 kHz.
+Targets: median ≤ 100 µs; misses ≤ 0.1 % at 500 Hz and ≤ 1 % at 1 kHz.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import math
-import threading
 import time
 
 import numpy as np
+
+from experiment.bench.samples import hand_on_circle
+from experiment.bench.site_loop import SimulatedSite, deadline_misses, simulated_site
+from experiment.bench.stats import stats_us
 
 log = logging.getLogger("hmi.bench.site")
 
@@ -38,35 +41,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="simulated world the driver moves (default kinematic)")
 
 
-def _rig(args, rate_hz: float):
-    from robot_site.control import SiteConfig, build_simulated_site
-
-    config = SiteConfig()
-    config.robot.model = args.model
-    config.amt.mapping = args.mapping
-    config.world.kind = args.world
-    config.control.rate_hz = rate_hz
-    return build_simulated_site(config)
-
-
-def _hand(seq: int, t: float):
-    from shared.messages import HandSample
-
-    phase = 2.0 * math.pi * t / 4.0
-    palm = (0.05 * math.cos(phase), 0.05 * math.sin(phase), 0.8)
-    return HandSample(seq=seq, t=t, t_capture=t, frame=seq, tracking=True, position_m=palm,
-                      orientation_wxyz=(1.0, 0.0, 0.0, 0.0), grip_closed=False, aperture_m=0.08,
-                      markers_m=(palm, palm, palm))
-
-
-def _stats_us(seconds: np.ndarray) -> dict:
-    us = np.asarray(seconds) * 1e6
-    return {"median_us": round(float(np.median(us)), 1), "p99_us": round(float(np.percentile(us, 99)), 1),
-            "max_us": round(float(us.max()), 1), "n": int(us.size)}
+def _site(args: argparse.Namespace) -> SimulatedSite:
+    return SimulatedSite(args.model, args.mapping, args.world)
 
 
 def _compute_time(args) -> dict:
-    controller, _ = _rig(args, 500.0)
+    controller, _ = simulated_site(_site(args), 500.0)
     dt, t0 = controller.dt_s, 1.7e9
     every = max(1, round(500.0 / controller.config.camera.rate_hz))
     times = np.empty(args.cycles)
@@ -76,7 +56,7 @@ def _compute_time(args) -> dict:
         sample = None
         if k % 17 == 0:  # ≈ 30 Hz at 500 Hz
             seq += 1
-            sample = _hand(seq, now)
+            sample = hand_on_circle(seq, now)
         start = time.perf_counter()
         controller.step(now, sample)
         times[k] = time.perf_counter() - start
@@ -93,55 +73,14 @@ def _compute_time(args) -> dict:
             start = time.perf_counter()
             call()
             samples.append(time.perf_counter() - start)
-        stage[name] = _stats_us(samples)
+        stage[name] = stats_us(samples, "max_us", "n")
     return {
-        "step": _stats_us(times[warm]),
-        "step_without_camera": _stats_us(times[warm & ~camera]),
-        "step_with_camera": _stats_us(times[warm & camera]),
+        "step": stats_us(times[warm], "max_us", "n"),
+        "step_without_camera": stats_us(times[warm & ~camera], "max_us", "n"),
+        "step_with_camera": stats_us(times[warm & camera], "max_us", "n"),
         "stages": stage,
         "mode_at_end": controller.watchdog.mode,
         "driver_violations": controller.driver.violations,
-    }
-
-
-def _deadline_misses(args, rate_hz: float, on_telemetry=None) -> dict:
-    """The loop's misses; ``on_telemetry(now, world)`` runs with the telemetry (as the CLI's
-    hand-over of a camera snapshot does)."""
-    from robot_site.cli import FixedRateLoop
-
-    controller, world = _rig(args, rate_hz)
-    loop = FixedRateLoop(rate_hz)
-    telemetry_every = max(1, round(rate_hz / 50.0))
-    compute = []
-    state = {"seq": 0, "next_sample": time.time()}
-
-    def body() -> None:
-        start = time.perf_counter()
-        now = time.time()
-        sample = None
-        if now >= state["next_sample"]:
-            state["seq"] += 1
-            state["next_sample"] += 1.0 / 30.0
-            sample = _hand(state["seq"], now)
-        controller.step(now, sample)
-        if loop.cycles % telemetry_every == 0:
-            controller.state_message(state["seq"], now).encode()
-            world.scene(state["seq"], now).encode()
-            if on_telemetry is not None:
-                on_telemetry(now, world)
-        compute.append(time.perf_counter() - start)
-
-    loop.run(body, threading.Event(), args.seconds)
-    return {
-        "rate_hz": rate_hz,
-        "seconds": args.seconds,
-        "cycles": loop.cycles,
-        "expected_cycles": int(round(args.seconds * rate_hz)),
-        "misses": loop.overruns,
-        "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 4),
-        "skipped_cycles": loop.skipped,
-        "cycle_compute": _stats_us(compute),
-        "mode_at_end": controller.watchdog.mode,
     }
 
 
@@ -153,7 +92,7 @@ def run(args: argparse.Namespace) -> dict:
     misses = []
     for rate in (500.0, 1000.0):
         log.info("real-time loop at %.0f Hz for %.0f s", rate, args.seconds)
-        misses.append(_deadline_misses(args, rate))
+        misses.append(deadline_misses(_site(args), rate, args.seconds))
     return {
         "benchmark": "site",
         "model": args.model,

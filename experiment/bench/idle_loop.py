@@ -2,7 +2,7 @@
 :class:`~robot_site.cli.FixedRateLoop` with an empty body, as a process of its own, so that a
 benchmark runs it beside the site under the same load and prints the ratio of the two.
 
-``python -m experiment.idle_loop --rate 500 --seconds 10`` prints one JSON document
+``python -m experiment.bench.idle_loop --rate 500 --seconds 10`` prints one JSON document
 ``{"rate_hz", "rt_priority", "cycles", "overruns", "miss_pct"}`` (``rt_priority`` as granted: 0 when
 SCHED_FIFO was refused).
 """
@@ -24,7 +24,7 @@ def run(rate_hz: float, seconds: float, rt_priority: int = 0) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiment.idle_loop", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m experiment.bench.idle_loop", description=__doc__.split("\n\n")[0])
     p.add_argument("--rate", type=float, default=500.0, help="loop rate (Hz, default 500)")
     p.add_argument("--seconds", type=float, default=10.0, help="how long (s, default 10)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",

@@ -10,7 +10,7 @@ one run, so machine noise hits both alike:
 Latency = time from just before encoding the message (or putting, for raw) to the end of the
 subscriber's callback, on the same monotonic clock. The ratio hand/raw is the codec's and schema's overhead.
 
-``--with-video`` (issue 14) runs the hand stream in ``VIDEO_BLOCKS`` alternating blocks with the
+``--with-video`` runs the hand stream in ``VIDEO_BLOCKS`` alternating blocks with the
 EE camera stream off and on, in the same run: a :class:`~robot_site.camera_stream.CameraStreamer`
 on the subscribing (site) session sends its worst case, frames of noise that JPEG cannot shrink,
 at the default cap (2 Mbit/s, ≤ 15 fps) through the same router to the publishing (station)
@@ -33,6 +33,9 @@ import time
 
 import numpy as np
 
+from experiment.bench.samples import hand_now
+from experiment.bench.site_loop import SimulatedSite, deadline_misses
+from experiment.bench.stats import stats_us
 from experiment.processes import Router, free_port
 from shared import keys, messages, session
 
@@ -47,20 +50,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "and compare the hand latency, the station pipeline's time and the site loop's misses")
 
 
-def _sample(seq: int) -> messages.HandSample:
-    now = time.time()
-    return messages.HandSample(
-        seq=seq, t=now, t_capture=now, frame=seq, tracking=True,
-        position_m=(0.1 + 1e-6 * seq, -0.05, 1.1), orientation_wxyz=(0.9238795, 0.0, 0.3826834, 0.0),
-        grip_closed=False, aperture_m=0.081,
-        markers_m=((0.1, -0.05, 1.1), (0.15, -0.02, 1.08), (0.13, -0.11, 1.09)),
-    )
-
-
-def _percentiles_us(ns: list[int]) -> dict[str, float]:
-    a = np.asarray(ns, dtype=float) / 1e3
-    return {"median_us": round(float(np.median(a)), 1), "p99_us": round(float(np.percentile(a, 99)), 1),
-            "count": int(a.size)}
+def _latency_stats(ns: list[int]) -> dict:
+    """Median, p99 (µs) and count of one-way latencies given in ns."""
+    return stats_us(np.asarray(ns, dtype=float) / 1e9, "count")
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -91,7 +83,7 @@ def codec_cost(repeats: int = 20_000) -> dict:
 
     import msgpack
 
-    sample = _sample(1)
+    sample = hand_now(1)
     payload = sample.encode()
     body = msgpack.unpackb(payload)
 
@@ -112,7 +104,7 @@ def _measure(pub_session, sub_session, n: int, rate_hz: float) -> dict:
 def _latencies(pub_session, sub_session, n: int, rate_hz: float) -> dict[str, list[int]]:
     """One-way latencies (ns) of ``n`` messages per stream, ``hand`` and ``raw``."""
     hand_key, raw_key = keys.hand("bench"), "hmi/bench/raw"
-    size = len(_sample(0).encode())
+    size = len(hand_now(0).encode())
     sent = {"hand": [0] * n, "raw": [0] * n}
     got = {"hand": [0] * n, "raw": [0] * n}
     done = threading.Event()
@@ -144,7 +136,7 @@ def _latencies(pub_session, sub_session, n: int, rate_hz: float) -> dict[str, li
     t_next = time.perf_counter()
     for seq in range(n):
         t_next += period
-        sample = _sample(seq)  # the station has its estimate as a message; the transport starts here
+        sample = hand_now(seq)  # the station has its estimate as a message; the transport starts here
         sent["hand"][seq] = time.perf_counter_ns()
         hand_pub.put(sample.encode())
         time.sleep(max(0.0, t_next - period / 2 - time.perf_counter()))
@@ -160,9 +152,9 @@ def _latencies(pub_session, sub_session, n: int, rate_hz: float) -> dict[str, li
 
 
 def _summary(lat: dict[str, list[int]], n: int, rate_hz: float) -> dict:
-    hand, raw = _percentiles_us(lat["hand"]), _percentiles_us(lat["raw"])
+    hand, raw = _latency_stats(lat["hand"]), _latency_stats(lat["raw"])
     return {
-        "payload_bytes": len(_sample(0).encode()),
+        "payload_bytes": len(hand_now(0).encode()),
         "rate_hz": rate_hz,
         "hand_sample": hand,
         "raw_bytes": raw,
@@ -239,7 +231,7 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
         log.info("block %d (video %s) done", block, "on" if video else "off")
     site_loop = _site_loop_with_video(sub_session, stream_config)
     result = _summary(lat[False], per_block * (VIDEO_BLOCKS // 2), rate_hz)
-    off, on = _percentiles_us(lat[False]["hand"]), _percentiles_us(lat[True]["hand"])
+    off, on = _latency_stats(lat[False]["hand"]), _latency_stats(lat[True]["hand"])
     pipe_off, pipe_on = (1e3 * float(np.median(pipeline_s[v])) for v in (False, True))
     result["with_video"] = {
         "hand_sample_video_off": off,
@@ -263,18 +255,16 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
 
 def _site_loop_with_video(site_session, stream_config) -> dict:
     """Deadline misses of the site's 500 Hz loop with its EE camera stream off and on (alternating)."""
-    from robot_site.bench_site import _deadline_misses
     from robot_site.camera_stream import CameraStreamer, SimulatedFrames
     from robot_site.ee_camera import CameraConfig
 
-    args = argparse.Namespace(model="grb3016", mapping="amt", seconds=SITE_LOOP_S)
     cycles, misses = {False: 0, True: 0}, {False: 0, True: 0}
     for block in range(6):
         video = block % 2 == 1
         frames = SimulatedFrames(CameraConfig(), stream_config) if video else None
         streamer = CameraStreamer(site_session, "bench", "ee", frames, stream_config) if video else None
         try:
-            r = _deadline_misses(args, 500.0, frames.offer if video else None)
+            r = deadline_misses(SimulatedSite(), 500.0, SITE_LOOP_S, frames.offer if video else None)
         finally:
             if streamer is not None:
                 sent = streamer.frames_sent

@@ -46,8 +46,10 @@ from pathlib import Path
 
 import numpy as np
 
+from experiment.bench.stats import percentile
 from experiment.live import Checklist, LiveSite, rss_kib
 from experiment.processes import Process
+from shared.messages import Mode
 
 log = logging.getLogger("hmi.bench.soak")
 
@@ -192,8 +194,8 @@ def _analyse(records: list[dict], dropouts: list[dict]) -> dict:
     states = [r["state"] for r in records]
     t = np.array([s["t"] for s in states])
     ee = np.array([s["ee_position_m"] for s in states])
-    tracking = np.array([s["mode"] == "TRACK" for s in states])
-    holds = [i for i in range(1, len(states)) if tracking[i - 1] and states[i]["mode"] == "HOLD"]
+    tracking = np.array([s["mode"] == Mode.TRACK for s in states])
+    holds = [i for i in range(1, len(states)) if tracking[i - 1] and states[i]["mode"] == Mode.HOLD]
     resumes = [i for i in range(2, len(states)) if tracking[i] and not tracking[i - 1]]
     jumps, travels = [], []
     for i in resumes:
@@ -221,11 +223,11 @@ def _analyse(records: list[dict], dropouts: list[dict]) -> dict:
         "resumes": len(resumes),
         "max_ee_jump_on_resume_mm": round(max(jumps), 4) if jumps else None,
         "ee_jumps_over_1mm": sum(j > MAX_JUMP_MM for j in jumps),
-        "median_ee_jump_on_resume_mm": round(float(np.median(jumps)), 4) if jumps else None,
+        "median_ee_jump_on_resume_mm": percentile(jumps, 50, 4),
         "max_ee_travel_first_100ms_after_resume_mm": round(max(travels), 3) if travels else None,
         "tracking_share_pct": round(100.0 * float(np.mean(tracking)), 1) if len(tracking) else 0.0,
         "violations": max((s.get("violations") or 0) for s in states) if states else None,
-        "fault_states": sum(s["mode"] == "FAULT" for s in states),
+        "fault_states": sum(s["mode"] == Mode.FAULT for s in states),
         "deadline_misses": counters.get("overruns"),
         "deadline_miss_pct": round(100.0 * counters.get("overruns", 0) / cycles, 4) if cycles else None,
         "control_cycles": cycles,

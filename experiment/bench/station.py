@@ -10,7 +10,7 @@ markers, filter, pose + gripper) and in total, in µs. The first ``--warmup`` fr
 consumer (``operator_station.view``: its encoder thread drawing and JPEG-encoding at ≤ 15 fps,
 its web server pushing to one browser-less WebSocket client) and reports, under ``"view"``, the
 pipeline's time with the view, the time of the consumer call on the pipeline's thread, what
-the encoder and the client did, and the ratios to the run without the view (issue 8: within
+the encoder and the client did, and the ratios to the run without the view (target: within
 10 %).
 """
 
@@ -25,6 +25,7 @@ import time
 import cv2
 import numpy as np
 
+from experiment.bench.stats import percentile, stats_us
 from operator_station.config import FILTER_KINDS, StationConfig
 from operator_station.pipeline import STAGES, StationPipeline
 from operator_station.cameras.synthetic import FPS, SCENARIOS, SyntheticSource
@@ -50,12 +51,6 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a count ≥ 1, got {value}")
     return value
-
-
-def _stats_us(values) -> dict:
-    v = np.asarray(values) * 1e6
-    return {"median_us": round(float(np.median(v)), 1), "p99_us": round(float(np.percentile(v, 99)), 1),
-            "mean_us": round(float(np.mean(v)), 1)}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -92,14 +87,14 @@ def _measure(args: argparse.Namespace, config: StationConfig, consumer=None) -> 
         tracked += estimate.tracking
         for name in stages:
             stages[name].append(estimate.timings_s[name])
-    total = _stats_us(stages["total"])
+    total, renderer = stats_us(stages["total"], "mean_us"), stats_us(render, "mean_us")
     return {
         "scenario": args.scenario, "filter": args.filter, "frames": args.frames, "image": "640x480",
         "opencv_threads": cv2.getNumThreads(), "tracking_pct": round(100.0 * tracked / args.frames, 2),
-        "pipeline_us": total, "stages_us": {name: _stats_us(stages[name]) for name in STAGES},
-        "renderer_us": _stats_us(render),
+        "pipeline_us": total, "stages_us": {name: stats_us(stages[name], "mean_us") for name in STAGES},
+        "renderer_us": renderer,
         "targets": {"pipeline_median_le_1p5ms": total["median_us"] <= 1500.0,
-                    "renderer_le_15ms": _stats_us(render)["median_us"] <= 15000.0},
+                    "renderer_le_15ms": renderer["median_us"] <= 15000.0},
     }, calls[args.warmup:]
 
 
@@ -119,15 +114,15 @@ def _measure_with_view(args: argparse.Namespace, config: StationConfig, without_
         view.close()
     pipeline = with_view["pipeline_us"]
     encode = np.asarray(view.encode_s) * 1e3
-    call = _stats_us(calls)
+    call = stats_us(calls, "mean_us")
     fps = (view.frames_encoded - 1) / elapsed_s  # n frames span at least (n - 1) periods
     return {
         "pipeline_us": pipeline, "stages_us": with_view["stages_us"], "view_call_us": call,
         "encoder": {"frames_offered": view.frames_in, "frames_encoded": view.frames_encoded,
                     "frames_dropped": view.frames_dropped, "fps": round(fps, 2),
                     "max_fps": view.config.max_fps,
-                    "draw_and_jpeg_median_ms": round(float(np.median(encode)), 3) if encode.size else None,
-                    "draw_and_jpeg_p99_ms": round(float(np.percentile(encode, 99)), 3) if encode.size else None},
+                    "draw_and_jpeg_median_ms": percentile(encode, 50),
+                    "draw_and_jpeg_p99_ms": percentile(encode, 99)},
         "client_frames_received": client.frames, "client_bytes_received": client.bytes,
         "ratio_median": round(pipeline["median_us"] / without_us["median_us"], 3),
         "ratio_p99": round(pipeline["p99_us"] / without_us["p99_us"], 3),

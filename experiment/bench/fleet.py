@@ -1,11 +1,11 @@
-"""``hmi-bench fleet``: N station/site pairs through one router (issue 17).
+"""``hmi-bench fleet``: N station/site pairs through one router.
 
 For each N of ``--robots`` (default 1,5,20,50) one real ``hmi-router`` on loopback carries N
 robots' traffic: per robot a ``HandSample`` stream at 30 Hz (station → site, the hand QoS, the
 station's liveliness token) and a ``RobotState`` stream at 50 Hz (site → station). The first
 ``--real-sites`` robots (default 2) are driven by real ``hmi-site`` processes (simulated arm,
 500 Hz loop, their own telemetry; no camera stream); every other robot's site is a lightweight
-real-Zenoh subscriber/publisher (``experiment/fleet.py``), and all stations are. Every session
+real-Zenoh subscriber/publisher (``experiment/hardening/fleet.py``), and all stations are. Every session
 is its own Zenoh client of the router, as N operators and N platforms would be.
 
 Measured per N over ``--duration-s``: the hand samples' one-way latency (send stamp → decoded at
@@ -34,8 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
+from experiment.bench.stats import percentile
 from experiment.processes import Process, Router, free_port
-from shared import keys, messages, session
+from shared import keys, session
 
 log = logging.getLogger("hmi.bench.fleet")
 
@@ -73,12 +74,12 @@ def _cpu_s(pid: int) -> float:
 
 
 class _Worker:
-    """One ``experiment.fleet`` process: ready → go → (stop) → its JSON result."""
+    """One ``experiment.hardening.fleet`` process: ready → go → (stop) → its JSON result."""
 
     def __init__(self, role: str, endpoint: str, robots: list[str], duration_s: float, log_file: Path,
                  publish_state: list[str] = ()):
-        args = [sys.executable, "-m", "experiment.fleet", role, "--endpoint", endpoint, "--robots", ",".join(robots),
-                "--duration-s", str(duration_s), "--publish-state", ",".join(publish_state)]
+        args = [sys.executable, "-m", "experiment.hardening.fleet", role, "--endpoint", endpoint,
+                "--robots", ",".join(robots), "--duration-s", str(duration_s), "--publish-state", ",".join(publish_state)]
         with open(log_file, "ab") as err:
             self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True)
 
@@ -153,8 +154,8 @@ def measure(router: Router, endpoint: str, n: int, real: int, duration_s: float,
     cpu_pct = 100.0 * (cpu1 - cpu0) / (t1 - t0)
     return {
         "robots": n, "real_sites": real,
-        "hand_latency_p50_ms": round(float(np.percentile(latencies, 50)), 3),
-        "hand_latency_p99_ms": round(float(np.percentile(latencies, 99)), 3),
+        "hand_latency_p50_ms": percentile(latencies, 50),
+        "hand_latency_p99_ms": percentile(latencies, 99),
         "router_cpu_pct": round(cpu_pct, 1),
         "router_cpu_pct_per_robot": round(cpu_pct / n, 2),
         "lost_pct": round(100.0 * max(0, sent - received) / sent, 3),
@@ -166,7 +167,7 @@ def measure(router: Router, endpoint: str, n: int, real: int, duration_s: float,
 def _median_rows(rows: list[dict]) -> dict:
     """One fleet size's figures: the median of each over the passes (runs of p99 listed)."""
     out = {k: (rows[0][k] if k in ("robots", "real_sites") or rows[0][k] is None
-               else round(float(np.median([r[k] for r in rows])), 3)) for k in rows[0]}
+               else percentile([r[k] for r in rows], 50)) for k in rows[0]}
     return out | {"hand_latency_p99_ms_runs": [r["hand_latency_p99_ms"] for r in rows]}
 
 
@@ -196,7 +197,7 @@ def run(args: argparse.Namespace) -> dict:
     return {
         "what": f"per robot 30 Hz HandSample and 50 Hz RobotState through one hmi-router; the first "
                 f"{args.real_sites} robots of each run drive real hmi-site processes, the other sites and all "
-                "stations are lightweight real-Zenoh publishers/subscribers (experiment/fleet.py), one Zenoh "
+                "stations are lightweight real-Zenoh publishers/subscribers (experiment/hardening/fleet.py), one Zenoh "
                 "session each; hand latency at a lightweight subscriber on the site side of every robot",
         "duration_s": args.duration_s,
         "repeats": args.repeats,

@@ -1,4 +1,4 @@
-"""Flooding a running robot site with hand samples (issue 7).
+"""Flooding a running robot site with hand samples.
 
 :func:`run_flood` publishes valid ``HandSample`` s at ``rate_hz`` (default 20,000 per second) for
 ``seconds`` (default 10 s) through the real router at a running ``hmi-site`` (a
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import collections
 import json
-import math
 import subprocess
 import sys
 import time
@@ -37,13 +36,14 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
+from experiment.bench.samples import CIRCLE_CENTRE_M, on_circle_m
+from experiment.bench.stats import percentile
 from experiment.live import Checklist, LiveSite, cpu_s
 from robot_site.link import LinkConfig
 from shared import keys, messages
 from shared import session as zsession
+from shared.messages import Mode
 
-P0_M = (0.0, 0.0, 0.8)
-CIRCLE_M, CIRCLE_S = 0.05, 4.0
 BATCH_S = 0.001
 MAX_MISS_PCT = 1.0
 MAX_RSS_GROWTH_PCT = 5.0
@@ -78,7 +78,7 @@ class EStopProbes:
         self.engaged_at: list[float] = []  # when each engage was sent (UNIX s)
         self._sent_at: float | None = None
         self._start = 0
-        self._waiting_for: str | None = None
+        self._waiting_for: Mode | None = None
 
     @property
     def done(self) -> bool:
@@ -88,7 +88,7 @@ class EStopProbes:
         self.seq += 1
         self._start, self._sent_at = self.tel.count(), time.time()
         self.pub.put(messages.EStop(seq=self.seq, t=self._sent_at, engage=engage, source="flood-probe").encode())
-        self._waiting_for = "ESTOP" if engage else "TRACK"
+        self._waiting_for = Mode.ESTOP if engage else Mode.TRACK
         if engage:
             self.engaged_at.append(self._sent_at)
 
@@ -101,7 +101,7 @@ class EStopProbes:
         late = time.time() - self._sent_at > self.timeout_s
         if seen is None and not late:
             return
-        if self._waiting_for == "ESTOP":
+        if self._waiting_for == Mode.ESTOP:
             self._send(engage=False)
         else:
             self._waiting_for = None
@@ -114,18 +114,12 @@ class EStopProbes:
         states = self.tel.since(0)
         out = []
         for sent in self.engaged_at:
-            t = next((s.t for s in states if s.mode == "ESTOP" and s.t >= sent - period_s), None)
+            t = next((s.t for s in states if s.mode == Mode.ESTOP and s.t >= sent - period_s), None)
             out.append(None if t is None else round((t - sent) * 1e3, 2))
         return out
 
     def close(self) -> None:
         self.pub.undeclare()
-
-
-def circle(t_s: float) -> list[float]:
-    """Palm position (console frame, m) on the 5 cm circle ``t_s`` into the run."""
-    phase = 2.0 * math.pi * t_s / CIRCLE_S
-    return [P0_M[0] + CIRCLE_M * math.cos(phase), P0_M[1] + CIRCLE_M * math.sin(phase), P0_M[2]]
 
 
 class Flooder:
@@ -135,9 +129,9 @@ class Flooder:
         self.token = zs.liveliness().declare_token(keys.alive(robot, "station"))
         self.pub = zsession.declare_publisher(zs, keys.hand(robot), messages.HandSample)
         self.seq = -1
-        body = messages.HandSample(seq=0, t=1.0, t_capture=1.0, frame=0, tracking=True, position_m=P0_M,
+        body = messages.HandSample(seq=0, t=1.0, t_capture=1.0, frame=0, tracking=True, position_m=CIRCLE_CENTRE_M,
                                    orientation_wxyz=(1.0, 0.0, 0.0, 0.0), grip_closed=False, aperture_m=0.08,
-                                   markers_m=(P0_M, P0_M, P0_M))
+                                   markers_m=(CIRCLE_CENTRE_M, CIRCLE_CENTRE_M, CIRCLE_CENTRE_M))
         self._body = messages.to_dict(body)
 
     def send(self, now: float, position: list[float]) -> None:
@@ -154,7 +148,7 @@ class Flooder:
         """An ordinary 30 Hz stream on the circle for ``seconds``."""
         end = time.time() + seconds
         while (now := time.time()) < end:
-            self.send(now, circle(now - t_start))
+            self.send(now, on_circle_m(now - t_start))
             time.sleep(1.0 / 30.0)
 
     def close(self) -> None:
@@ -184,7 +178,7 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         sent_log_t, sent_log_seq, rss = [], [], []
         t1 = c1 = cpu1 = sent = None
         seq0 = flooder.seq + 1
-        idle = subprocess.Popen([sys.executable, "-m", "experiment.idle_loop", "--rate", str(live.rate_hz),
+        idle = subprocess.Popen([sys.executable, "-m", "experiment.bench.idle_loop", "--rate", str(live.rate_hz),
                                  "--seconds", str(config.seconds), "--rt-priority", str(config.rt_priority)], stdout=subprocess.PIPE, text=True)
         t0 = time.time()
         mono0 = time.perf_counter()
@@ -192,7 +186,7 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         next_rss = 0.0
         probes = EStopProbes(live, config.estop_probes)
         while (elapsed := time.perf_counter() - mono0) < config.seconds or not probes.done:
-            position = circle(time.time() - t_start)
+            position = on_circle_m(time.time() - t_start)
             for _ in range(batch):
                 flooder.send(time.time(), position)
             sent_log_t.append(time.time())
@@ -228,6 +222,7 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
     growth = {name: _growth_pct(rss, name) for name in ("site", "router")}
     delta = {name: c1[name] - c0[name] for name in ("accepted", "superseded", "unexamined", "rejected", "cycles")}
     miss_pct = _miss_pct(c0, c1)
+    per_second = len(lag_ms) // max(1, round(config.seconds))  # the lags of one second of the flood
     return {
         "config": {"rate_hz": config.rate_hz, "seconds": config.seconds, "baseline_s": config.baseline_s,
                    "estop_probes": config.estop_probes, "rt_priority": config.rt_priority},
@@ -246,16 +241,16 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         "deadline_miss_to_idle_ratio": None if miss_pct is None or not idle_result["miss_pct"]
         else round(miss_pct / idle_result["miss_pct"], 2),
         "estop_latency_ms": estops,
-        "estop_latency_median_ms": _pct(np.array([x for x in estops if x is not None]), 50),
+        "estop_latency_median_ms": percentile(np.array([x for x in estops if x is not None]), 50),
         "estop_latency_max_ms": None if None in estops else max(estops, default=None),
         "overruns": c1["overruns"] - c0["overruns"],
         "site_cpu_pct": None if cpu0 is None or cpu1 is None else round(100.0 * (cpu1 - cpu0) / (t1 - t0), 1),
         # the flooder's own longest pause between two batches (this process descheduled, a GC)
         "flooder_max_gap_ms": round(float(np.max(np.diff(sent_log_t))) * 1e3, 2) if len(sent_log_t) > 1 else None,
-        "used_sample_lag_median_ms": _pct(lag_ms, 50),
-        "used_sample_lag_p99_ms": _pct(lag_ms, 99),
-        "used_sample_lag_first_second_median_ms": _pct(lag_ms[: len(lag_ms) // max(1, round(config.seconds))], 50),
-        "used_sample_lag_last_second_median_ms": _pct(lag_ms[-(len(lag_ms) // max(1, round(config.seconds))):], 50),
+        "used_sample_lag_median_ms": percentile(lag_ms, 50),
+        "used_sample_lag_p99_ms": percentile(lag_ms, 99),
+        "used_sample_lag_first_second_median_ms": percentile(lag_ms[:per_second], 50),
+        "used_sample_lag_last_second_median_ms": percentile(lag_ms[-per_second:], 50),
         "last_sample_used_after_flood": used_last,
         "holds_with_samples_arriving": holds["with_samples_arriving"],
         "holds_with_nothing_arriving": holds["with_nothing_arriving"],
@@ -277,7 +272,7 @@ def _holds(records: list[dict], t0: float, t1: float, timeout_s: float) -> dict[
     out = {"with_samples_arriving": 0, "with_nothing_arriving": 0}
     for prev, rec in zip(records, records[1:]):
         t = rec["state"]["t"]
-        if not t0 <= t <= t1 or rec["state"]["mode"] != "HOLD" or prev["state"]["mode"] == "HOLD":
+        if not t0 <= t <= t1 or rec["state"]["mode"] != Mode.HOLD or prev["state"]["mode"] == Mode.HOLD:
             continue
         window = [r["counters"]["received"]["hand"] for r in records if t - timeout_s <= r["state"]["t"] <= t]
         out["with_samples_arriving" if window and window[-1] > window[0] else "with_nothing_arriving"] += 1
@@ -295,10 +290,6 @@ def _lags_ms(states, sent_t: np.ndarray, sent_seq: np.ndarray, rate_hz: float) -
     return np.array(lags)
 
 
-def _pct(values: np.ndarray, q: float) -> float | None:
-    return round(float(np.percentile(values, q)), 3) if len(values) else None
-
-
 def _growth_pct(rss: list[tuple[float, dict]], name: str) -> float | None:
     """RSS growth of process ``name`` from the first sample at least 1 s into the flood to the last."""
     later = [r[name] for t, r in rss if t >= 1.0 and r[name]]
@@ -314,9 +305,9 @@ def failures(result: dict, targets: bool = True) -> list[str]:
     need = checks.need
     checks.site_survived(r)
     if targets:
-        need(set(r["modes"]) == {"TRACK"}, f"modes during the flood: {r['modes']}")
+        need(set(r["modes"]) == {Mode.TRACK}, f"modes during the flood: {r['modes']}")
     else:  # a test on a loaded machine: a hold is the site's fault only if samples kept arriving
-        need(set(r["modes"]) <= {"TRACK", "HOLD"} and r["holds_with_samples_arriving"] == 0,
+        need(set(r["modes"]) <= {Mode.TRACK, Mode.HOLD} and r["holds_with_samples_arriving"] == 0,
              f"modes during the flood: {r['modes']}, {r['holds_with_samples_arriving']} holds while samples arrived")
     need(r["site_rejected"] == 0, f"{r['site_rejected']} valid samples rejected")
     need(r["site_accepted"] <= r["site_cycles"], f"{r['site_accepted']} samples stepped in {r['site_cycles']} cycles")

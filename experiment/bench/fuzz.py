@@ -1,8 +1,8 @@
 """``hmi-bench fuzz``: at least 100,000 random and mutated payloads at a running ``hmi-site``
-through a real router, with a legitimate station interleaved (``experiment.fuzz``).
+through a real router, with a legitimate station interleaved (``experiment.hardening.fuzz``).
 
 Router and site (simulated arm, direct mapping) run as subprocesses on a free loopback port; the
-campaign, its phases and its checks are described in :mod:`experiment.fuzz`. The JSON has the
+campaign, its phases and its checks are described in :mod:`experiment.hardening.fuzz`. The JSON has the
 payloads sent per key and category, the site's rejections against the expected ones (total and
 per reason), limit violations, modes, the EE's following error per move, the wild phase, the
 e-stop check, the site's RSS every second and ``failures`` (empty: every check passed).
@@ -14,7 +14,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from experiment import fuzz
+from experiment.hardening import fuzz
 from experiment.live import LiveSite
 
 

@@ -1,6 +1,6 @@
 """Lightweight stations and sites for ``hmi-bench fleet``: real Zenoh sessions, no pipeline.
 
-``python -m experiment.fleet station|site --endpoint E --robots ID,ID,...`` opens one Zenoh
+``python -m experiment.hardening.fleet station|site --endpoint E --robots ID,ID,...`` opens one Zenoh
 client session per robot id (a fleet of N operators or N platforms joining the router), prints
 ``{"ready": true}`` and waits for ``go`` on stdin, then:
 
@@ -25,11 +25,12 @@ import time
 
 import msgspec
 
-from experiment.bench_transport import _sample as hand_sample
+from experiment.bench.samples import hand_now
 from shared import keys, messages, session
+from shared.messages import Mode
 
 STATE = messages.RobotState(
-    seq=0, t=0.0, mode="TRACK", reason="fleet benchmark", q_rad=(0.0,) * 6, dq_rad_s=(0.0,) * 6,
+    seq=0, t=0.0, mode=Mode.TRACK, reason="fleet benchmark", q_rad=(0.0,) * 6, dq_rad_s=(0.0,) * 6,
     ee_position_m=(0.4, 0.0, 0.3), ee_orientation_wxyz=(0.0, 1.0, 0.0, 0.0), distance_m=None, amt_scale=1.0,
     gripper_closed=False, hand_age_s=0.02, overruns=0, rejected=0)
 
@@ -74,7 +75,7 @@ def station(args, robots: list[str]) -> dict:
     sys.stdin.readline()
 
     def put(i: int) -> None:
-        pubs[i].put(hand_sample(sent[i]).encode())
+        pubs[i].put(hand_now(sent[i]).encode())
         sent[i] += 1
 
     counting.set()

@@ -1,0 +1,77 @@
+"""The site's control loop as ``hmi-bench site`` and ``hmi-bench transport --with-video`` run it:
+a simulated site (:func:`simulated_site`) and the deadline misses of ``hmi-site``'s own
+:class:`~robot_site.cli.FixedRateLoop` stepping it (:func:`deadline_misses`)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+from experiment.bench.samples import hand_on_circle
+from experiment.bench.stats import stats_us
+
+
+@dataclass
+class SimulatedSite:
+    """What the benchmark's simulated site is: robot model, hand mapping (``amt``, ``direct``),
+    simulated world (``kinematic``, ``mujoco``)."""
+
+    model: str = "grb3016"
+    mapping: str = "amt"
+    world: str = "kinematic"
+
+
+def simulated_site(site: SimulatedSite, rate_hz: float):
+    """``(SiteController, world)`` of ``robot_site.control.build_simulated_site`` at ``rate_hz`` (Hz)."""
+    from robot_site.control import SiteConfig, build_simulated_site
+
+    config = SiteConfig()
+    config.robot.model = site.model
+    config.amt.mapping = site.mapping
+    config.world.kind = site.world
+    config.control.rate_hz = rate_hz
+    return build_simulated_site(config)
+
+
+def deadline_misses(site: SimulatedSite, rate_hz: float, seconds: float, on_telemetry=None) -> dict:
+    """The loop's misses over ``seconds`` (s) at ``rate_hz`` (Hz), running the control step with
+    samples arriving at 30 Hz plus the CLI's 50 Hz telemetry (RobotState and SceneState built and
+    encoded); ``on_telemetry(now, world)`` runs with the telemetry (as the CLI's hand-over of a
+    camera snapshot does). A miss is a cycle that ends after the next cycle's release."""
+    from robot_site.cli import FixedRateLoop
+
+    controller, world = simulated_site(site, rate_hz)
+    loop = FixedRateLoop(rate_hz)
+    telemetry_every = max(1, round(rate_hz / 50.0))
+    compute = []
+    state = {"seq": 0, "next_sample": time.time()}
+
+    def body() -> None:
+        start = time.perf_counter()
+        now = time.time()
+        sample = None
+        if now >= state["next_sample"]:
+            state["seq"] += 1
+            state["next_sample"] += 1.0 / 30.0
+            sample = hand_on_circle(state["seq"], now)
+        controller.step(now, sample)
+        if loop.cycles % telemetry_every == 0:
+            controller.state_message(state["seq"], now).encode()
+            world.scene(state["seq"], now).encode()
+            if on_telemetry is not None:
+                on_telemetry(now, world)
+        compute.append(time.perf_counter() - start)
+
+    loop.run(body, threading.Event(), seconds)
+    return {
+        "rate_hz": rate_hz,
+        "seconds": seconds,
+        "cycles": loop.cycles,
+        "expected_cycles": int(round(seconds * rate_hz)),
+        "misses": loop.overruns,
+        "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 4),
+        "skipped_cycles": loop.skipped,
+        "cycle_compute": stats_us(compute, "max_us", "n"),
+        "mode_at_end": controller.watchdog.mode,
+    }
