@@ -1,4 +1,4 @@
-"""The live system under test of the hardening runs (issue 7): a real ``hmi-router`` and a real
+"""The live system under test of the hardening runs: a real ``hmi-router`` and a real
 ``hmi-site`` as subprocesses on a free loopback port, watched from this process over Zenoh.
 
 ``with LiveSite(out_dir, robot, site_args) as live:`` starts both, opens this process's own

@@ -1,4 +1,4 @@
-"""``hmi-bench fleet`` runs its fleet through a real router (issue 17): a short run of three pairs, one
+"""``hmi-bench fleet`` runs its fleet through a real router: a short run of three pairs, one
 with a real ``hmi-site``, two lightweight. The timing figures are the benchmark's; here only what
 must hold on any machine: every pair's hand samples and telemetry went through, the real site's
 too, and the document has the fields the README names."""

@@ -1,4 +1,4 @@
-"""Faults (issue 7): a camera that goes away mid-stream, a driver fault, a control cycle that
+"""Faults: a camera that goes away mid-stream, a driver fault, a control cycle that
 raises, and bad configuration files of ``hmi-site``, ``hmi-station`` and ``hmi-router``.
 
 The camera test runs the real ``hmi-station --source kinect`` on the real libfreenect through
@@ -32,7 +32,7 @@ from operator_station.cameras.synthetic import SyntheticSource
 from robot_site.cli import main as site_main
 from robot_site.driver import SimDriver
 from shared import keys, session
-from shared.messages import HandSample, decode
+from shared.messages import HandSample, Mode, decode
 
 FAKENECT_DIR = Path("/usr/lib/x86_64-linux-gnu/fakenect")
 needs_fakenect = pytest.mark.skipif(not (FAKENECT_DIR / "libfreenect.so.0.5").exists(),
@@ -164,14 +164,14 @@ def test_driver_fault_stops_the_site_safely_and_says_why(tmp_path):
         try:
             station.stream(time.time(), 4.5)
             tel = live.telemetry
-            fault = tel.wait_for(lambda s: s.mode == "FAULT", 0.0, start=0)
+            fault = tel.wait_for(lambda s: s.mode == Mode.FAULT, 0.0, start=0)
             assert fault is not None, live.site_log()[-2000:]
             assert "driver: simulated drive fault (drill) after 3 s" in fault.reason
             states = tel.since(0)
             i = states.index(fault)
-            assert any(s.mode == "TRACK" for s in states[:i]), "the site was not tracking before the fault"
+            assert any(s.mode == Mode.TRACK for s in states[:i]), "the site was not tracking before the fault"
             after = [s for s in states[i:] if s.t > fault.t + 0.1]
-            assert len(after) >= 10 and all(s.mode == "FAULT" for s in after)
+            assert len(after) >= 10 and all(s.mode == Mode.FAULT for s in after)
             assert all(s.q_rad == after[0].q_rad for s in after), "the arm moved after the fault"
             assert all(s.violations == 0 for s in states)
             assert live.site.alive()
@@ -205,7 +205,7 @@ def test_a_control_cycle_that_raises_latches_fault_and_the_site_keeps_reporting(
     jsonl = tmp_path / "site.jsonl"
     assert site_main(["--connect", router_endpoint, "--robot", "exc0", "--duration", "1.0", "--jsonl", str(jsonl)]) == 0
     lines = [json.loads(line) for line in jsonl.read_text().splitlines()]
-    assert lines[-1]["state"]["mode"] == "FAULT"
+    assert lines[-1]["state"]["mode"] == Mode.FAULT
     assert lines[-1]["state"]["reason"] == "control cycle failed: OSError: drive bus timeout"
     assert lines[-1]["counters"]["commands"] == 100 and lines[-1]["counters"]["cycles"] > 300  # it ran on
     assert caplog.text.count("Traceback") == 1 and "HOLD -> FAULT: control cycle failed" in caplog.text  # once

@@ -1,4 +1,4 @@
-"""Flood (issues 7, 11): 5,000 hand samples per second at a running ``hmi-site`` through a real
+"""Flood: 5,000 hand samples per second at a running ``hmi-site`` through a real
 router, and e-stops sent into it (``experiment.hardening.flood``; the 10 s run with its timing targets is
 ``hmi-bench flood``)."""
 

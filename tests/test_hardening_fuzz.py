@@ -1,4 +1,4 @@
-"""Fuzzing (issue 7): random and mutated payloads at a running ``hmi-site`` through a real router,
+"""Fuzzing: random and mutated payloads at a running ``hmi-site`` through a real router,
 with a legitimate station interleaved (``experiment.hardening.fuzz``; the long run is ``hmi-bench fuzz``),
 and the admission fixes the fuzzing asked for (HandLink without Zenoh)."""
 
@@ -12,7 +12,7 @@ from site_support import hand_sample
 from experiment.hardening import fuzz, fuzz_oracle, fuzz_payloads
 from experiment.live import LiveSite
 from robot_site.link import MAX_ESTOP_SOURCES, MAX_PENDING_ESTOPS, HandLink, LinkConfig
-from shared.messages import EStop
+from shared.messages import EStop, Rejection
 
 NOW = 1_700_000_000.0
 
@@ -36,7 +36,7 @@ def test_estop_sources_cannot_grow_the_sites_memory():
     link = HandLink(None, "arm0", LinkConfig(), clock=lambda: NOW)
     for k in range(1000):  # stale e-stops from ever new sources: rejected, nothing remembered
         assert not link.receive_estop(EStop(seq=k, t=NOW - 10.0, engage=True, source=f"s{k}").encode())
-    assert len(link._estop_order) == 0 and link.rejected_by_reason == {"stale": 1000}
+    assert len(link._estop_order) == 0 and link.rejected_by_reason == {Rejection.STALE: 1000}
     for k in range(3 * MAX_ESTOP_SOURCES):  # admitted releases from ever new sources: bounded
         assert link.receive_estop(EStop(seq=0, t=NOW, engage=False, source=f"r{k}").encode())
     assert len(link._estop_order) == MAX_ESTOP_SOURCES

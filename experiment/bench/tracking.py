@@ -16,7 +16,7 @@ reports ``tracking``):
   ``detector_false_pct`` of the hidden markers reported, ``detector_swaps_pct`` of the frames
   with both tips detected whose thumb and index are swapped.
 
-``targets`` checks the issue's targets for ``pf``.
+``targets`` checks the README's targets ("Benchmarks") for ``pf``.
 
 ``--seeds A-B`` runs every seed of the range (``--scenario both``: each scenario, ``--jobs``
 in parallel) and reports, per scenario and filter, the ``mean`` and the ``worst`` of every
@@ -149,7 +149,7 @@ def _summary(per_seed: list[dict]) -> dict:
 
 
 def _targets(filters: dict) -> dict:
-    """The issue's targets on the mean / worst over seeds."""
+    """The README's targets ("Benchmarks") on the mean / worst over seeds."""
     if "pf" not in filters:
         return {}
     pf, raw, kf = filters["pf"], filters.get("none"), filters.get("kf")

@@ -229,7 +229,7 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
                 sent["bytes"] += before["bytes_sent"]
                 sent["over_budget"] += before["frames_over_budget"]
         log.info("block %d (video %s) done", block, "on" if video else "off")
-    site_loop = _site_loop_with_video(sub_session, stream_config)
+    site_loop = _site_loop_with_video(sub_session, pub_session, stream_config)
     result = _summary(lat[False], per_block * (VIDEO_BLOCKS // 2), rate_hz)
     off, on = _latency_stats(lat[False]["hand"]), _latency_stats(lat[True]["hand"])
     pipe_off, pipe_on = (1e3 * float(np.median(pipeline_s[v])) for v in (False, True))
@@ -253,8 +253,9 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
     return result
 
 
-def _site_loop_with_video(site_session, stream_config) -> dict:
-    """Deadline misses of the site's 500 Hz loop with its EE camera stream off and on (alternating)."""
+def _site_loop_with_video(site_session, station_session, stream_config) -> dict:
+    """Deadline misses of the site's 500 Hz loop with its EE camera stream off and on (alternating),
+    the stream subscribed to on ``station_session`` (a stream nobody subscribes to sends nothing)."""
     from robot_site.camera_stream import CameraStreamer, SimulatedFrames
     from robot_site.ee_camera import CameraConfig
 
@@ -263,11 +264,13 @@ def _site_loop_with_video(site_session, stream_config) -> dict:
         video = block % 2 == 1
         frames = SimulatedFrames(CameraConfig(), stream_config) if video else None
         streamer = CameraStreamer(site_session, "bench", "ee", frames, stream_config) if video else None
+        viewer = station_session.declare_subscriber(streamer.key, lambda sample: None) if video else None
         try:
             r = deadline_misses(SimulatedSite(), 500.0, SITE_LOOP_S, frames.offer if video else None)
         finally:
             if streamer is not None:
                 sent = streamer.frames_sent
+                viewer.undeclare()
                 streamer.close()
         if video and sent == 0:
             raise RuntimeError("the simulated EE camera stream sent nothing")
