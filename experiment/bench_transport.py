@@ -14,7 +14,7 @@ subscriber's callback, on the same monotonic clock. The ratio hand/raw is the co
 EE camera stream off and on, in the same run: a :class:`~robot_site.camera_stream.CameraStreamer`
 on the subscribing (site) session sends its worst case, frames of noise that JPEG cannot shrink,
 at the default cap (2 Mbit/s, ≤ 15 fps) through the same router to the publishing (station)
-session, where the operator view's :class:`~operator_station.remote_site.RemoteSite` receives and
+session, where the operator view's :class:`~operator_station.view.remote_site.RemoteSite` receives and
 checks them. Reported under ``"with_video"``: the hand sample's median and p99 with the video off
 and on, their ratios (target: p99 on ≤ 1.1 × off), what the stream sent, and the station
 pipeline's time per frame (``StationPipeline.process`` on rendered frames, on this thread) with
@@ -195,8 +195,8 @@ class _NoiseFrames:
 def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dict:
     from operator_station.config import StationConfig
     from operator_station.pipeline import StationPipeline
-    from operator_station.remote_site import RemoteSite
-    from operator_station.cameras.synthetic import FPS, SyntheticSource
+    from operator_station.sim.source import FPS, SyntheticSource
+    from operator_station.view.remote_site import RemoteSite
     from robot_site.camera_stream import CameraStreamer, StreamConfig
 
     stream_config, station_config = StreamConfig(), StationConfig()

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from experiment import trial
 from experiment.processes import Process, Router, free_port
-from operator_station.simulated_operator import OperatorLog
+from operator_station.sim.operator import OperatorLog
 from shared import keys, messages, session
 
 log = logging.getLogger("hmi.distributed")

@@ -18,8 +18,9 @@ import logging
 from experiment import trial
 from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline, to_message
-from operator_station.simulated_operator import SimulatedOperator
-from operator_station.cameras.synthetic import FPS, GloveRenderer
+from operator_station.sim.operator import SimulatedOperator
+from operator_station.sim.renderer import GloveRenderer
+from operator_station.sim.source import FPS
 from robot_site.control import SiteConfig, build_simulated_site
 from shared import config as shared_config
 

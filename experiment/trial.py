@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from operator_station.simulated_operator import OperatorLog
+from operator_station.sim.operator import OperatorLog
 from robot_site.worlds.base import placement_error
 from shared.geometry import matrix_from_quat
 from shared.messages import RobotState, SceneState

@@ -7,7 +7,7 @@ markers, filter, pose + gripper) and in total, in µs. The first ``--warmup`` fr
 (acquisition, caches) are left out.
 
 ``--view`` runs the same measurement a second time with an operator view attached as a
-consumer (``operator_station.view``: its encoder thread drawing and JPEG-encoding at ≤ 15 fps,
+consumer (``operator_station.view.server``: its encoder thread drawing and JPEG-encoding at ≤ 15 fps,
 its web server pushing to one browser-less WebSocket client) and reports, under ``"view"``, the
 pipeline's time with the view, the time of the consumer call on the pipeline's thread, what
 the encoder and the client did, and the ratios to the run without the view (issue 8: within
@@ -27,7 +27,8 @@ import numpy as np
 
 from operator_station.config import FILTER_KINDS, StationConfig
 from operator_station.pipeline import STAGES, StationPipeline
-from operator_station.cameras.synthetic import FPS, SCENARIOS, SyntheticSource
+from operator_station.sim.scenarios import SCENARIOS
+from operator_station.sim.source import FPS, SyntheticSource
 from shared import config as shared_config
 
 log = logging.getLogger("hmi.bench.station")
@@ -104,7 +105,7 @@ def _measure(args: argparse.Namespace, config: StationConfig, consumer=None) -> 
 
 
 def _measure_with_view(args: argparse.Namespace, config: StationConfig, without_us: dict) -> dict:
-    from operator_station.view import OperatorView
+    from operator_station.view.server import OperatorView
 
     view = OperatorView("127.0.0.1", 0, None, config.robot, config.camera.color)
     if not view.start():

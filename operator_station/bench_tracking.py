@@ -37,7 +37,8 @@ import numpy as np
 from operator_station.config import FILTER_KINDS, StationConfig
 from operator_station.pipeline import StationPipeline
 from operator_station.pose import INDEX, MARKER_NAMES, THUMB, GripperHysteresis
-from operator_station.cameras.synthetic import FPS, SCENARIOS, SyntheticSource
+from operator_station.sim.scenarios import SCENARIOS
+from operator_station.sim.source import FPS, SyntheticSource
 from shared import config as shared_config
 from shared.geometry import rotation_angle_rad
 

@@ -1,7 +1,8 @@
 """Configuration of the operator station: TOML (``deploy/station.toml``) → dataclasses.
 
 Loaded with ``shared.config.load(StationConfig, path, overrides)``; every field has a
-default, so a file only lists what it changes. Units are in the names (``_m``, ``_s``,
+default, so a file only lists what it changes. :class:`ViewConfig` (the operator view's rates
+and sizes) is not read from the file: the view uses its defaults. Units are in the names (``_m``, ``_s``,
 ``_px``); hues are OpenCV's 0–179 scale, saturation and value 0–255.
 """
 
@@ -70,7 +71,7 @@ class Extrinsic:
 class CameraConfig:
     """The RGB-D camera: colour intrinsics (the console frame), depth intrinsics and extrinsic.
 
-    Depth is registered to the colour image (DESIGN §3); every 3D point the station reports
+    Depth is registered to the colour image (README, "Cameras"); every 3D point the station reports
     is in the colour camera's frame (x right, y down, z forward, metres).
     """
 
@@ -239,3 +240,27 @@ class StationConfig:
 
     def validate(self) -> None:
         keys.check_robot_id(self.robot)
+
+
+@dataclass
+class ViewConfig:
+    """Operator view settings (rates in Hz, times in s, lengths in m)."""
+
+    max_fps: float = 15.0
+    jpeg_quality: int = 80
+    status_period_s: float = 0.1
+    history_s: float = 10.0
+    speed_window_s: float = 0.2
+    link_timeout_s: float = 0.5
+    depth_range_m: tuple[float, float] = (0.4, 2.0)
+    axis_length_m: float = 0.06
+
+    def validate(self) -> None:
+        if not 0 < self.max_fps <= 60:
+            raise ValueError("max_fps: must be in (0, 60]")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError("jpeg_quality: must be in 1..100")
+        require_positive(self, "status_period_s", "history_s", "speed_window_s", "link_timeout_s", "axis_length_m")
+        near, far = self.depth_range_m
+        if not 0 <= near < far:
+            raise ValueError("depth_range_m: expected [near, far] with 0 ≤ near < far")

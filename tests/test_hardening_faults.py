@@ -28,7 +28,7 @@ from operator_station.pipeline import to_message
 from operator_station.cameras.recorder import Recorder
 from operator_station.cameras.retrying import NotTrackingReporter, RetryingSource
 from operator_station.cameras.base import EndOfStream, SourceError
-from operator_station.cameras.synthetic import SyntheticSource
+from operator_station.sim.source import SyntheticSource
 from robot_site.cli import main as site_main
 from robot_site.driver import SimDriver
 from shared import keys, session

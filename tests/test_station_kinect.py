@@ -21,7 +21,7 @@ from operator_station.cameras import kinect
 from operator_station.config import StationConfig
 from operator_station.cameras.recorder import Recorder
 from operator_station.cameras.base import SourceError
-from operator_station.cameras.synthetic import SyntheticSource
+from operator_station.sim.source import SyntheticSource
 from shared.geometry import matrix_from_quat, rotation_angle_rad
 
 FAKENECT_DIR = Path("/usr/lib/x86_64-linux-gnu/fakenect")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from experiment.trial import Trace, phase_times
-from operator_station.simulated_operator import (GLOVE_HALF_SIZE_M, HOME, OperatorParameters, SimulatedOperator,
-                                                 fitts_duration_s, workspace)
+from operator_station.sim.human import GLOVE_HALF_SIZE_M, HOME, OperatorParameters, fitts_duration_s, workspace
+from operator_station.sim.operator import SimulatedOperator
 from shared.messages import SceneState
 
 PARAMS = OperatorParameters()
@@ -95,7 +95,8 @@ def test_a_closed_glove_leaving_the_view_keeps_the_gripper_closed():
     markers, extrapolated after it vanished, gave a 56 mm aperture and opened them)."""
     from operator_station.config import StationConfig
     from operator_station.pipeline import StationPipeline
-    from operator_station.cameras.synthetic import GloveRenderer, GloveState
+    from operator_station.cameras.truth import GloveState
+    from operator_station.sim.renderer import GloveRenderer
     from shared.geometry import matrix_from_rotation_vector
 
     config = StationConfig()

@@ -7,7 +7,8 @@ import pytest
 
 from operator_station.config import GripperConfig
 from operator_station.pose import INDEX, PALM, THUMB, GripperHysteresis, HandModel, aperture, hand_pose
-from operator_station.cameras.synthetic import NEUTRAL_ORIENTATION, GloveState, glove_markers
+from operator_station.cameras.truth import GloveState
+from operator_station.sim.glove import NEUTRAL_ORIENTATION, glove_markers
 from shared.geometry import matrix_from_rotation_vector, rotation_angle_rad
 
 R0 = NEUTRAL_ORIENTATION @ matrix_from_rotation_vector([0.3, -0.2, 0.4])

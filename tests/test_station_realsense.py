@@ -18,7 +18,7 @@ import pytest
 from operator_station.cli import main
 from operator_station.config import StationConfig
 from operator_station.cameras.realsense import RealSenseRecorder, RealSenseSource, truth_path
-from operator_station.cameras.synthetic import SyntheticSource
+from operator_station.sim.source import SyntheticSource
 from shared.geometry import matrix_from_quat, rotation_angle_rad
 
 N_FRAMES = 45  # 1.5 s of the wave scenario

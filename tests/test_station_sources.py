@@ -11,7 +11,7 @@ from operator_station.cameras.recorder import Recorder, RecorderError
 from operator_station.cameras.replay import ReplaySource
 from operator_station.cameras.factory import open_source
 from operator_station.cameras.base import EndOfStream, Frame, SourceError
-from operator_station.cameras.synthetic import SyntheticSource
+from operator_station.sim.source import SyntheticSource
 from shared import messages
 
 CONFIG = StationConfig()

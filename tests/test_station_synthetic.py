@@ -12,8 +12,11 @@ import pytest
 from operator_station.camera import depth_from_raw, raw_from_depth
 from operator_station.config import CameraIntrinsics, StationConfig
 from operator_station.pose import hand_pose
-from operator_station.cameras.synthetic import (APERTURE_CLOSED_M, NEUTRAL_ORIENTATION, GloveRenderer, GloveState,
-                                        SyntheticSource, glove_markers, occlusion, wave)
+from operator_station.cameras.truth import GloveState
+from operator_station.sim.glove import APERTURE_CLOSED_M, NEUTRAL_ORIENTATION, glove_markers
+from operator_station.sim.renderer import GloveRenderer
+from operator_station.sim.scenarios import occlusion, wave
+from operator_station.sim.source import SyntheticSource
 from operator_station.tracker import hsv_mask
 from shared import config as shared_config
 from shared.geometry import matrix_from_rotation_vector
@@ -191,7 +194,7 @@ def test_depth_is_taken_apart_from_colour_and_colour_is_smeared_by_motion():
 
 
 def test_specular_highlight_desaturates_markers_at_the_mirror_tilt():
-    from operator_station.cameras.kinect_model import LIGHT_DIR, reflected_gain
+    from operator_station.sim.kinect_model import LIGHT_DIR, reflected_gain
     p = np.array([0.0, 0.0, 1.1])
     view = -p / np.linalg.norm(p)
     mirror = (LIGHT_DIR + view) / np.linalg.norm(LIGHT_DIR + view)

@@ -10,7 +10,10 @@ from operator_station.config import StationConfig
 from operator_station.markers import MarkerDetector
 from operator_station.pipeline import StationPipeline
 from operator_station.pose import INDEX, PALM, THUMB
-from operator_station.cameras.synthetic import NEUTRAL_ORIENTATION, GloveRenderer, GloveState, SyntheticSource
+from operator_station.cameras.truth import GloveState
+from operator_station.sim.glove import NEUTRAL_ORIENTATION
+from operator_station.sim.renderer import GloveRenderer
+from operator_station.sim.source import SyntheticSource
 from operator_station.tracker import CamShiftTracker
 from shared.geometry import matrix_from_rotation_vector
 

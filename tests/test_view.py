@@ -24,10 +24,12 @@ from experiment.processes import Process, Router, free_port, wait_for_port
 from operator_station.cli import main
 from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline
-from operator_station.cameras.synthetic import SyntheticSource
-from operator_station.remote_site import RemoteSite
-from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address
-from operator_station.view_render import render
+from operator_station.config import ViewConfig
+from operator_station.sim.source import SyntheticSource
+from operator_station.view.remote_site import RemoteSite
+from operator_station.view.render import render
+from operator_station.view.server import OperatorView, open_view, parse_address
+from operator_station.view.speed import SpeedMeter
 from robot_site.ee_camera import CameraConfig
 from robot_site.loader import load_robot
 from robot_site.model_server import describe

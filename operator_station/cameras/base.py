@@ -1,4 +1,4 @@
-"""RGB-D frame sources, the interface every camera implements (DESIGN §3).
+"""RGB-D frame sources, the interface every camera implements.
 
 A :class:`Frame` has a capture time, a 480×640×3 BGR colour image and a 480×640 depth
 image in metres registered to the colour image (NaN = no reading). Every source has
@@ -7,7 +7,8 @@ image in metres registered to the colour image (NaN = no reading). Every source 
 
 Source specs for :func:`operator_station.cameras.factory.open_source`:
 
-``synthetic:<scenario>``  rendered glove with ground truth (``operator_station.cameras.synthetic``)
+``synthetic:<scenario>``  rendered glove with ground truth (``operator_station.sim.source``)
+``synthetic:operator``    the simulated operator's glove; needs a Zenoh session (``operator_station.sim.operator_source``)
 ``replay:<dir>``          a fakenect-format recording directory (``operator_station.cameras.replay``)
 ``kinect``                Kinect v1 through libfreenect (``operator_station.cameras.kinect``)
 ``realsense[:SERIAL]``    Intel RealSense D4xx through librealsense (``operator_station.cameras.realsense``)
@@ -17,12 +18,12 @@ Source specs for :func:`operator_station.cameras.factory.open_source`:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from operator_station.cameras.synthetic import GloveTruth
+from operator_station.cameras.truth import GloveTruth
+
 
 class SourceError(RuntimeError):
     """A source that cannot deliver frames; the message says which and why."""

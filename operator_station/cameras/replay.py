@@ -28,7 +28,7 @@ import numpy as np
 from operator_station.camera import color_from_rgb_bytes, depth_from_raw_bytes, register_to_color
 from operator_station.config import CameraConfig
 from operator_station.cameras.base import EndOfStream, Frame, FramePairer, SourceError
-from operator_station.cameras.synthetic import GloveState, GloveTruth
+from operator_station.cameras.truth import GloveState, GloveTruth
 
 _NAME = re.compile(r"^([rda])-(\d+(?:\.\d*)?)-(\d+)(?:[.-].*)?$")
 _HEADER = re.compile(rb"^(P[56]) (\d+) (\d+) (\d+)\n")

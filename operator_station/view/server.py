@@ -1,4 +1,4 @@
-"""The operator view: a live web page at the station (issue 8).
+"""The operator view: a live web page at the station (README, "Operator view").
 
 ``hmi-station --view HOST:PORT`` (default ``127.0.0.1:8080``, off with ``--no-view``) serves,
 with aiohttp, a page that shows at a glance whether the glove is tracked and what the robot
@@ -14,7 +14,7 @@ is doing:
   (no telemetry for more than ``link_timeout_s`` = link down);
 * a plot of the last ``history_s`` seconds of hand speed (station) and end-effector speed
   (site), and of K and d;
-* the remote site (issue 14, :mod:`operator_station.remote_site`): a three.js 3D view of the
+* the remote site (:mod:`operator_station.view.remote_site`): a three.js 3D view of the
   arm from the site's description (``hmi/<robot>/model``) at the joint positions of every
   ``RobotState``, with block and target from ``hmi/<robot>/scene``, and the EE camera's JPEG
   frames from ``hmi/<robot>/camera/ee`` with their age;
@@ -50,54 +50,29 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlparse
 
 import cv2
-import numpy as np
 from aiohttp import WSCloseCode, WSMsgType, web
 
-from operator_station.config import CameraIntrinsics
-from operator_station.pipeline import HandEstimate
-from operator_station.remote_site import RemoteSite
 from operator_station.cameras.base import Frame
-from operator_station.view_push import BrowserClient
-from operator_station.view_render import render
+from operator_station.config import CameraIntrinsics, ViewConfig
+from operator_station.pipeline import HandEstimate
+from operator_station.view.push import BrowserClient
+from operator_station.view.remote_site import RemoteSite
+from operator_station.view.render import render
+from operator_station.view.speed import SpeedMeter
 from shared import keys, messages
-from shared.config import require_positive
 from shared.estop import next_seq
 from shared.session import declare_publisher
 
 log = logging.getLogger("hmi.station.view")
 
 DEFAULT_ADDRESS = "127.0.0.1:8080"
-STATIC_DIR = Path(__file__).with_name("view_static")
+STATIC_DIR = Path(__file__).with_name("static")
 KINDS = ("color", "depth")
 ESTOP_SOURCE = "station-view"
-
-@dataclass
-class ViewConfig:
-    """Operator view settings (rates in Hz, times in s, lengths in m)."""
-
-    max_fps: float = 15.0
-    jpeg_quality: int = 80
-    status_period_s: float = 0.1
-    history_s: float = 10.0
-    speed_window_s: float = 0.2
-    link_timeout_s: float = 0.5
-    depth_range_m: tuple[float, float] = (0.4, 2.0)
-    axis_length_m: float = 0.06
-
-    def validate(self) -> None:
-        if not 0 < self.max_fps <= 60:
-            raise ValueError("max_fps: must be in (0, 60]")
-        if not 1 <= self.jpeg_quality <= 100:
-            raise ValueError("jpeg_quality: must be in 1..100")
-        require_positive(self, "status_period_s", "history_s", "speed_window_s", "link_timeout_s", "axis_length_m")
-        near, far = self.depth_range_m
-        if not 0 <= near < far:
-            raise ValueError("depth_range_m: expected [near, far] with 0 ≤ near < far")
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -107,31 +82,6 @@ def parse_address(text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or int(port) > 65535:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT (e.g. {DEFAULT_ADDRESS}), got {text!r}")
     return host, int(port)
-
-
-class SpeedMeter:
-    """Speed of a point, m/s: the secant ``|p(t) − p(t₀)| / (t − t₀)`` from the newest sample
-    back to the newest one at least ``window_s`` older (or the oldest, at the start), which
-    averages out the per-sample noise of an estimate."""
-
-    def __init__(self, window_s: float) -> None:
-        self.window_s = window_s
-        self.samples: collections.deque[tuple[float, np.ndarray]] = collections.deque()
-
-    def update(self, t_s: float, position_m) -> float | None:
-        """Add a sample; the speed, or None until two samples span some time."""
-        if self.samples and t_s <= self.samples[-1][0]:
-            self.samples.clear()  # time went back: a restarted sender
-        self.samples.append((t_s, np.asarray(position_m, dtype=float)))
-        while len(self.samples) > 2 and t_s - self.samples[1][0] >= self.window_s:
-            self.samples.popleft()
-        t0, p0 = self.samples[0]
-        if t_s <= t0:
-            return None
-        return float(np.linalg.norm(self.samples[-1][1] - p0) / (t_s - t0))
-
-    def reset(self) -> None:
-        self.samples.clear()
 
 
 def _num(x, digits: int = 4) -> float | None:

@@ -1,7 +1,8 @@
-"""``synthetic:operator``: the glove as the simulated operator moves it (DESIGN.md §5).
+"""``synthetic:operator``: the glove as the simulated operator moves it.
 
-Frames come from the synthetic renderer (``synthetic.SyntheticSource``, real time, 30 fps), but
-the hand pose is the :class:`~operator_station.simulated_operator.SimulatedOperator`'s, who
+Frames come from the synthetic renderer (:class:`~operator_station.sim.source.SyntheticSource`,
+real time, 30 fps), but the hand pose is the
+:class:`~operator_station.sim.operator.SimulatedOperator`'s, who
 watches the remote scene on ``hmi/<robot>/scene`` (what the operator's video would show). The
 stream ends when the operator is done with the task; the operator's log (corrections, phases,
 time) is written as JSON if a path is given.
@@ -16,10 +17,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from operator_station.config import StationConfig
-from operator_station.simulated_operator import SimulatedOperator
 from operator_station.cameras.base import EndOfStream, Frame
-from operator_station.cameras.synthetic import GloveState, SyntheticSource
+from operator_station.cameras.truth import GloveState
+from operator_station.config import StationConfig
+from operator_station.sim.operator import SimulatedOperator
+from operator_station.sim.source import SyntheticSource
 from shared import keys
 from shared.messages import ProtocolError, SceneState, decode
 

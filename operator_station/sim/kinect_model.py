@@ -1,6 +1,6 @@
 """The Kinect v1 sensor model: what a real Kinect does to the depth and colour of a scene.
 
-The synthetic renderer (:mod:`operator_station.cameras.synthetic`) draws the scene exactly and hands
+The synthetic renderer (:mod:`operator_station.sim.renderer`) draws the scene exactly and hands
 it to this model. Every effect below is taken from measurements of the Kinect v1 in the
 literature and stays fixed (it is never tuned to make a filter look better):
 

@@ -1,4 +1,4 @@
-// Operator view (operator_station/view.py): JPEG frames and JSON status over one WebSocket.
+// Operator view (operator_station/view/server.py): JPEG frames and JSON status over one WebSocket.
 // The remote site's model, pose and scene go to the 3D view (view3d.js) as "hmi-site" events;
 // an "ee_frame" text announces that the next binary message is the EE camera's JPEG.
 "use strict";

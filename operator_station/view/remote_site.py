@@ -1,4 +1,4 @@
-"""The remote site as the operator page shows it: the arm in 3D and the EE camera (issue 14).
+"""The remote site as the operator page shows it: the arm in 3D and the EE camera.
 
 :class:`RemoteSite` gathers, from Zenoh, what the page's 3D view and EE image need, and hands
 each item, as the text (JSON) or bytes the browser receives, to a ``push(slot, value)``

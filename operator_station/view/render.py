@@ -1,21 +1,16 @@
-"""Drawing the operator view's station image (:mod:`operator_station.view`): the colour or
+"""Drawing the operator view's station image (:mod:`operator_station.view.server`): the colour or
 depth image annotated with the CamShift window (paper §3.2), the markers (§3.3, §4), the hand
 frame (§4.3) and the TRACKING / LOST banner."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import cv2
 import numpy as np
 
 from operator_station.camera import project
-from operator_station.config import CameraIntrinsics
-from operator_station.pipeline import HandEstimate, check_frame
 from operator_station.cameras.base import Frame
-
-if TYPE_CHECKING:
-    from operator_station.view import ViewConfig
+from operator_station.config import CameraIntrinsics, ViewConfig
+from operator_station.pipeline import HandEstimate, check_frame
 
 MARKER_BGR = ((40, 40, 230), (230, 120, 20), (230, 200, 40))  # red palm, blue tips
 AXIS_BGR = ((0, 0, 255), (0, 200, 0), (255, 60, 0))  # hand x, y, z

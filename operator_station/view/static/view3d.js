@@ -1,4 +1,4 @@
-// 3D view of the remote site (operator_station/remote_site.py, issue 14), drawn with three.js
+// 3D view of the remote site (operator_station/view/remote_site.py), drawn with three.js
 // (vendored in /static/vendor/three: no internet needed). The arm is built from the robot's
 // description (hmi/<robot>/model, docs/protocol.md "model"): joint i's frame sits on its parent's
 // at its placement and turns about its axis by q[state_index], so
