@@ -21,6 +21,7 @@ import numpy as np
 
 from experiment.processes import Process, Router, free_port
 from shared import keys, messages, session
+from shared.messages import Mode
 
 log = logging.getLogger("hmi.bench.e2e")
 
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> dict:
         state = messages.decode(sample.payload.to_bytes(), messages.RobotState)
         with lock:
             modes[state.mode] = modes.get(state.mode, 0) + 1
-            if state.mode == "TRACK" and state.hand_seq is not None and state.hand_latency_s is not None:
+            if state.mode == Mode.TRACK and state.hand_seq is not None and state.hand_latency_s is not None:
                 latencies.setdefault(state.hand_seq, state.hand_latency_s)
 
     with Router(listen=[endpoint]):

@@ -48,6 +48,7 @@ import numpy as np
 
 from experiment.live import Checklist, LiveSite, rss_kib
 from experiment.processes import Process
+from shared.messages import Mode
 
 log = logging.getLogger("hmi.bench.soak")
 
@@ -192,8 +193,8 @@ def _analyse(records: list[dict], dropouts: list[dict]) -> dict:
     states = [r["state"] for r in records]
     t = np.array([s["t"] for s in states])
     ee = np.array([s["ee_position_m"] for s in states])
-    tracking = np.array([s["mode"] == "TRACK" for s in states])
-    holds = [i for i in range(1, len(states)) if tracking[i - 1] and states[i]["mode"] == "HOLD"]
+    tracking = np.array([s["mode"] == Mode.TRACK for s in states])
+    holds = [i for i in range(1, len(states)) if tracking[i - 1] and states[i]["mode"] == Mode.HOLD]
     resumes = [i for i in range(2, len(states)) if tracking[i] and not tracking[i - 1]]
     jumps, travels = [], []
     for i in resumes:
@@ -225,7 +226,7 @@ def _analyse(records: list[dict], dropouts: list[dict]) -> dict:
         "max_ee_travel_first_100ms_after_resume_mm": round(max(travels), 3) if travels else None,
         "tracking_share_pct": round(100.0 * float(np.mean(tracking)), 1) if len(tracking) else 0.0,
         "violations": max((s.get("violations") or 0) for s in states) if states else None,
-        "fault_states": sum(s["mode"] == "FAULT" for s in states),
+        "fault_states": sum(s["mode"] == Mode.FAULT for s in states),
         "deadline_misses": counters.get("overruns"),
         "deadline_miss_pct": round(100.0 * counters.get("overruns", 0) / cycles, 4) if cycles else None,
         "control_cycles": cycles,

@@ -197,7 +197,8 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
     from operator_station.pipeline import StationPipeline
     from operator_station.remote_site import RemoteSite
     from operator_station.cameras.synthetic import FPS, SyntheticSource
-    from robot_site.camera_stream import CameraStreamer, StreamConfig
+    from robot_site.camera_stream import CameraStreamer
+    from robot_site.config import StreamConfig
 
     stream_config, station_config = StreamConfig(), StationConfig()
     total = (VIDEO_BLOCKS + 1) * PIPELINE_FRAMES  # one block of warm-up, then one per block, in sequence
@@ -265,13 +266,13 @@ def _site_loop_with_video(site_session, stream_config) -> dict:
     """Deadline misses of the site's 500 Hz loop with its EE camera stream off and on (alternating)."""
     from robot_site.bench_site import _deadline_misses
     from robot_site.camera_stream import CameraStreamer, SimulatedFrames
-    from robot_site.ee_camera import CameraConfig
+    from robot_site.config import EECameraConfig
 
     args = argparse.Namespace(model="grb3016", mapping="amt", seconds=SITE_LOOP_S)
     cycles, misses = {False: 0, True: 0}, {False: 0, True: 0}
     for block in range(6):
         video = block % 2 == 1
-        frames = SimulatedFrames(CameraConfig(), stream_config) if video else None
+        frames = SimulatedFrames(EECameraConfig(), stream_config) if video else None
         streamer = CameraStreamer(site_session, "bench", "ee", frames, stream_config) if video else None
         try:
             r = _deadline_misses(args, 500.0, frames.offer if video else None)

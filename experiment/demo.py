@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from experiment import report, trial
-from robot_site.worlds.factory import WORLD_KINDS
+from robot_site.config import WORLD_KINDS
 from shared.logs import setup_logging
 
 log = logging.getLogger("hmi.demo")

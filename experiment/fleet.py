@@ -27,9 +27,10 @@ import msgspec
 
 from experiment.bench_transport import _sample as hand_sample
 from shared import keys, messages, session
+from shared.messages import Mode
 
 STATE = messages.RobotState(
-    seq=0, t=0.0, mode="TRACK", reason="fleet benchmark", q_rad=(0.0,) * 6, dq_rad_s=(0.0,) * 6,
+    seq=0, t=0.0, mode=Mode.TRACK, reason="fleet benchmark", q_rad=(0.0,) * 6, dq_rad_s=(0.0,) * 6,
     ee_position_m=(0.4, 0.0, 0.3), ee_orientation_wxyz=(0.0, 1.0, 0.0, 0.0), distance_m=None, amt_scale=1.0,
     gripper_closed=False, hand_age_s=0.02, overruns=0, rejected=0)
 

@@ -38,9 +38,10 @@ import msgpack
 import numpy as np
 
 from experiment.live import Checklist, LiveSite, cpu_s
-from robot_site.link import LinkConfig
+from robot_site.config import LinkConfig
 from shared import keys, messages
 from shared import session as zsession
+from shared.messages import Mode
 
 P0_M = (0.0, 0.0, 0.8)
 CIRCLE_M, CIRCLE_S = 0.05, 4.0
@@ -88,7 +89,7 @@ class EStopProbes:
         self.seq += 1
         self._start, self._sent_at = self.tel.count(), time.time()
         self.pub.put(messages.EStop(seq=self.seq, t=self._sent_at, engage=engage, source="flood-probe").encode())
-        self._waiting_for = "ESTOP" if engage else "TRACK"
+        self._waiting_for = Mode.ESTOP if engage else Mode.TRACK
         if engage:
             self.engaged_at.append(self._sent_at)
 
@@ -101,7 +102,7 @@ class EStopProbes:
         late = time.time() - self._sent_at > self.timeout_s
         if seen is None and not late:
             return
-        if self._waiting_for == "ESTOP":
+        if self._waiting_for == Mode.ESTOP:
             self._send(engage=False)
         else:
             self._waiting_for = None
@@ -114,7 +115,7 @@ class EStopProbes:
         states = self.tel.since(0)
         out = []
         for sent in self.engaged_at:
-            t = next((s.t for s in states if s.mode == "ESTOP" and s.t >= sent - period_s), None)
+            t = next((s.t for s in states if s.mode == Mode.ESTOP and s.t >= sent - period_s), None)
             out.append(None if t is None else round((t - sent) * 1e3, 2))
         return out
 
@@ -277,7 +278,7 @@ def _holds(records: list[dict], t0: float, t1: float, timeout_s: float) -> dict[
     out = {"with_samples_arriving": 0, "with_nothing_arriving": 0}
     for prev, rec in zip(records, records[1:]):
         t = rec["state"]["t"]
-        if not t0 <= t <= t1 or rec["state"]["mode"] != "HOLD" or prev["state"]["mode"] == "HOLD":
+        if not t0 <= t <= t1 or rec["state"]["mode"] != Mode.HOLD or prev["state"]["mode"] == Mode.HOLD:
             continue
         window = [r["counters"]["received"]["hand"] for r in records if t - timeout_s <= r["state"]["t"] <= t]
         out["with_samples_arriving" if window and window[-1] > window[0] else "with_nothing_arriving"] += 1
@@ -314,9 +315,9 @@ def failures(result: dict, targets: bool = True) -> list[str]:
     need = checks.need
     checks.site_survived(r)
     if targets:
-        need(set(r["modes"]) == {"TRACK"}, f"modes during the flood: {r['modes']}")
+        need(set(r["modes"]) == {Mode.TRACK}, f"modes during the flood: {r['modes']}")
     else:  # a test on a loaded machine: a hold is the site's fault only if samples kept arriving
-        need(set(r["modes"]) <= {"TRACK", "HOLD"} and r["holds_with_samples_arriving"] == 0,
+        need(set(r["modes"]) <= {Mode.TRACK, Mode.HOLD} and r["holds_with_samples_arriving"] == 0,
              f"modes during the flood: {r['modes']}, {r['holds_with_samples_arriving']} holds while samples arrived")
     need(r["site_rejected"] == 0, f"{r['site_rejected']} valid samples rejected")
     need(r["site_accepted"] <= r["site_cycles"], f"{r['site_accepted']} samples stepped in {r['site_cycles']} cycles")

@@ -66,10 +66,10 @@ import numpy as np
 import zenoh
 
 from experiment.live import Checklist, LiveSite, rss_kib
-from robot_site.amt import AMTConfig
-from robot_site.link import LinkConfig
+from robot_site.config import AMTConfig
+from robot_site.config import LinkConfig
 from shared import keys, messages
-from shared.messages import EStop, HandSample, ProtocolError, Rejection, decode
+from shared.messages import EStop, HandSample, Mode, ProtocolError, Rejection, decode
 
 log = logging.getLogger("hmi.fuzz")
 
@@ -367,7 +367,7 @@ def _estop_body(seq: int, t: float, engage: bool = True) -> dict:
 
 def _other_messages() -> dict[str, list[bytes]]:
     t = 1.7e9
-    state = messages.RobotState(seq=1, t=t, mode="TRACK", reason="", q_rad=(0.0,) * 6, dq_rad_s=(0.0,) * 6,
+    state = messages.RobotState(seq=1, t=t, mode=Mode.TRACK, reason="", q_rad=(0.0,) * 6, dq_rad_s=(0.0,) * 6,
                                 ee_position_m=(0.4, 0.0, 0.25), ee_orientation_wxyz=(1.0, 0.0, 0.0, 0.0),
                                 distance_m=None, amt_scale=1.0, gripper_closed=False, hand_age_s=None,
                                 overruns=0, rejected=0)
@@ -505,7 +505,7 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
         # warm-up: the station alone until the site tracks
         t_warm = time.time()
         start = tel.count()
-        while tel.wait_for(lambda s: s.mode == "TRACK", 0.0, start) is None and time.time() - t_warm < 15.0:
+        while tel.wait_for(lambda s: s.mode == Mode.TRACK, 0.0, start) is None and time.time() - t_warm < 15.0:
             station.send(time.time(), P0_M)
             time.sleep(1.0 / LEGIT_RATE_HZ)
         for _ in range(15):
@@ -584,7 +584,7 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
         "estop_releases_admitted": estops.sent,
         "violations": max((s.violations or 0) for s in states),
         "driver_commands": counters.get("commands"),
-        "fault_states": sum(s.mode == "FAULT" for s in states),
+        "fault_states": sum(s.mode == Mode.FAULT for s in states),
         "campaign_modes": dict(collections.Counter(s.mode for s in campaign)),
         "site_alive_at_end": alive,
         "site_exit_code": code,
@@ -653,18 +653,18 @@ def _estop_check(station: LegitStation, zs, robot: str, tel) -> dict:
         stopped = None
         for _ in range(int(1.5 * LEGIT_RATE_HZ)):  # the station streams on: the e-stop latches anyway
             station.send(time.time(), P0_M)
-            stopped = stopped or tel.wait_for(lambda s: s.mode == "ESTOP", 0.0, start)
+            stopped = stopped or tel.wait_for(lambda s: s.mode == Mode.ESTOP, 0.0, start)
             time.sleep(1.0 / LEGIT_RATE_HZ)
         last = tel.latest()
         out["engage_to_estop_ms"] = None if stopped is None else round((stopped.t - t_engage) * 1e3, 1)
-        out["still_estop_after_1_5_s"] = last.mode == "ESTOP"
+        out["still_estop_after_1_5_s"] = last.mode == Mode.ESTOP
         out["joint_speed_after_1_5_s_rad_s"] = max(map(abs, last.dq_rad_s))
         start = tel.count()
         pub.put(EStop(seq=2, t=time.time(), engage=False, source="fuzz-check").encode())
         resumed = None
         for _ in range(int(LEGIT_RATE_HZ)):
             station.send(time.time(), P0_M)
-            resumed = resumed or tel.wait_for(lambda s: s.mode == "TRACK", 0.0, start)
+            resumed = resumed or tel.wait_for(lambda s: s.mode == Mode.TRACK, 0.0, start)
             time.sleep(1.0 / LEGIT_RATE_HZ)
         out["tracking_after_release"] = resumed is not None
     finally:
@@ -694,10 +694,10 @@ def failures(result: dict) -> list[str]:
     need(r["site_accepted"] <= r["legit_samples_sent"] + replays,
          f"site accepted {r['site_accepted']} hand samples: the station sent {r['legit_samples_sent']}")
     modes = r["campaign_modes"]
-    need(set(modes) == {"TRACK"}, f"modes during the campaign: {modes}")
+    need(set(modes) == {Mode.TRACK}, f"modes during the campaign: {modes}")
     need(r["moves_checked"] >= 1 and r["ee_follow_error_max_mm"] <= MAX_FOLLOW_ERROR_MM,
          f"EE did not follow the hand: errors {r['ee_follow_error_mm']} mm (max {MAX_FOLLOW_ERROR_MM})")
-    need(r["wild"]["violations"] == 0 and "FAULT" not in r["wild"]["modes"], f"wild phase: {r['wild']}")
+    need(r["wild"]["violations"] == 0 and Mode.FAULT not in r["wild"]["modes"], f"wild phase: {r['wild']}")
     e = r["estop_check"]
     need(e["engage_to_estop_ms"] is not None and e["still_estop_after_1_5_s"]
          and e["joint_speed_after_1_5_s_rad_s"] < 1e-6 and e["tracking_after_release"], f"e-stop check: {e}")

@@ -20,7 +20,8 @@ from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline, to_message
 from operator_station.simulated_operator import SimulatedOperator
 from operator_station.cameras.synthetic import FPS, GloveRenderer
-from robot_site.control import SiteConfig, build_simulated_site
+from robot_site.config import SiteConfig
+from robot_site.control import build_site
 from shared import config as shared_config
 
 log = logging.getLogger("hmi.lockstep")
@@ -40,7 +41,7 @@ def run_trial(mapping: str, seed: int, max_time_s: float = trial.MAX_TRIAL_S,
     """Run one trial on the simulated clock in the ``world`` kind of world and return its result;
     ``settings``: dotted site settings applied under the experiment's own."""
     cfg = site_config(mapping, seed, world=world, settings=settings)
-    site, world = build_simulated_site(cfg)
+    site, world = build_site(cfg)
     station_cfg = StationConfig()
     renderer = GloveRenderer(station_cfg.camera.color, seed=seed)
     station = StationPipeline(station_cfg)

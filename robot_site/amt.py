@@ -69,66 +69,13 @@ the markers would turn edge-on to the camera).
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from shared.config import require_positive
-from shared.geometry import CONSOLE_TO_BASE, matrix_from_quat, rotation_vector
+from robot_site.config import AMTConfig
+from shared.geometry import matrix_from_quat, rotation_vector
 from shared.messages import HandSample
-
-MAPPINGS = ("amt", "direct", "position")
-ROTATION_AXES = ("all", "vertical")
-
-
-@dataclass
-class AMTConfig:
-    """AMT parameters (module docstring gives the reasons for the defaults)."""
-
-    mapping: str = "amt"
-    scale_fine: float = 0.8
-    scale_coarse: float = 1.25
-    scale_neutral: float = 1.25
-    rot_scale_fine: float = 0.7
-    rot_scale_coarse: float = 1.25
-    rot_scale_neutral: float = 1.25
-    distance_near_m: float = 0.13
-    distance_far_m: float = 0.20
-    v_min_m_s: float = 0.01
-    v_max_m_s: float = 0.4
-    v_min_depth_m_s: float = 0.025
-    w_min_rad_s: float = 0.15
-    w_min_tilt_rad_s: float = 0.5
-    w_max_rad_s: float = 2.0
-    velocity_window: int = 6
-    #: "all": the hand's full angular velocity; "vertical": only its component about the base z
-    #: axis (tool yaw), for table-top pick-and-place where the tool stays vertical
-    rotation_axes: str = "all"
-    max_sample_gap_s: float = 0.15
-    #: rotation console → robot base (3×3, rows), a proper rotation
-    console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in CONSOLE_TO_BASE])
-
-    def validate(self) -> None:
-        if self.mapping not in MAPPINGS:
-            raise ValueError(f"mapping: expected one of {MAPPINGS}, got {self.mapping!r}")
-        require_positive(self, "scale_fine", "scale_coarse", "scale_neutral", "rot_scale_fine", "rot_scale_coarse",
-                    "rot_scale_neutral", "v_max_m_s", "w_max_rad_s", "max_sample_gap_s")
-        if not (self.scale_fine <= self.scale_coarse and self.rot_scale_fine <= self.rot_scale_coarse):
-            raise ValueError("scale_fine must be <= scale_coarse (and rot_scale_fine <= rot_scale_coarse)")
-        if self.rotation_axes not in ROTATION_AXES:
-            raise ValueError(f"rotation_axes: expected one of {ROTATION_AXES}, got {self.rotation_axes!r}")
-        if not 2 <= self.velocity_window <= 30:
-            raise ValueError(f"velocity_window: expected 2..30 samples, got {self.velocity_window}")
-        if not 0 <= self.distance_near_m < self.distance_far_m:
-            raise ValueError("distance_near_m must be >= 0 and < distance_far_m")
-        if not all(0 <= lo < hi for lo, hi in ((self.v_min_m_s, self.v_max_m_s), (self.v_min_depth_m_s, self.v_max_m_s),
-                                               (self.w_min_rad_s, self.w_max_rad_s),
-                                               (self.w_min_tilt_rad_s, self.w_max_rad_s))):
-            raise ValueError("thresholds: need 0 <= v_min, v_min_depth < v_max and 0 <= w_min, w_min_tilt < w_max")
-        R = np.asarray(self.console_to_base, float)
-        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-            raise ValueError("console_to_base: expected a 3×3 rotation matrix (orthonormal, det +1)")
-
 
 def _smoothstep(d: float, near: float, far: float) -> float:
     """Quintic smoothstep 6u⁵ − 15u⁴ + 10u³ of u = (d − near)/(far − near) clipped to [0, 1]."""

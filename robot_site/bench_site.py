@@ -7,7 +7,7 @@
    cycle by cycle on ``perf_counter``. Quoted: median and p99 over all cycles, over the cycles
    without the camera, and over the camera cycles; plus the two big stages alone (``ik.solve``,
    ``VelocityTrajectory.update``).
-2. Deadline misses: the CLI's :class:`~robot_site.cli.FixedRateLoop` at 500 Hz and at 1 kHz for
+2. Deadline misses: the CLI's :class:`~robot_site.runtime.FixedRateLoop` at 500 Hz and at 1 kHz for
    ``--seconds`` each, running the same step plus the CLI's 50 Hz telemetry (RobotState and
    SceneState built and encoded), with samples arriving at 30 Hz. A miss is a cycle that ends
    after the next cycle's release.
@@ -39,14 +39,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _rig(args, rate_hz: float):
-    from robot_site.control import SiteConfig, build_simulated_site
+    from robot_site.config import SiteConfig
+    from robot_site.control import build_site
 
     config = SiteConfig()
     config.robot.model = args.model
     config.amt.mapping = args.mapping
     config.world.kind = args.world
     config.control.rate_hz = rate_hz
-    return build_simulated_site(config)
+    return build_site(config)
 
 
 def _hand(seq: int, t: float):
@@ -107,7 +108,7 @@ def _compute_time(args) -> dict:
 def _deadline_misses(args, rate_hz: float, on_telemetry=None) -> dict:
     """The loop's misses; ``on_telemetry(now, world)`` runs with the telemetry (as the CLI's
     hand-over of a camera snapshot does)."""
-    from robot_site.cli import FixedRateLoop
+    from robot_site.runtime import FixedRateLoop
 
     controller, world = _rig(args, rate_hz)
     loop = FixedRateLoop(rate_hz)

@@ -30,46 +30,22 @@ import dataclasses
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from typing import Protocol
 
 import cv2
 import numpy as np
 
-from robot_site.ee_camera import CameraConfig, SimulatedEECamera
+from robot_site.config import EECameraConfig, StreamConfig
+from robot_site.ee_camera import SimulatedEECamera
 from shared import keys
 from shared.messages import CameraFrame
 from shared.session import declare_publisher
 
 log = logging.getLogger(__name__)
 
-MAX_FPS = 15.0
 QUALITY_STEP = 10
 LOW_WATER = 0.6
 MIN_FPS = 1.0
-
-
-@dataclass
-class StreamConfig:
-    """The camera stream to the operator (``[stream]`` in site.toml)."""
-
-    enabled: bool = True
-    max_fps: float = MAX_FPS
-    width_px: int = 320
-    height_px: int = 240
-    max_bitrate_mbit_s: float = 2.0
-    quality_max: int = 80
-    quality_min: int = 20
-
-    def validate(self) -> None:
-        if not 0 < self.max_fps <= MAX_FPS:
-            raise ValueError(f"max_fps: {self.max_fps} outside (0, {MAX_FPS:g}]")
-        if not (16 <= self.width_px <= 4096 and 16 <= self.height_px <= 4096):
-            raise ValueError("width_px, height_px: expected 16..4096 pixels")
-        if not self.max_bitrate_mbit_s > 0:
-            raise ValueError(f"max_bitrate_mbit_s: {self.max_bitrate_mbit_s} must be > 0")
-        if not 1 <= self.quality_min <= self.quality_max <= 100:
-            raise ValueError("quality_min, quality_max: expected 1 ≤ quality_min ≤ quality_max ≤ 100")
 
 
 class FrameSource(Protocol):
@@ -81,7 +57,7 @@ class SimulatedFrames:
     """The simulated EE camera at display size; :meth:`offer` (control loop) stores the world's
     TCP pose and goal marker, :meth:`frame` (stream thread) renders them."""
 
-    def __init__(self, camera: CameraConfig, stream: StreamConfig):
+    def __init__(self, camera: EECameraConfig, stream: StreamConfig):
         scale_x, scale_y = stream.width_px / camera.width_px, stream.height_px / camera.height_px
         display = dataclasses.replace(camera, width_px=stream.width_px, height_px=stream.height_px,
                                       fx_px=camera.fx_px * scale_x, fy_px=camera.fy_px * scale_y)
@@ -206,7 +182,7 @@ class CameraStreamer:
         self._publisher.undeclare()
 
 
-def open_ee_stream(session, robot: str, stream: StreamConfig, camera: CameraConfig, ee_camera) -> tuple[
+def open_ee_stream(session, robot: str, stream: StreamConfig, camera: EECameraConfig, ee_camera) -> tuple[
         CameraStreamer | None, SimulatedFrames | None]:
     """The EE camera's stream for the site: simulated frames (returned, for the control loop to
     :meth:`~SimulatedFrames.offer` snapshots to) or a real camera's; (None, None) when disabled."""

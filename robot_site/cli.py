@@ -1,4 +1,6 @@
-"""``hmi-site``: the robot site process (DESIGN.md §4).
+"""``hmi-site``: the robot site process. It parses the flags and the configuration and wires the
+stages; the cycle itself is :class:`robot_site.cycle.SiteCycle`, run by
+:class:`robot_site.runtime.FixedRateLoop`.
 
 A fixed-rate real-time loop (default 500 Hz) calls :meth:`SiteController.step` with the newest
 hand sample from Zenoh (:class:`~robot_site.link.HandLink`), the station's liveliness and any
@@ -16,124 +18,38 @@ change (an e-stop shows in the telemetry within one control period).
 A control cycle that raises (a bug, a driver's I/O error) latches FAULT: no further command, the
 reason in the telemetry and the log; the process keeps running and reporting.
 
-Scheduling: cycle k is released at ``t0 + k·T`` on ``time.perf_counter`` (sleep until the
-release). A cycle that ends after the next release is an *overrun* (a deadline miss); when the
-loop falls a whole period behind it skips the lost releases instead of bursting commands. The
-controller's clock (:class:`SlewedClock`) is UNIX time that never jumps: monotonic, slewed toward
-the system clock by at most 1 %. SIGINT/SIGTERM (or ``--duration``) end the loop cleanly; bad arguments or configuration exit 2.
+Scheduling (:mod:`robot_site.runtime`): cycle k is released at ``t0 + k·T``; a cycle that ends
+after the next release is an *overrun*, and a loop a whole period behind skips the lost releases.
+The controller's clock is UNIX time that never jumps. SIGINT/SIGTERM (or ``--duration``) end the
+loop cleanly; bad arguments or configuration exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import os
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
-from typing import Callable
 
-from robot_site.amt import MAPPINGS
 from robot_site.camera_stream import open_ee_stream
-from robot_site.control import SiteConfig, build_simulated_site
-from robot_site.link import FAULT, HandLink
+from robot_site.config import MAPPINGS, WORLD_KINDS, SiteConfig
+from robot_site.control import build_site
+from robot_site.cycle import SiteCycle
+from robot_site.link import HandLink
 from robot_site.loader import available_robots
-from robot_site.worlds.factory import WORLD_KINDS
 from robot_site.model_server import ModelServer, describe
+from robot_site.runtime import FixedRateLoop, SlewedClock
 from shared import config as cfg
 from shared import keys
 from shared import session as zsession
 from shared.logs import setup_logging
-from shared.messages import RobotState, SceneState, to_dict
+from shared.messages import RobotState, SceneState
 
 log = logging.getLogger("hmi.site")
 
 ZENOH_SUFFIXES = (".json5", ".json")
-
-
-class SlewedClock:
-    """The controller's clock: UNIX time (comparable with the station's capture stamps) that
-    never jumps, so that a step of the system clock never hides a dropout nor fakes one.
-
-    ``clock()`` advances with the monotonic clock and is slewed toward ``wall()`` by at most
-    ``max_slew`` (1 %) of the time elapsed, as chrony slews a clock instead of stepping it: it
-    follows a wall clock that the system steadily corrects (seen here: ``time.time()`` gaining
-    5 ms/s on ``CLOCK_MONOTONIC``), and absorbs a step of the wall clock over 100× its size,
-    during which the watchdog's intervals are off by at most 1 %.
-    """
-
-    MAX_SLEW = 0.01
-
-    def __init__(self, wall: Callable[[], float] = time.time, monotonic: Callable[[], float] = time.perf_counter,
-                 max_slew: float = MAX_SLEW):
-        self._wall, self._monotonic, self.max_slew = wall, monotonic, max_slew
-        self._last_mono = monotonic()
-        self._now = wall()
-
-    def __call__(self) -> float:
-        mono = self._monotonic()
-        elapsed = max(0.0, mono - self._last_mono)
-        self._last_mono = mono
-        limit = self.max_slew * elapsed
-        self._now += elapsed + min(limit, max(-limit, self._wall() - (self._now + elapsed)))
-        return self._now
-
-
-class FixedRateLoop:
-    """Deadline scheduling on ``perf_counter``: ``run(body)`` calls ``body()`` once per period.
-
-    ``rt_priority`` > 0 runs the loop's thread under ``SCHED_FIFO`` at that priority (the real-time
-    scheduling of ros2_control's controller manager): the loop then preempts ordinary work on the
-    host the moment its period starts, instead of waiting for its share of a busy CPU. Threads
-    started before :meth:`run` (Zenoh's, the camera stream's) keep the normal scheduler. It needs
-    root, ``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO`` of at least the priority (systemd:
-    ``LimitRTPRIO=``); without it the loop says so and runs under the normal scheduler. The kernel
-    keeps 5 % of each second for other tasks (``kernel.sched_rt_runtime_us``).
-    """
-
-    def __init__(self, rate_hz: float, rt_priority: int = 0):
-        self.period_s = 1.0 / rate_hz
-        self.rt_priority = rt_priority
-        self.cycles = 0
-        self.overruns = 0
-        self.skipped = 0
-
-    def _enter_real_time(self) -> None:
-        if self.rt_priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-            log.info("control loop under SCHED_FIFO, priority %d", self.rt_priority)
-        except OSError as exc:  # PermissionError without the privilege
-            log.warning("control loop: SCHED_FIFO priority %d refused (%s): needs root, CAP_SYS_NICE or "
-                        "RLIMIT_RTPRIO >= %d; running under the normal scheduler",
-                        self.rt_priority, exc.strerror or exc, self.rt_priority)
-            self.rt_priority = 0
-
-    def run(self, body: Callable[[], None], stop: threading.Event, duration_s: float | None = None) -> None:
-        self._enter_real_time()
-        period = self.period_s
-        start = release = time.perf_counter()
-        end_at = None if duration_s is None else start + duration_s
-        while not stop.is_set():
-            now = time.perf_counter()
-            if end_at is not None and now >= end_at:
-                break
-            if now < release:
-                time.sleep(release - now)
-            body()
-            self.cycles += 1
-            release += period
-            done = time.perf_counter()
-            if done > release:
-                self.overruns += 1
-                behind = int((done - release) / period)
-                if behind:
-                    self.skipped += behind
-                    release += behind * period
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -195,14 +111,6 @@ def _split_configs(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
     return Path(site[0]) if site else None
 
 
-def _telemetry_line(state: RobotState, scene: SceneState | None, counters: dict) -> str:
-    doc = {"state": to_dict(state)}
-    if scene is not None:
-        doc["scene"] = to_dict(scene)
-    doc["counters"] = counters
-    return json.dumps(doc)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -219,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         settings = zsession.settings_from_args(args)
         if args.no_camera_stream:
             config.stream.enabled = False
-        controller, world = build_simulated_site(config)
+        controller, world = build_site(config)
         description = describe(controller.model, config.robot.id, config.camera,
                                config.robot.model if Path(config.robot.model).suffix == ".urdf" else None)
         jsonl = open(args.jsonl, "w", buffering=1) if args.jsonl else None  # line-buffered: readable while running
@@ -247,47 +155,14 @@ def main(argv: list[str] | None = None) -> int:
     stream, sim_frames = open_ee_stream(zs, robot, config.stream, config.camera, camera)
     loop = FixedRateLoop(config.control.rate_hz, config.control.rt_priority)
     telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
-    seq = 0
-    reported_mode = None
-
-    clock = SlewedClock()
-
-    def cycle() -> None:
-        nonlocal seq, jsonl, reported_mode
-        now = clock()
-        try:
-            controller.step(now, link.take(), link.station_alive, link.take_estop())
-        except Exception as exc:  # the arm stops (FAULT), the site stays up and says why
-            if controller.watchdog.mode != FAULT:
-                log.exception("control cycle failed")
-            controller.watchdog.fault(f"control cycle failed: {type(exc).__name__}: {exc}")
-        if loop.cycles % telemetry_every == 0 or controller.watchdog.mode != reported_mode:
-            reported_mode = controller.watchdog.mode  # a mode change is reported at once
-            controller.overruns, controller.rejected = loop.overruns, link.rejected
-            state = controller.state_message(seq, now)
-            scene = world.scene(seq, now)
-            pub_state.put(state.encode())
-            pub_scene.put(scene.encode())
-            if sim_frames is not None:
-                sim_frames.offer(now, world)
-            if jsonl is not None:
-                try:
-                    jsonl.write(_telemetry_line(state, scene, counters()) + "\n")
-                except OSError as exc:
-                    log.error("telemetry log %s: %s; no longer written", args.jsonl, exc)
-                    jsonl = None
-            seq += 1
-
-    def counters() -> dict:
-        return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped, **link.counters(),
-                "commands": getattr(driver, "commands", None), "violations": getattr(driver, "violations", None)}
-
+    cycle = SiteCycle(controller, link, loop, SlewedClock(), world, pub_state, pub_scene, telemetry_every,
+                      sim_frames, jsonl)
     try:
-        loop.run(cycle, stop, args.duration)
+        loop.run(cycle.step, stop, args.duration)
     finally:
         log.info("stopped after %d cycles: %d overruns (%d cycles skipped), %d samples accepted, "
                  "%d rejected %s, mode %s", loop.cycles, loop.overruns, loop.skipped, link.accepted,
-                 link.rejected, dict(link.rejected_by_reason), controller.watchdog.mode)
+                 link.rejected, dict(link.rejected_by_reason), controller.mode)
         if stream is not None:
             stream.close()
         model_server.close()
@@ -298,8 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         zs.close()
         camera.close()
         driver.close()
-        if jsonl is not None:
-            jsonl.close()
+        cycle.close()
     return 0
 
 

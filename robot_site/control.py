@@ -1,11 +1,11 @@
-"""The robot site's control cycle (DESIGN.md §4): watchdog → AMT → virtual pose → DLS IK →
+"""The robot site's control cycle: watchdog → AMT → virtual pose → DLS IK →
 Ruckig → position-limit braking → limit check → driver.
 
 :meth:`SiteController.step` is one cycle, deterministic: no threads, no Zenoh, no sleeping, no
 clock of its own. The real-time CLI calls it from its fixed-rate loop with the wall-clock time;
 the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
 
-1. :class:`~robot_site.link.HoldOnDropout` decides the mode from the new sample (if any), the
+1. :class:`~robot_site.watchdog.HoldOnDropout` decides the mode from the new sample (if any), the
    station's liveliness and e-stop messages.
 2. Every ``rate_hz / camera.rate_hz`` cycles the EE camera measures ``d`` (AMT's distance).
 3. A new hand sample gives, through :class:`~robot_site.amt.AdaptiveMultispaceTransform` (or,
@@ -31,108 +31,25 @@ further command is sent.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
 
-from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, EETwist, amt_scale
-from robot_site.camera_stream import StreamConfig
-from robot_site.driver import RobotDriver
-from robot_site.ee_camera import CameraConfig, EECamera, VideoCaptureCamera
-from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
-from robot_site.link import FAULT, TRACK, HoldOnDropout, LinkConfig
+from robot_site.amt import AdaptiveMultispaceTransform, EETwist, amt_scale
+from robot_site.config import SiteConfig
+from robot_site.drivers import RobotDriver, open_driver
+from robot_site.ee_camera import EECamera, VideoCaptureCamera
+from robot_site.ik import DampedLeastSquaresIK, pose_error
 from robot_site.loader import load_robot
 from robot_site.model import RobotModel
 from robot_site.position_mapping import PositionMapping
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
+from robot_site.watchdog import HoldOnDropout
 from robot_site.worlds.base import World
-from robot_site.worlds.factory import WORLD_KINDS, build_world
-from shared import keys
-from shared.config import require_positive
 from shared.geometry import quat_from_matrix
 from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class RobotConfig:
-    """Which arm: ``id`` names it on the wire (``hmi/<id>/...``); ``model`` is a shipped robot
-    name, a robot ``.toml`` or a ``.urdf``. A URDF's limits, TCP, home and cell come from the
-    URDF (:mod:`robot_site.loader`); ``limits`` is a robot file that overrides any of them,
-    ``tcp_frame`` the URDF link of the TCP, ``tcp_offset_m`` the TCP's offset from that frame
-    (or, for a DH robot, from its flange)."""
-
-    id: str = keys.DEFAULT_ROBOT
-    model: str = "grb3016"
-    limits: str = ""
-    tcp_frame: str = ""
-    tcp_offset_m: tuple[float, ...] = ()
-
-    def validate(self) -> None:
-        keys.check_robot_id(self.id)
-        if self.limits and not self.model.endswith(".urdf"):
-            raise ValueError(f"limits: a limits file ({self.limits}) goes with a .urdf model, not {self.model!r} "
-                             "(a robot .toml has its limits)")
-        if len(self.tcp_offset_m) not in (0, 3):
-            raise ValueError(f"tcp_offset_m: expected [x, y, z] in metres, got {list(self.tcp_offset_m)}")
-
-
-@dataclass
-class ControlConfig:
-    """The fixed-rate loop."""
-
-    rate_hz: float = 500.0
-    telemetry_rate_hz: float = 50.0
-    #: anti-wind-up: the virtual pose stays this close to the commanded TCP (m, rad)
-    max_lag_m: float = 0.05
-    max_lag_rad: float = 0.35
-    #: the virtual TCP stays this far above the table top (m)
-    floor_clearance_m: float = 0.01
-    #: SCHED_FIFO priority of the control loop's thread, 1-99 (0: the normal scheduler); see
-    #: :class:`robot_site.cli.FixedRateLoop`
-    rt_priority: int = 0
-
-    def validate(self) -> None:
-        if not 0 <= self.rt_priority <= 99:
-            raise ValueError(f"rt_priority: {self.rt_priority} outside [0, 99] (0: the normal scheduler)")
-        if not 10.0 <= self.rate_hz <= 10000.0:
-            raise ValueError(f"rate_hz: {self.rate_hz} outside [10, 10000]")
-        if not 0 < self.telemetry_rate_hz <= self.rate_hz:
-            raise ValueError("telemetry_rate_hz: must be > 0 and <= rate_hz")
-        require_positive(self, "max_lag_m", "max_lag_rad")
-
-
-@dataclass
-class WorldConfig:
-    """The simulated world (sim driver): ``kind`` is ``kinematic`` (the default, faster) or
-    ``mujoco`` (physics, :mod:`robot_site.worlds`). ``drive_fault_after_s`` > 0: a drill, the
-    simulated drive reports a fault after that many seconds of commands (0: never)."""
-
-    kind: str = "kinematic"
-    seed: int = 0
-    drive_fault_after_s: float = 0.0
-
-    def validate(self) -> None:
-        if self.kind not in WORLD_KINDS:
-            raise ValueError(f"kind: expected one of {', '.join(WORLD_KINDS)}, got {self.kind!r}")
-        if not self.drive_fault_after_s >= 0:
-            raise ValueError(f"drive_fault_after_s: {self.drive_fault_after_s} must be >= 0 (0: no drill)")
-
-
-@dataclass
-class SiteConfig:
-    """Everything the robot site reads from ``site.toml`` (see ``deploy/site.toml``)."""
-
-    robot: RobotConfig = field(default_factory=RobotConfig)
-    control: ControlConfig = field(default_factory=ControlConfig)
-    amt: AMTConfig = field(default_factory=AMTConfig)
-    ik: IKConfig = field(default_factory=IKConfig)
-    link: LinkConfig = field(default_factory=LinkConfig)
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    world: WorldConfig = field(default_factory=WorldConfig)
-    stream: StreamConfig = field(default_factory=StreamConfig)
 
 
 class CycleOutput:
@@ -180,34 +97,40 @@ class SiteController:
         self.last_sample: HandSample | None = None
         self.hand_seq: int | None = None
         self.hand_latency_s: float | None = None
-        #: counters the real-time loop and the link keep; reported in the telemetry
-        self.overruns = 0
-        self.rejected = 0
+
+    @property
+    def mode(self) -> Mode:
+        """The watchdog's mode now."""
+        return self.watchdog.mode
+
+    def fault(self, reason: str) -> None:
+        """Latch FAULT for ``reason`` (e.g. a cycle that raised): no further command."""
+        self.watchdog.fault(reason)
 
     # -- one cycle --------------------------------------------------------------------------
     def step(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
              estop: EStop | None = None) -> CycleOutput:
         out, wd = self.out, self.watchdog
-        was_tracking = wd.mode == TRACK
+        was_tracking = wd.mode == Mode.TRACK
         fault = self.driver.fault()
         if fault is not None:
             wd.fault(f"driver: {fault}")
         mode = wd.update(now_s, sample, station_alive, estop)
         out.mode, out.reason, out.commanded = mode, wd.reason, False
-        if mode == FAULT:
+        if mode == Mode.FAULT:
             return out
         pose = self.model.fk(self._q_cmd)
         if self.ee_camera is not None and self._cycle % self._camera_every == 0:
             self.distance_m = self.ee_camera.distance(pose)
         self._cycle += 1
-        resuming = mode == TRACK and not was_tracking
+        resuming = mode == Mode.TRACK and not was_tracking
         if resuming:  # re-reference the hand: no twist from motion before the resume
             self.amt.reset()
         if sample is not None:
             self.last_sample = sample
             if not sample.tracking:
                 self.amt.reset()
-        if mode == TRACK:
+        if mode == Mode.TRACK:
             if resuming:  # start from where the arm is
                 self._virtual[:] = pose
                 self._twist, self._twist_left_s = None, 0.0
@@ -272,8 +195,9 @@ class SiteController:
         return out
 
     # -- telemetry --------------------------------------------------------------------------
-    def state_message(self, seq: int, t: float) -> RobotState:
-        """Telemetry (paper's robot side, in the base frame) at time ``t`` (UNIX s)."""
+    def state_message(self, seq: int, t: float, overruns: int = 0, rejected: int = 0) -> RobotState:
+        """Telemetry (paper's robot side, in the base frame) at time ``t`` (UNIX s), with the
+        real-time loop's ``overruns`` and the payloads the link ``rejected`` so far."""
         q, dq = self.driver.read_joints()
         pose = self.model.fk(q)
         sample = self.last_sample
@@ -289,9 +213,9 @@ class SiteController:
             amt_scale=amt_scale(self.distance_m, self.config.amt),
             gripper_closed=self.gripper_closed,
             hand_age_s=None if sample is None else max(0.0, t - sample.t_capture),
-            overruns=self.overruns,
-            rejected=self.rejected,
-            violations=getattr(self.driver, "violations", None),
+            overruns=overruns,
+            rejected=rejected,
+            violations=self.driver.violations,
             hand_seq=self.hand_seq,
             hand_latency_s=self.hand_latency_s,
         )
@@ -302,13 +226,13 @@ class SiteController:
         return self._virtual.copy()
 
 
-def build_simulated_site(config: SiteConfig) -> tuple[SiteController, World]:
-    """The site on the simulated arm: ``config.robot`` model, the world of ``config.world.kind``
-    seeded with ``config.world.seed``, its driver at the control rate and the EE camera of
-    ``config.camera.source``. Raises ``ConfigError``/``ValueError`` for unusable settings."""
-    r, w = config.robot, config.world
+def build_site(config: SiteConfig) -> tuple[SiteController, World | None]:
+    """The site on the arm of ``config.driver`` (:func:`robot_site.drivers.open_driver`): the
+    ``config.robot`` model, its driver at the control rate and the EE camera of
+    ``config.camera.source``; with the world the driver moves (None for a real arm). Raises
+    ``ConfigError``/``ValueError`` for unusable settings."""
+    r = config.robot
     model = load_robot(r.model, r.limits or None, r.tcp_frame, r.tcp_offset_m)
-    world, driver, sim_camera = build_world(w.kind, model, w.seed, config.control.rate_hz, config.camera,
-                                            w.drive_fault_after_s or None)
-    camera = sim_camera if config.camera.source == "sim" else VideoCaptureCamera(config.camera)
-    return SiteController(config, model, driver, camera), world
+    backend = open_driver(config, model)
+    camera = backend.sim_camera if config.camera.source == "sim" else VideoCaptureCamera(config.camera)
+    return SiteController(config, model, backend.driver, camera), backend.world

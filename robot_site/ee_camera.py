@@ -33,40 +33,15 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from typing import Protocol
 
 import cv2
 import numpy as np
 
-from shared.config import require_positive
+from robot_site.config import EECameraConfig
 from shared.geometry import rpy_matrix
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class CameraConfig:
-    """EE camera: where it is, its intrinsics, the marker it looks for, how often it is read."""
-
-    #: ``"sim"`` (render from the world) or ``"video"`` (``cv2.VideoCapture(device)``)
-    source: str = "sim"
-    device: str = "0"
-    rate_hz: float = 50.0
-    width_px: int = 160
-    height_px: int = 120
-    fx_px: float = 100.0
-    fy_px: float = 100.0
-    marker_size_m: float = 0.05
-    min_marker_area_px: float = 16.0
-    mount_xyz_m: tuple[float, float, float] = (0.03, 0.0, -0.15)
-    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    def validate(self) -> None:
-        if self.source not in ("sim", "video"):
-            raise ValueError(f"source: expected 'sim' or 'video', got {self.source!r}")
-        require_positive(self, "rate_hz", "width_px", "height_px", "fx_px", "fy_px", "marker_size_m",
-                         "min_marker_area_px")
 
 
 class EECamera(Protocol):
@@ -87,7 +62,7 @@ class TargetDistanceDetector:
         self.min_area_px = min_area_px
 
     @classmethod
-    def from_config(cls, config: CameraConfig) -> TargetDistanceDetector:
+    def from_config(cls, config: EECameraConfig) -> TargetDistanceDetector:
         return cls(config.marker_size_m, config.fx_px, config.fy_px, config.min_marker_area_px)
 
     def detect(self, image: np.ndarray) -> float | None:
@@ -124,7 +99,7 @@ class TargetDistanceDetector:
         return float(np.clip((hi - patch) / (hi - lo), 0.0, 1.0).sum())
 
 
-def mount_transform(config: CameraConfig) -> np.ndarray:
+def mount_transform(config: EECameraConfig) -> np.ndarray:
     """TCP → camera pose (4×4) from ``mount_xyz_m`` and ``mount_rpy_deg``."""
     T = np.eye(4)
     T[:3, :3] = rpy_matrix(*np.radians(config.mount_rpy_deg))
@@ -139,9 +114,9 @@ class SimulatedEECamera:
     MARKER = 25
     SUPERSAMPLE = 4
 
-    def __init__(self, world, config: CameraConfig | None = None):
+    def __init__(self, world, config: EECameraConfig | None = None):
         self.world = world
-        self.config = c = config or CameraConfig()
+        self.config = c = config or EECameraConfig()
         self.detector = TargetDistanceDetector.from_config(c)
         self.T_tcp_cam = mount_transform(c)
         self.K = np.array([[c.fx_px, 0.0, (c.width_px - 1) / 2], [0.0, c.fy_px, (c.height_px - 1) / 2], [0, 0, 1]])
@@ -190,7 +165,7 @@ class SimulatedEECamera:
 class VideoCaptureCamera:
     """A real camera through ``cv2.VideoCapture``, the same detector, read in its own thread."""
 
-    def __init__(self, config: CameraConfig):
+    def __init__(self, config: EECameraConfig):
         self.config = config
         self.detector = TargetDistanceDetector.from_config(config)
         source: int | str = int(config.device) if config.device.isdigit() else config.device

@@ -30,36 +30,15 @@ enforced downstream by :mod:`robot_site.trajectory`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pinocchio as pin
 
+from robot_site.config import IKConfig
 from robot_site.model import RobotModel
-from shared.config import require_positive
 
 #: The pose-error feedback never asks a joint for more than this fraction of its deceleration
 #: limit to stop at the goal (the rest is margin for the jerk-limited ramp).
 APPROACH_DECEL = 0.5
-
-
-@dataclass
-class IKConfig:
-    """Damped-least-squares IK parameters."""
-
-    #: pose-error feedback gain k_p (1/s): the TCP closes a pose error with time constant 1/k_p
-    gain_1_s: float = 5.0
-    #: largest damping λ_max (m, for the linear rows), reached at a singularity
-    damping_max: float = 0.1
-    #: manipulability w₀ below which damping starts (m³ for a 6-DOF arm). The shipped arms have
-    #: w ≈ 0.01–0.08 in their work cells and w = 0 at wrist or elbow singularities; 0.02 keeps a
-    #: straight TCP line through the PUMA's wrist singularity below a third of its joint speeds
-    manipulability_threshold: float = 0.02
-    #: joint-limit margin (deg): inside it, motion toward the limit is weighted down
-    joint_margin_deg: float = 5.0
-
-    def validate(self) -> None:
-        require_positive(self, "gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg")
 
 
 def pose_error(T_current: np.ndarray, T_desired: np.ndarray) -> np.ndarray:

@@ -1,18 +1,5 @@
-"""The link to the operator station: sample admission over Zenoh and the dropout watchdog
-(DESIGN.md §4 "Dropouts").
-
-:class:`HoldOnDropout` is the site's mode machine (``TRACK``, ``HOLD``, ``ESTOP``, ``FAULT``):
-
-* ``TRACK → HOLD`` when no fresh sample came for ``timeout_s`` (default 0.150 s, about 4 frames
-  at 30 Hz), a sample says ``tracking = false``, or the station's liveliness token is gone (a
-  station must declare ``hmi/<robot>/alive/station``: without it the site never tracks).
-  In HOLD the controller freezes the desired pose at the last commanded pose and brings the arm
-  to a jerk-limited stop.
-* ``HOLD → TRACK`` after ``resume_samples`` consecutive fresh samples (default 3) with the station
-  alive; the controller re-references the hand (the first sample after a gap gives a zero
-  twist), so the arm never jumps toward where the hand went meanwhile.
-* ``EStop(engage=True)`` → ``ESTOP``, latched until an ``EStop(engage=False)``, then ``HOLD``.
-* ``FAULT`` (driver fault, a command that failed its limit check) latches until restart.
+"""The link to the operator station: hand samples and e-stops taken in from Zenoh and admitted
+(the mode they lead to is :mod:`robot_site.watchdog`'s).
 
 :class:`HandLink` is the Zenoh side. Hand samples are not decoded one by one as they come: they
 wait in a bounded ring in Zenoh's native layer (``zenoh.handlers.RingChannel``, the newest
@@ -47,16 +34,14 @@ import collections
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from typing import Callable
 
+from robot_site.config import LinkConfig
 from shared import keys
-from shared.config import require_positive
-from shared.messages import EStop, HandSample, Message, Mode, ProtocolError, Rejection, decode
+from shared.messages import EStop, HandSample, Message, ProtocolError, Rejection, decode
 
 log = logging.getLogger(__name__)
 
-TRACK, HOLD, ESTOP, FAULT = Mode.TRACK, Mode.HOLD, Mode.ESTOP, Mode.FAULT
 MAX_PENDING_ESTOPS = 64
 #: hand payloads kept in Zenoh's native ring between two control cycles (the newest kept): a
 #: stall of 50 ms at 5,000 payloads/s, or one 2 ms cycle of a 128,000/s flood
@@ -67,73 +52,6 @@ MAX_HAND_DECODES_PER_CYCLE = 64
 #: e-stop payloads waiting in their lossless FIFO (Zenoh waits when it is full)
 ESTOP_FIFO_CAPACITY = 256
 MAX_ESTOP_SOURCES = 64
-
-
-@dataclass
-class LinkConfig:
-    """Dropout detection and sample admission."""
-
-    timeout_s: float = 0.150
-    resume_samples: int = 3
-    max_age_s: float = 0.5
-    max_future_s: float = 0.1
-    restart_after_s: float = 1.0
-
-    def validate(self) -> None:
-        require_positive(self, "timeout_s", "max_age_s", "max_future_s", "restart_after_s")
-        if self.resume_samples < 1:
-            raise ValueError("resume_samples: must be >= 1")
-
-
-class HoldOnDropout:
-    """``update(now_s, sample, station_alive, estop) -> mode`` once per control cycle."""
-
-    def __init__(self, config: LinkConfig | None = None):
-        self.config = config or LinkConfig()
-        self.mode = HOLD
-        self.reason = "waiting for hand samples"
-        self._last_fresh_s: float | None = None
-        self._fresh = 0
-
-    def _stop(self, mode: Mode, reason: str) -> None:
-        self._fresh = 0
-        if self.mode != mode:
-            log.warning("%s -> %s: %s", self.mode, mode, reason)
-        self.mode, self.reason = mode, reason
-
-    def fault(self, reason: str) -> None:
-        """Latch FAULT (until restart)."""
-        if self.mode != FAULT:
-            log.error("%s -> FAULT: %s", self.mode, reason)
-        self.mode, self.reason = FAULT, reason
-
-    def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
-               estop: EStop | None = None) -> Mode:
-        if self.mode == FAULT:
-            return FAULT
-        if estop is not None:
-            if estop.engage:
-                self._stop(ESTOP, f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else ""))
-            elif self.mode == ESTOP:
-                log.warning("ESTOP -> HOLD: released by %s", estop.source)
-                self.mode, self.reason, self._fresh = HOLD, f"e-stop released by {estop.source}", 0
-        if self.mode == ESTOP:
-            return ESTOP
-        cfg = self.config
-        if self._last_fresh_s is not None and now_s - self._last_fresh_s > cfg.timeout_s:
-            self._stop(HOLD, f"no fresh hand sample for {1e3 * cfg.timeout_s:.0f} ms")
-        if sample is not None:
-            if sample.tracking:
-                self._last_fresh_s = now_s
-                self._fresh += 1
-            else:
-                self._stop(HOLD, "hand not tracked by the station")
-        if not station_alive:
-            self._stop(HOLD, "no station liveliness token")
-        if self.mode == HOLD and self._fresh >= cfg.resume_samples:
-            log.info("HOLD -> TRACK after %d fresh samples", self._fresh)
-            self.mode, self.reason = TRACK, "tracking"
-        return self.mode
 
 
 class _Admission:

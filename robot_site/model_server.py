@@ -20,7 +20,8 @@ import numpy as np
 import pinocchio as pin
 
 from robot_site.worlds.base import BLOCK_SIZE_M
-from robot_site.ee_camera import CameraConfig, mount_transform
+from robot_site.config import EECameraConfig
+from robot_site.ee_camera import mount_transform
 from robot_site.model import RobotModel
 from shared import keys
 from shared import robot_description as rd
@@ -47,7 +48,7 @@ def _joint_motion(jm) -> tuple[str, tuple[float, float, float]]:
     raise ValueError(f"joint kind {short} cannot be described (revolute or prismatic joints only)")
 
 
-def describe(model: RobotModel, robot: str, camera: CameraConfig | None = None,
+def describe(model: RobotModel, robot: str, camera: EECameraConfig | None = None,
              urdf_path: str | Path | None = None) -> rd.RobotDescription:
     """The description of ``model`` as robot ``robot`` (module docstring)."""
     pm = model.model

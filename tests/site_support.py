@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_site.control import SiteConfig, build_simulated_site
+from robot_site.config import SiteConfig
+from robot_site.control import build_site
 from shared.messages import HandSample
 
 T0 = 1_700_000_000.0  # simulated wall-clock start (UNIX s)
@@ -39,7 +40,7 @@ class Rig:
                  config: SiteConfig | None = None):
         self.config = config or SiteConfig()
         self.config.robot.model, self.config.amt.mapping, self.config.world.seed = robot, mapping, seed
-        self.controller, self.world = build_simulated_site(self.config)
+        self.controller, self.world = build_site(self.config)
         self.model, self.driver = self.controller.model, self.controller.driver
         if not camera:
             self.controller.ee_camera = None

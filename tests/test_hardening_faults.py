@@ -30,7 +30,7 @@ from operator_station.cameras.retrying import NotTrackingReporter, RetryingSourc
 from operator_station.cameras.base import EndOfStream, SourceError
 from operator_station.cameras.synthetic import SyntheticSource
 from robot_site.cli import main as site_main
-from robot_site.driver import SimDriver
+from robot_site.drivers.sim import SimDriver
 from shared import keys, session
 from shared.messages import HandSample, decode
 

@@ -11,7 +11,8 @@ from site_support import hand_sample
 
 from experiment import fuzz
 from experiment.live import LiveSite
-from robot_site.link import MAX_ESTOP_SOURCES, MAX_PENDING_ESTOPS, HandLink, LinkConfig
+from robot_site.config import LinkConfig
+from robot_site.link import MAX_ESTOP_SOURCES, MAX_PENDING_ESTOPS, HandLink
 from shared.messages import EStop
 
 NOW = 1_700_000_000.0

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from site_support import hand_sample
 
-from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, amt_rotation_scale, amt_scale
+from robot_site.amt import AdaptiveMultispaceTransform, amt_rotation_scale, amt_scale
+from robot_site.config import AMTConfig
 from shared.config import ConfigError, from_dict
 from shared.geometry import quat_from_matrix, rpy_matrix
 

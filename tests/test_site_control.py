@@ -10,9 +10,8 @@ from hypothesis import strategies as st
 from site_support import T0, Rig, hand_sample
 
 from robot_site.amt import amt_scale
-from robot_site.link import ESTOP, HOLD, TRACK
 from shared.geometry import matrix_from_quat, matrix_from_rotation_vector, quat_from_matrix
-from shared.messages import EStop, RobotState, decode
+from shared.messages import EStop, Mode, RobotState, decode
 
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 
@@ -26,7 +25,7 @@ def _ramp(delta, t_start, t_move):
 def test_direct_mapping_moves_the_tcp_by_the_rotated_hand_displacement():
     rig = Rig(mapping="direct", camera=False)
     rig.run(0.3, lambda t: P0)
-    assert rig.controller.watchdog.mode == TRACK
+    assert rig.controller.watchdog.mode == Mode.TRACK
     start = rig.ee()
     delta = np.array([0.04, -0.03, -0.06])  # console; 0.08 m in 1.2 s
     rig.run(3.0, _ramp(delta, 0.0, 1.2))
@@ -92,7 +91,7 @@ def test_hold_stops_without_drift_and_resumes_without_a_jump():
     t_stop = np.max(m.dq_max / m.ddq_max + m.ddq_max / m.dddq_max)
     positions = rig.run(cfg.link.timeout_s + t_stop + 0.1, record=True)
     times = rig.now - rig.dt * np.arange(len(positions))[::-1]
-    assert rig.controller.watchdog.mode == HOLD
+    assert rig.controller.watchdog.mode == Mode.HOLD
     speed = _speed(positions, rig.dt)
     settle = times[1:] > t_last + cfg.link.timeout_s + t_stop
     assert speed[~settle].max() > 0.1  # it was moving
@@ -104,7 +103,7 @@ def test_hold_stops_without_drift_and_resumes_without_a_jump():
     # resume: the hand moved 0.3 m during the dropout; the arm must not jump toward it
     jumped = np.asarray(last_hand) + [0.3, -0.1, 0.2]
     trace = rig.run(0.8, lambda t: jumped, record=True)
-    assert rig.controller.watchdog.mode == TRACK
+    assert rig.controller.watchdog.mode == Mode.TRACK
     steps = np.linalg.norm(np.diff(np.vstack([held, trace]), axis=0), axis=1)
     assert steps.max() <= cfg.amt.v_max_m_s * rig.dt  # within one cycle's step, always
     assert np.max(np.linalg.norm(trace - held, axis=1)) <= 1e-4  # and the still hand moves nothing
@@ -121,18 +120,18 @@ def test_estop_latches_stops_the_arm_and_releases_to_hold():
     moving = lambda t: P0 + [0.1 * t, 0.0, 0.0]  # noqa: E731
     rig.run(0.3, moving)
     engage = EStop(seq=1, t=rig.now, engage=True, source="test", reason="operator")
-    assert rig.step(rig.sample(P0), estop=engage).mode == ESTOP
+    assert rig.step(rig.sample(P0), estop=engage).mode == Mode.ESTOP
     m = rig.model
     t_stop = np.max(m.dq_max / m.ddq_max + m.ddq_max / m.dddq_max)
     rig.run(t_stop, moving)
     stopped = rig.ee()[:3, 3]
     after = rig.run(1.0, moving, record=True)  # samples keep coming: the arm stays
-    assert rig.controller.watchdog.mode == ESTOP
+    assert rig.controller.watchdog.mode == Mode.ESTOP
     assert np.max(np.linalg.norm(after - stopped, axis=1)) < 1e-9
     release = EStop(seq=2, t=rig.now, engage=False, source="test")
-    assert rig.step(estop=release).mode == HOLD
+    assert rig.step(estop=release).mode == Mode.HOLD
     rig.run(0.3, lambda t: P0 + [0.1, 0, 0])
-    assert rig.controller.watchdog.mode == TRACK
+    assert rig.controller.watchdog.mode == Mode.TRACK
     assert np.linalg.norm(rig.ee()[:3, 3] - stopped) < 1e-6  # no jump on resume
     assert rig.driver.violations == 0
 
@@ -143,7 +142,7 @@ def test_gripper_follows_the_hand_while_tracking_and_keeps_its_state_in_hold():
     rig.step(rig.sample(P0, grip_closed=True))
     assert rig.driver.gripper_closed
     rig.run(0.5)  # dropout → HOLD
-    assert rig.controller.watchdog.mode == HOLD and rig.driver.gripper_closed
+    assert rig.controller.watchdog.mode == Mode.HOLD and rig.driver.gripper_closed
     rig.step(rig.sample(P0, grip_closed=False))  # first sample after the gap: still HOLD
     assert rig.driver.gripper_closed
 
@@ -153,7 +152,7 @@ def test_state_message_is_valid_telemetry():
     rig.run(0.5, lambda t: P0)
     state = rig.controller.state_message(7, rig.now)
     assert isinstance(decode(state.encode(), RobotState), RobotState)
-    assert state.mode == TRACK and state.hand_seq == rig.seq
+    assert state.mode == Mode.TRACK and state.hand_seq == rig.seq
     assert 0.0 <= state.hand_latency_s < 0.01 and 0.0 <= state.hand_age_s < 0.05
     np.testing.assert_allclose(state.ee_position_m, rig.ee()[:3, 3])
 
@@ -168,7 +167,7 @@ def test_sim_driver_refuses_a_command_beyond_the_limits():
     assert rig.driver.violations == 1 and "velocity" in rig.driver.fault()
     np.testing.assert_allclose(rig.driver.read_joints()[0], q)  # refused: the arm stays
     rig.step()
-    assert rig.controller.watchdog.mode == "FAULT"  # the controller stops on a driver fault
+    assert rig.controller.watchdog.mode == Mode.FAULT  # the controller stops on a driver fault
 
 
 # -- property: no stream of hand samples makes the arm exceed a limit --------------------------
@@ -223,5 +222,5 @@ def test_any_hand_stream_keeps_every_command_within_the_limits(events, robot, ma
     rig.run(0.6)
     d = rig.driver
     assert d.violations == 0, d.fault()
-    assert rig.controller.watchdog.mode != "FAULT", rig.controller.watchdog.reason
+    assert rig.controller.watchdog.mode != Mode.FAULT, rig.controller.watchdog.reason
     assert d.commands == rig.cycles, "the controller must command every cycle"

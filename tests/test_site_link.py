@@ -5,8 +5,10 @@ from __future__ import annotations
 import msgpack
 from site_support import hand_sample
 
-from robot_site.link import ESTOP, HOLD, TRACK, HandLink, HoldOnDropout, LinkConfig
-from shared.messages import EStop
+from robot_site.config import LinkConfig
+from robot_site.link import HandLink
+from robot_site.watchdog import HoldOnDropout
+from shared.messages import EStop, Mode
 
 NOW = 1_700_000_000.0
 
@@ -67,34 +69,34 @@ def test_estops_are_queued_in_order_and_checked_per_source():
 def test_hold_on_dropout_modes():
     wd = HoldOnDropout(LinkConfig(timeout_s=0.15, resume_samples=3))
     t = 10.0
-    assert wd.mode == HOLD and wd.reason == "waiting for hand samples"
+    assert wd.mode == Mode.HOLD and wd.reason == "waiting for hand samples"
     for i in range(2):
-        assert wd.update(t + i * 0.033, hand_sample(i, t)) == HOLD
-    assert wd.update(t + 0.066, hand_sample(2, t)) == TRACK
-    assert wd.update(t + 0.066 + 0.14) == TRACK          # within the timeout
-    assert wd.update(t + 0.066 + 0.16) == HOLD           # beyond it
+        assert wd.update(t + i * 0.033, hand_sample(i, t)) == Mode.HOLD
+    assert wd.update(t + 0.066, hand_sample(2, t)) == Mode.TRACK
+    assert wd.update(t + 0.066 + 0.14) == Mode.TRACK          # within the timeout
+    assert wd.update(t + 0.066 + 0.16) == Mode.HOLD           # beyond it
     assert "no fresh hand sample" in wd.reason
     # untracked samples never count; station loss holds at once
     t = 20.0
     for i in range(5):
         wd.update(t + i * 0.033, hand_sample(i, t, tracking=False))
-    assert wd.mode == HOLD and wd.reason == "hand not tracked by the station"
+    assert wd.mode == Mode.HOLD and wd.reason == "hand not tracked by the station"
     for i in range(3):
         wd.update(t + 0.2 + i * 0.033, hand_sample(i, t))
-    assert wd.mode == TRACK
-    assert wd.update(t + 0.3, hand_sample(9, t), station_alive=False) == HOLD
+    assert wd.mode == Mode.TRACK
+    assert wd.update(t + 0.3, hand_sample(9, t), station_alive=False) == Mode.HOLD
 
 
 def test_estop_latches_until_released():
     wd = HoldOnDropout()
     for i in range(3):
         wd.update(1.0 + i * 0.03, hand_sample(i, 1.0))
-    assert wd.mode == TRACK
-    assert wd.update(1.1, estop=EStop(seq=1, t=1.1, engage=True, source="panel", reason="hand in cell")) == ESTOP
+    assert wd.mode == Mode.TRACK
+    assert wd.update(1.1, estop=EStop(seq=1, t=1.1, engage=True, source="panel", reason="hand in cell")) == Mode.ESTOP
     assert wd.reason == "e-stop by panel: hand in cell"
     for i in range(10):  # samples keep coming: still latched
-        assert wd.update(1.1 + i * 0.03, hand_sample(10 + i, 1.1)) == ESTOP
-    assert wd.update(1.5, estop=EStop(seq=2, t=1.5, engage=False, source="panel")) == HOLD
+        assert wd.update(1.1 + i * 0.03, hand_sample(10 + i, 1.1)) == Mode.ESTOP
+    assert wd.update(1.5, estop=EStop(seq=2, t=1.5, engage=False, source="panel")) == Mode.HOLD
     for i in range(3):
         wd.update(1.5 + i * 0.03, hand_sample(30 + i, 1.5))
-    assert wd.mode == TRACK
+    assert wd.mode == Mode.TRACK

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from experiment.processes import Process
-from robot_site.amt import AMTConfig
+from robot_site.config import AMTConfig
 from robot_site.cli import main as site_main
 from shared import keys, messages, session
 

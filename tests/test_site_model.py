@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
+from robot_site.config import IKConfig
+from robot_site.ik import DampedLeastSquaresIK, pose_error
 from robot_site.loader import ROBOTS_DIR, load_robot
 from shared.config import ConfigError
 from shared.geometry import rpy_matrix

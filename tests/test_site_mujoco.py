@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from experiment import lockstep
-from robot_site.ee_camera import CameraConfig
+from robot_site.config import EECameraConfig
 from robot_site.loader import load_robot
 from robot_site.worlds.base import BLOCK_SIZE_M, flat_pose
-from robot_site.worlds.mujoco_world import MujocoDriver, MujocoWorld, open_camera
+from robot_site.drivers.sim import MujocoDriver
+from robot_site.worlds.mujoco_world import MujocoWorld, open_camera
 from robot_site.workspace import solve_pose, tool_down
 from shared.geometry import rpy_matrix
 from site_support import example_urdf
@@ -135,7 +136,7 @@ def test_opening_the_claws_while_lifted_drops_the_block(arm):
 
 
 def test_the_offscreen_ee_camera_reads_the_marker_distance(arm):
-    camera = open_camera(arm.world, CameraConfig())
+    camera = open_camera(arm.world, EECameraConfig())
     assert camera is not None, "no offscreen GL here (MUJOCO_GL=egl)"
     w = arm.world
     yaw = math.atan2(w.block_pose[1, 0], w.block_pose[0, 0])

@@ -14,9 +14,11 @@ import pytest
 from site_support import write_urdf_arm
 
 from experiment.processes import Process
-from robot_site.camera_stream import CameraStreamer, SimulatedFrames, StreamConfig
+from robot_site.camera_stream import CameraStreamer, SimulatedFrames
+from robot_site.config import StreamConfig
 from robot_site.worlds.kinematic import KinematicWorld
-from robot_site.ee_camera import CameraConfig, SimulatedEECamera
+from robot_site.config import EECameraConfig
+from robot_site.ee_camera import SimulatedEECamera
 from robot_site.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
@@ -57,7 +59,7 @@ def urdf_arm(tmp_path_factory):
 def test_description_draws_the_arm_where_the_model_puts_it(robot, urdf_arm):
     urdf = urdf_arm[0] if robot == "urdf" else None
     model = load_robot(*urdf_arm) if robot == "urdf" else load_robot(robot)
-    d = rd.decode(describe(model, "arm7", CameraConfig(), urdf).encode())
+    d = rd.decode(describe(model, "arm7", EECameraConfig(), urdf).encode())
     assert d.robot == "arm7" and d.name == model.name and len(d.joints) == model.n
     assert d.kinematics == ("urdf" if urdf else "dh") and (d.urdf == urdf_arm[0].read_text() if urdf else d.dh)
     np.testing.assert_allclose([j.q_max for j in sorted(d.joints, key=lambda j: j.state_index)], model.q_max)
@@ -76,7 +78,7 @@ def test_description_draws_the_arm_where_the_model_puts_it(robot, urdf_arm):
 
 
 def test_bad_descriptions_are_refused_with_a_reason():
-    d = describe(load_robot("puma560"), "arm0", CameraConfig())
+    d = describe(load_robot("puma560"), "arm0", EECameraConfig())
     good = msgpack.unpackb(d.encode())
     cases = {
         "not a msgpack map": b"\xc1",
@@ -213,12 +215,12 @@ def test_simulated_frames_render_the_ee_camera_at_display_size():
     pose[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool pointing down, camera looking at the marker
     pose[:3, 3] = centre + (-0.03, 0.0, 0.2)
     world.tcp_pose = pose
-    frames = SimulatedFrames(CameraConfig(), StreamConfig())
+    frames = SimulatedFrames(EECameraConfig(), StreamConfig())
     assert frames.frame() is None
     frames.offer(123.0, world)
     image, t = frames.frame()
     assert t == 123.0 and image.shape == (240, 320)
-    small = SimulatedEECamera(world, CameraConfig()).render(pose)
+    small = SimulatedEECamera(world, EECameraConfig()).render(pose)
     dark = lambda img: (img < 100).mean()  # noqa: E731 - the marker's share of the image
     assert dark(small) > 0.005 and dark(image) == pytest.approx(dark(small), rel=0.15)
 

@@ -9,7 +9,8 @@ import pytest
 
 from robot_site.worlds.base import BLOCK_SIZE_M, placement_error
 from robot_site.worlds.kinematic import KinematicWorld
-from robot_site.ee_camera import CameraConfig, SimulatedEECamera, TargetDistanceDetector
+from robot_site.config import EECameraConfig
+from robot_site.ee_camera import SimulatedEECamera, TargetDistanceDetector
 from robot_site.loader import load_robot
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
 from shared.geometry import rpy_matrix
@@ -115,7 +116,7 @@ def test_scene_message_is_valid(grb):
 # -- EE camera ------------------------------------------------------------------------------------
 def test_detector_reads_distance_by_the_pinhole_model(grb):
     w = KinematicWorld(grb.cell, seed=2)
-    cam = SimulatedEECamera(w, CameraConfig())
+    cam = SimulatedEECamera(w, EECameraConfig())
     top = w.block_pose[:3, 3] + [0, 0, BLOCK_SIZE_M[2] / 2]
     for height in (0.0, 0.05, 0.15, 0.3, 0.6):
         for yaw in (0.0, 0.7):
@@ -126,7 +127,7 @@ def test_detector_reads_distance_by_the_pinhole_model(grb):
 
 def test_marker_not_seen_gives_none(grb):
     w = KinematicWorld(grb.cell, seed=2)
-    cam = SimulatedEECamera(w, CameraConfig())
+    cam = SimulatedEECamera(w, EECameraConfig())
     top = w.block_pose[:3, 3] + [0, 0, 0.025]
     assert cam.distance(_tcp(top + [0.5, 0, 0.2])) is None            # out of view
     assert cam.distance(_tcp(top + [0, 0.11, 0.05])) is None          # cut by the image border
@@ -190,7 +191,7 @@ def test_video_capture_camera_uses_the_same_detector(grb, tmp_path):
     from robot_site.ee_camera import VideoCaptureCamera
 
     w = KinematicWorld(grb.cell, seed=2)
-    config = CameraConfig()
+    config = EECameraConfig()
     sim = SimulatedEECamera(w, config)
     top = w.block_pose[:3, 3] + [0, 0, BLOCK_SIZE_M[2] / 2]
     pose = _tcp(top + [-0.03, 0.0, 0.1])
@@ -200,7 +201,7 @@ def test_video_capture_camera_uses_the_same_detector(grb, tmp_path):
     for _ in range(30):
         writer.write(frame)
     writer.release()
-    camera = VideoCaptureCamera(CameraConfig(source="video", device=str(path)))
+    camera = VideoCaptureCamera(EECameraConfig(source="video", device=str(path)))
     try:
         deadline = time.monotonic() + 5.0
         while camera.distance(pose) is None and time.monotonic() < deadline:
@@ -209,4 +210,4 @@ def test_video_capture_camera_uses_the_same_detector(grb, tmp_path):
     finally:
         camera.close()
     with pytest.raises(ValueError, match="cannot open video source"):
-        VideoCaptureCamera(CameraConfig(source="video", device=str(tmp_path / "none.avi")))
+        VideoCaptureCamera(EECameraConfig(source="video", device=str(tmp_path / "none.avi")))

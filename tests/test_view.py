@@ -28,7 +28,7 @@ from operator_station.cameras.synthetic import SyntheticSource
 from operator_station.remote_site import RemoteSite
 from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address
 from operator_station.view_render import render
-from robot_site.ee_camera import CameraConfig
+from robot_site.config import EECameraConfig
 from robot_site.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
@@ -223,7 +223,7 @@ def test_remote_site_shows_only_valid_models_scenes_and_frames(router_endpoint):
         assert "model" not in slots() and remote.description is None
         (text, data), = [v for slot, v in pushed if slot == "ee"]
         assert data == jpeg.tobytes() and json.loads(text)["width_px"] == 32
-        answer[0] = describe(load_robot("puma560"), "arm4", CameraConfig()).encode()
+        answer[0] = describe(load_robot("puma560"), "arm4", EECameraConfig()).encode()
         _until(lambda: "model" in slots(), 5, "the description after the site answered properly")
         model = json.loads([v for slot, v in pushed if slot == "model"][0])
         assert model["type"] == "model" and model["name"] == "puma560" and len(model["joints"]) == 6

@@ -45,7 +45,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from robot_site.ee_camera import CameraConfig, mount_transform
+from robot_site.config import EECameraConfig
+from robot_site.ee_camera import mount_transform
 from robot_site.model import RobotModel
 from robot_site.worlds import base
 from shared.geometry import quat_from_matrix, rpy_matrix
@@ -97,7 +98,7 @@ def _inertial(inertia) -> str:
     return f'<inertial pos="{_v(inertia.lever)}" mass="{inertia.mass:.9g}" fullinertia="{_v(full)}"/>'
 
 
-def _gripper(T_tcp: pin.SE3, camera: CameraConfig) -> str:
+def _gripper(T_tcp: pin.SE3, camera: EECameraConfig) -> str:
     """The gripper body on the TCP frame (module docstring), with the TCP site and the EE camera."""
     T_cam = mount_transform(camera)
     fovy = math.degrees(2 * math.atan(0.5 * camera.height_px / camera.fy_px))
@@ -119,7 +120,7 @@ def _gripper(T_tcp: pin.SE3, camera: CameraConfig) -> str:
 </body>"""
 
 
-def _arm(model: RobotModel, camera: CameraConfig) -> tuple[str, list[str]]:
+def _arm(model: RobotModel, camera: EECameraConfig) -> tuple[str, list[str]]:
     """Nested bodies of the arm (module docstring) and the actuated joints' names in order."""
     pm = model.model
     tcp = pm.frames[model.tcp_frame_id]
@@ -159,7 +160,7 @@ def _target(target_pose: np.ndarray) -> str:
 
 
 def build(model: RobotModel, block_pose: np.ndarray, target_pose: np.ndarray,
-          camera: CameraConfig) -> tuple[str, list[str]]:
+          camera: EECameraConfig) -> tuple[str, list[str]]:
     """The MJCF text of the cell and the names of the arm's MuJoCo joints (Pinocchio order)."""
     arm, joints = _arm(model, camera)
     sx, sy, sz = (s / 2 for s in base.BLOCK_SIZE_M)

@@ -7,9 +7,9 @@ contact and friction alone (nothing is attached). Block and TCP poses, and so th
 placement error, are MuJoCo's state. The block counts as *grasped* while the gripper is closed
 and both finger pads touch it.
 
-:class:`MujocoDriver` is the :class:`~robot_site.driver.SimDriver` (the same limit checks) whose
-arm is MuJoCo's: an accepted command goes to the servos, and ``read_joints`` gives MuJoCo's
-measured joints.
+Its driver is :class:`~robot_site.drivers.sim.MujocoDriver`, the sim driver (the same limit checks)
+whose arm is MuJoCo's: an accepted command goes to the servos (:meth:`MujocoWorld.drive`), and
+``read_joints`` gives MuJoCo's measured joints (:meth:`MujocoWorld.joints`).
 
 :class:`MujocoEECamera` renders the wrist camera's grey image offscreen (``MUJOCO_GL``, default
 ``egl``; without a GPU, Mesa's software EGL takes about 1.3–2 ms for 160 × 120 with 4×
@@ -28,8 +28,8 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from robot_site.driver import SimDriver  # noqa: E402
-from robot_site.ee_camera import CameraConfig, TargetDistanceDetector  # noqa: E402
+from robot_site.config import EECameraConfig  # noqa: E402
+from robot_site.ee_camera import TargetDistanceDetector  # noqa: E402
 from robot_site.model import RobotModel  # noqa: E402
 from robot_site.worlds import base, mjcf  # noqa: E402
 from shared.geometry import quat_from_matrix  # noqa: E402
@@ -42,9 +42,9 @@ class MujocoWorld:
     """The cell in MuJoCo (module docstring). ``drive`` once per command."""
 
     def __init__(self, model: RobotModel, seed: int = 0, rate_hz: float = 500.0,
-                 camera: CameraConfig | None = None):
+                 camera: EECameraConfig | None = None):
         self.cell = model.cell
-        self.camera_config = camera or CameraConfig()
+        self.camera_config = camera or EECameraConfig()
         block, self.target_pose = base.place_block_and_target(self.cell, seed)
         xml, joints = mjcf.build(model, block, self.target_pose, self.camera_config)
         self.mj = mujoco.MjModel.from_xml_string(xml)
@@ -138,29 +138,12 @@ class MujocoWorld:
         return base.scene(self, seq, t)
 
 
-class MujocoDriver(SimDriver):
-    """The sim driver's checks on MuJoCo's arm (module docstring)."""
-
-    def __init__(self, model: RobotModel, world: MujocoWorld, rate_hz: float = 500.0,
-                 fault_after_s: float | None = None):
-        super().__init__(model, world, rate_hz, fault_after_s=fault_after_s)
-
-    def _start(self, q0: np.ndarray) -> None:
-        self.world.reset_arm(q0)
-
-    def _follow(self, q: np.ndarray, dq: np.ndarray, gripper_closed: bool) -> None:
-        self.world.drive(q, dq, gripper_closed)
-
-    def read_joints(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.world.joints()
-
-
 class MujocoEECamera:
     """The wrist camera rendered by MuJoCo, through the distance detector (module docstring).
     It shows the world's current goal marker (:func:`robot_site.worlds.base.goal_marker`), and
     not the held block (:mod:`.mjcf`)."""
 
-    def __init__(self, world: MujocoWorld, renderer: mujoco.Renderer, config: CameraConfig):
+    def __init__(self, world: MujocoWorld, renderer: mujoco.Renderer, config: EECameraConfig):
         self.world, self.renderer, self.config = world, renderer, config
         self.detector = TargetDistanceDetector.from_config(config)
         self._option = mujoco.MjvOption()
@@ -187,7 +170,7 @@ class MujocoEECamera:
         self.renderer.close()
 
 
-def open_camera(world: MujocoWorld, config: CameraConfig) -> MujocoEECamera | None:
+def open_camera(world: MujocoWorld, config: EECameraConfig) -> MujocoEECamera | None:
     """The MuJoCo EE camera, or None (logged) when offscreen GL does not work here."""
     try:
         renderer = mujoco.Renderer(world.mj, config.height_px, config.width_px)

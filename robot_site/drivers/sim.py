@@ -1,45 +1,35 @@
-"""Robot drivers: the interface, and the simulated arm (DESIGN.md §4).
-
-:class:`RobotDriver` is everything the site needs from an arm -- a real arm's driver implements
-these four methods over its own interface (position streaming at the control rate):
-
-* ``read_joints() -> (q_rad, dq_rad_s)``
-* ``command(q_rad, dq_rad_s, gripper_closed)``: the next joint set-point, once per cycle
-* ``fault() -> str | None``: why the arm cannot move (None when it can)
-* ``close()``
+"""``driver.kind = "sim"``: the simulated arm, in the simulated world of ``[world]``.
 
 :class:`SimDriver` is a kinematic arm: it follows each command exactly, and it checks each one
 on its own against the model's limits, from the positions alone (finite differences over the
 cycle ``Δt``: ``|Δq| ≤ q̇_max Δt``, ``|Δ²q| ≤ q̈_max Δt²``, ``|Δ³q| ≤ j_max Δt³``, which hold
 for every sampled trajectory within those limits). A command that breaks one is refused (the
-arm stays), counted in ``violations`` and reported by ``fault()``. A driver that counts refused
-commands exposes ``violations``; the site reports it in its telemetry. ``fault_after_s`` (a
-drill) makes the simulated drive report a fault after that much commanded time, as a real
-drive's over-temperature or lost encoder would.
+arm stays), counted in ``violations`` and reported by ``fault()``. ``fault_after_s`` (a drill)
+makes the simulated drive report a fault after that much commanded time, as a real drive's
+over-temperature or lost encoder would.
 
-The simulated worlds the sim driver moves are in :mod:`robot_site.worlds`: a subclass moves a
-world's physical arm instead (``_start``, ``_follow``, ``read_joints``) and keeps these checks.
+:class:`MujocoDriver` is the same driver (the same checks) whose arm is MuJoCo's
+(:class:`~robot_site.worlds.mujoco_world.MujocoWorld`): an accepted command goes to the servos,
+and ``read_joints`` gives MuJoCo's measured joints.
+
+:func:`open_simulated` opens the world of ``world.kind`` (:mod:`robot_site.worlds`), its driver
+and the EE camera rendered from it.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from robot_site.config import WORLD_KINDS, SiteConfig
+from robot_site.drivers.base import Backend
+from robot_site.ee_camera import SimulatedEECamera
 from robot_site.model import RobotModel
+from robot_site.worlds.kinematic import KinematicWorld
 
-
-class RobotDriver(Protocol):
-    """The few methods a robot driver implements (module docstring)."""
-
-    def read_joints(self) -> tuple[np.ndarray, np.ndarray]: ...
-
-    def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None: ...
-
-    def fault(self) -> str | None: ...
-
-    def close(self) -> None: ...
+if TYPE_CHECKING:
+    from robot_site.worlds.mujoco_world import MujocoWorld
 
 
 class SimDriver:
@@ -124,3 +114,43 @@ class SimDriver:
 
     def close(self) -> None:
         pass
+
+
+class MujocoDriver(SimDriver):
+    """The sim driver's checks on MuJoCo's arm (module docstring)."""
+
+    def __init__(self, model: RobotModel, world: MujocoWorld, rate_hz: float = 500.0,
+                 fault_after_s: float | None = None):
+        super().__init__(model, world, rate_hz, fault_after_s=fault_after_s)
+
+    def _start(self, q0: np.ndarray) -> None:
+        self.world.reset_arm(q0)
+
+    def _follow(self, q: np.ndarray, dq: np.ndarray, gripper_closed: bool) -> None:
+        self.world.drive(q, dq, gripper_closed)
+
+    def read_joints(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.world.joints()
+
+
+def open_simulated(config: SiteConfig, model: RobotModel) -> Backend:
+    """The world of ``config.world.kind`` for ``model`` (block and target placed from
+    ``world.seed``), its driver commanded at ``control.rate_hz`` and the EE camera rendered from
+    it: MuJoCo's offscreen renderer in the MuJoCo world if GL works (else, logged, the built-in
+    renderer, as in the kinematic world). ``ValueError`` if the world cannot be built."""
+    w, rate_hz, camera = config.world, config.control.rate_hz, config.camera
+    fault_after_s = w.drive_fault_after_s or None
+    if w.kind == "kinematic":
+        world = KinematicWorld(model.cell, seed=w.seed)
+        return Backend(SimDriver(model, world, rate_hz, fault_after_s=fault_after_s), world,
+                       SimulatedEECamera(world, camera))
+    if w.kind != "mujoco":
+        raise ValueError(f"world kind {w.kind!r}: expected one of {', '.join(WORLD_KINDS)}")
+    try:  # imports mujoco (and sets MUJOCO_GL) only when used
+        from robot_site.worlds import mujoco_world
+    except (ImportError, RuntimeError) as exc:  # not installed, or a bad MUJOCO_GL
+        raise ValueError(f"world kind 'mujoco': cannot load MuJoCo: {exc}") from None
+
+    world = mujoco_world.MujocoWorld(model, seed=w.seed, rate_hz=rate_hz, camera=camera)
+    driver = MujocoDriver(model, world, rate_hz, fault_after_s=fault_after_s)
+    return Backend(driver, world, mujoco_world.open_camera(world, camera) or SimulatedEECamera(world, camera))

@@ -1,0 +1,256 @@
+"""The robot site's configuration: every section of ``site.toml`` (``deploy/site.toml`` lists
+each key with its default and unit), read by :func:`shared.config.load` into :class:`SiteConfig`.
+
+Each section is a dataclass whose ``validate()`` refuses unusable values (the loader turns the
+``ValueError`` into a ``ConfigError`` naming the file and key). The choices a key may take
+(:data:`DRIVER_KINDS`, :data:`WORLD_KINDS`, :data:`MAPPINGS`, ...) are defined here, next to
+their check, and imported by the stages that act on them. This module imports nothing of the
+site's, so every stage may import its section from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared import keys
+from shared.config import require_positive
+from shared.geometry import CONSOLE_TO_BASE
+
+#: ``driver.kind``: the drivers :func:`robot_site.drivers.open_driver` opens
+DRIVER_KINDS = ("sim",)
+#: ``world.kind``: the simulated world of the sim driver, kinematic (default, faster) or MuJoCo physics
+WORLD_KINDS = ("kinematic", "mujoco")
+#: ``amt.mapping``: hand → robot mapping (:mod:`robot_site.amt`, :mod:`robot_site.position_mapping`)
+MAPPINGS = ("amt", "direct", "position")
+#: ``amt.rotation_axes``
+ROTATION_AXES = ("all", "vertical")
+#: ``camera.source``: rendered from the simulated world, or ``cv2.VideoCapture(device)``
+CAMERA_SOURCES = ("sim", "video")
+#: the highest ``stream.max_fps`` (frames/s)
+MAX_STREAM_FPS = 15.0
+
+
+@dataclass
+class RobotConfig:
+    """Which arm: ``id`` names it on the wire (``hmi/<id>/...``); ``model`` is a shipped robot
+    name, a robot ``.toml`` or a ``.urdf``. A URDF's limits, TCP, home and cell come from the
+    URDF (:mod:`robot_site.loader`); ``limits`` is a robot file that overrides any of them,
+    ``tcp_frame`` the URDF link of the TCP, ``tcp_offset_m`` the TCP's offset from that frame
+    (or, for a DH robot, from its flange)."""
+
+    id: str = keys.DEFAULT_ROBOT
+    model: str = "grb3016"
+    limits: str = ""
+    tcp_frame: str = ""
+    tcp_offset_m: tuple[float, ...] = ()
+
+    def validate(self) -> None:
+        keys.check_robot_id(self.id)
+        if self.limits and not self.model.endswith(".urdf"):
+            raise ValueError(f"limits: a limits file ({self.limits}) goes with a .urdf model, not {self.model!r} "
+                             "(a robot .toml has its limits)")
+        if len(self.tcp_offset_m) not in (0, 3):
+            raise ValueError(f"tcp_offset_m: expected [x, y, z] in metres, got {list(self.tcp_offset_m)}")
+
+
+@dataclass
+class DriverConfig:
+    """Which driver moves the arm (:func:`robot_site.drivers.open_driver`): ``kind`` is one of
+    :data:`DRIVER_KINDS`; ``sim`` (the default) is the simulated arm in the ``[world]`` section's
+    world."""
+
+    kind: str = "sim"
+
+    def validate(self) -> None:
+        if self.kind not in DRIVER_KINDS:
+            raise ValueError(f"kind: unknown driver {self.kind!r}, expected one of {', '.join(DRIVER_KINDS)}")
+
+
+@dataclass
+class ControlConfig:
+    """The fixed-rate loop."""
+
+    rate_hz: float = 500.0
+    telemetry_rate_hz: float = 50.0
+    #: anti-wind-up: the virtual pose stays this close to the commanded TCP (m, rad)
+    max_lag_m: float = 0.05
+    max_lag_rad: float = 0.35
+    #: the virtual TCP stays this far above the table top (m)
+    floor_clearance_m: float = 0.01
+    #: SCHED_FIFO priority of the control loop's thread, 1-99 (0: the normal scheduler); see
+    #: :class:`robot_site.runtime.FixedRateLoop`
+    rt_priority: int = 0
+
+    def validate(self) -> None:
+        if not 0 <= self.rt_priority <= 99:
+            raise ValueError(f"rt_priority: {self.rt_priority} outside [0, 99] (0: the normal scheduler)")
+        if not 10.0 <= self.rate_hz <= 10000.0:
+            raise ValueError(f"rate_hz: {self.rate_hz} outside [10, 10000]")
+        if not 0 < self.telemetry_rate_hz <= self.rate_hz:
+            raise ValueError("telemetry_rate_hz: must be > 0 and <= rate_hz")
+        require_positive(self, "max_lag_m", "max_lag_rad")
+
+
+@dataclass
+class AMTConfig:
+    """AMT parameters (module docstring gives the reasons for the defaults)."""
+
+    mapping: str = "amt"
+    scale_fine: float = 0.8
+    scale_coarse: float = 1.25
+    scale_neutral: float = 1.25
+    rot_scale_fine: float = 0.7
+    rot_scale_coarse: float = 1.25
+    rot_scale_neutral: float = 1.25
+    distance_near_m: float = 0.13
+    distance_far_m: float = 0.20
+    v_min_m_s: float = 0.01
+    v_max_m_s: float = 0.4
+    v_min_depth_m_s: float = 0.025
+    w_min_rad_s: float = 0.15
+    w_min_tilt_rad_s: float = 0.5
+    w_max_rad_s: float = 2.0
+    velocity_window: int = 6
+    #: "all": the hand's full angular velocity; "vertical": only its component about the base z
+    #: axis (tool yaw), for table-top pick-and-place where the tool stays vertical
+    rotation_axes: str = "all"
+    max_sample_gap_s: float = 0.15
+    #: rotation console → robot base (3×3, rows), a proper rotation
+    console_to_base: list[list[float]] = field(default_factory=lambda: [list(r) for r in CONSOLE_TO_BASE])
+
+    def validate(self) -> None:
+        if self.mapping not in MAPPINGS:
+            raise ValueError(f"mapping: expected one of {MAPPINGS}, got {self.mapping!r}")
+        require_positive(self, "scale_fine", "scale_coarse", "scale_neutral", "rot_scale_fine", "rot_scale_coarse",
+                    "rot_scale_neutral", "v_max_m_s", "w_max_rad_s", "max_sample_gap_s")
+        if not (self.scale_fine <= self.scale_coarse and self.rot_scale_fine <= self.rot_scale_coarse):
+            raise ValueError("scale_fine must be <= scale_coarse (and rot_scale_fine <= rot_scale_coarse)")
+        if self.rotation_axes not in ROTATION_AXES:
+            raise ValueError(f"rotation_axes: expected one of {ROTATION_AXES}, got {self.rotation_axes!r}")
+        if not 2 <= self.velocity_window <= 30:
+            raise ValueError(f"velocity_window: expected 2..30 samples, got {self.velocity_window}")
+        if not 0 <= self.distance_near_m < self.distance_far_m:
+            raise ValueError("distance_near_m must be >= 0 and < distance_far_m")
+        if not all(0 <= lo < hi for lo, hi in ((self.v_min_m_s, self.v_max_m_s), (self.v_min_depth_m_s, self.v_max_m_s),
+                                               (self.w_min_rad_s, self.w_max_rad_s),
+                                               (self.w_min_tilt_rad_s, self.w_max_rad_s))):
+            raise ValueError("thresholds: need 0 <= v_min, v_min_depth < v_max and 0 <= w_min, w_min_tilt < w_max")
+        R = np.asarray(self.console_to_base, float)
+        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ValueError("console_to_base: expected a 3×3 rotation matrix (orthonormal, det +1)")
+
+
+@dataclass
+class IKConfig:
+    """Damped-least-squares IK parameters."""
+
+    #: pose-error feedback gain k_p (1/s): the TCP closes a pose error with time constant 1/k_p
+    gain_1_s: float = 5.0
+    #: largest damping λ_max (m, for the linear rows), reached at a singularity
+    damping_max: float = 0.1
+    #: manipulability w₀ below which damping starts (m³ for a 6-DOF arm). The shipped arms have
+    #: w ≈ 0.01–0.08 in their work cells and w = 0 at wrist or elbow singularities; 0.02 keeps a
+    #: straight TCP line through the PUMA's wrist singularity below a third of its joint speeds
+    manipulability_threshold: float = 0.02
+    #: joint-limit margin (deg): inside it, motion toward the limit is weighted down
+    joint_margin_deg: float = 5.0
+
+    def validate(self) -> None:
+        require_positive(self, "gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg")
+
+
+@dataclass
+class LinkConfig:
+    """Dropout detection and sample admission."""
+
+    timeout_s: float = 0.150
+    resume_samples: int = 3
+    max_age_s: float = 0.5
+    max_future_s: float = 0.1
+    restart_after_s: float = 1.0
+
+    def validate(self) -> None:
+        require_positive(self, "timeout_s", "max_age_s", "max_future_s", "restart_after_s")
+        if self.resume_samples < 1:
+            raise ValueError("resume_samples: must be >= 1")
+
+
+@dataclass
+class EECameraConfig:
+    """EE camera: where it is, its intrinsics, the marker it looks for, how often it is read."""
+
+    #: ``"sim"`` (render from the world) or ``"video"`` (``cv2.VideoCapture(device)``)
+    source: str = "sim"
+    device: str = "0"
+    rate_hz: float = 50.0
+    width_px: int = 160
+    height_px: int = 120
+    fx_px: float = 100.0
+    fy_px: float = 100.0
+    marker_size_m: float = 0.05
+    min_marker_area_px: float = 16.0
+    mount_xyz_m: tuple[float, float, float] = (0.03, 0.0, -0.15)
+    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def validate(self) -> None:
+        if self.source not in CAMERA_SOURCES:
+            raise ValueError(f"source: expected one of {', '.join(CAMERA_SOURCES)}, got {self.source!r}")
+        require_positive(self, "rate_hz", "width_px", "height_px", "fx_px", "fy_px", "marker_size_m",
+                         "min_marker_area_px")
+
+
+@dataclass
+class WorldConfig:
+    """The simulated world (sim driver): ``kind`` is ``kinematic`` (the default, faster) or
+    ``mujoco`` (physics, :mod:`robot_site.worlds`). ``drive_fault_after_s`` > 0: a drill, the
+    simulated drive reports a fault after that many seconds of commands (0: never)."""
+
+    kind: str = "kinematic"
+    seed: int = 0
+    drive_fault_after_s: float = 0.0
+
+    def validate(self) -> None:
+        if self.kind not in WORLD_KINDS:
+            raise ValueError(f"kind: expected one of {', '.join(WORLD_KINDS)}, got {self.kind!r}")
+        if not self.drive_fault_after_s >= 0:
+            raise ValueError(f"drive_fault_after_s: {self.drive_fault_after_s} must be >= 0 (0: no drill)")
+
+
+@dataclass
+class StreamConfig:
+    """The camera stream to the operator (``[stream]`` in site.toml)."""
+
+    enabled: bool = True
+    max_fps: float = MAX_STREAM_FPS
+    width_px: int = 320
+    height_px: int = 240
+    max_bitrate_mbit_s: float = 2.0
+    quality_max: int = 80
+    quality_min: int = 20
+
+    def validate(self) -> None:
+        if not 0 < self.max_fps <= MAX_STREAM_FPS:
+            raise ValueError(f"max_fps: {self.max_fps} outside (0, {MAX_STREAM_FPS:g}]")
+        if not (16 <= self.width_px <= 4096 and 16 <= self.height_px <= 4096):
+            raise ValueError("width_px, height_px: expected 16..4096 pixels")
+        if not self.max_bitrate_mbit_s > 0:
+            raise ValueError(f"max_bitrate_mbit_s: {self.max_bitrate_mbit_s} must be > 0")
+        if not 1 <= self.quality_min <= self.quality_max <= 100:
+            raise ValueError("quality_min, quality_max: expected 1 ≤ quality_min ≤ quality_max ≤ 100")
+
+
+@dataclass
+class SiteConfig:
+    """Everything the robot site reads from ``site.toml`` (see ``deploy/site.toml``)."""
+
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    amt: AMTConfig = field(default_factory=AMTConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    camera: EECameraConfig = field(default_factory=EECameraConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    stream: StreamConfig = field(default_factory=StreamConfig)

@@ -1,0 +1,104 @@
+"""One cycle of the running site: :meth:`SiteCycle.step`, what ``hmi-site``'s fixed-rate loop
+(:class:`~robot_site.runtime.FixedRateLoop`) calls once per control period.
+
+A cycle reads the controller's clock, takes what the link admitted since the last cycle (the
+newest hand sample, the station's liveliness, the oldest pending e-stop) and runs
+:meth:`SiteController.step <robot_site.control.SiteController.step>` on it. A step that raises
+(a bug, a driver's I/O error) latches FAULT: no further command, the reason in the telemetry and
+the log; the site keeps running and reporting.
+
+Telemetry goes out every ``rate_hz / telemetry_rate_hz`` cycles and at once on every mode change
+(an e-stop shows in the telemetry within one control period): ``RobotState`` and, with a
+simulated world, ``SceneState`` on their publishers, a snapshot to the simulated camera's stream,
+and one line to the ``--jsonl`` file (``{"state": {...}, "scene": {...}, "counters": {...}}``,
+:meth:`SiteCycle.counters`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Callable, TextIO
+
+from robot_site.camera_stream import SimulatedFrames
+from robot_site.control import SiteController
+from robot_site.link import HandLink
+from robot_site.runtime import FixedRateLoop
+from robot_site.worlds.base import World
+from shared.messages import Mode, RobotState, SceneState, to_dict
+
+log = logging.getLogger("hmi.site")
+
+
+def telemetry_line(state: RobotState, scene: SceneState | None, counters: dict) -> str:
+    """One ``--jsonl`` line (without the newline)."""
+    doc = {"state": to_dict(state)}
+    if scene is not None:
+        doc["scene"] = to_dict(scene)
+    doc["counters"] = counters
+    return json.dumps(doc)
+
+
+class SiteCycle:
+    """``step()`` once per control period (module docstring).
+
+    ``clock()`` is the controller's time (UNIX s, :class:`~robot_site.runtime.SlewedClock`);
+    ``loop`` the loop that runs the cycle (its counters are reported); ``world`` the simulated
+    world (None: no scene); ``state_out`` / ``scene_out`` publishers (``put(bytes)``);
+    ``sim_frames`` the simulated camera's stream (None: none); ``jsonl`` the telemetry log.
+    """
+
+    def __init__(self, controller: SiteController, link: HandLink, loop: FixedRateLoop,
+                 clock: Callable[[], float], world: World | None, state_out, scene_out,
+                 telemetry_every: int, sim_frames: SimulatedFrames | None = None, jsonl: TextIO | None = None):
+        self.controller, self.link, self.loop, self.world = controller, link, loop, world
+        self._clock = clock
+        self._state_out, self._scene_out, self._sim_frames = state_out, scene_out, sim_frames
+        self._telemetry_every = telemetry_every
+        self._jsonl = jsonl
+        self._reported_mode: Mode | None = None
+        #: sequence number of the next telemetry message
+        self.seq = 0
+
+    def step(self) -> None:
+        now = self._clock()
+        controller, link = self.controller, self.link
+        try:
+            controller.step(now, link.take(), link.station_alive, link.take_estop())
+        except Exception as exc:  # the arm stops (FAULT), the site stays up and says why
+            if controller.mode != Mode.FAULT:
+                log.exception("control cycle failed")
+            controller.fault(f"control cycle failed: {type(exc).__name__}: {exc}")
+        if self.loop.cycles % self._telemetry_every == 0 or controller.mode != self._reported_mode:
+            self._reported_mode = controller.mode  # a mode change is reported at once
+            self._report(now)
+
+    def _report(self, now: float) -> None:
+        state = self.controller.state_message(self.seq, now, self.loop.overruns, self.link.rejected)
+        self._state_out.put(state.encode())
+        scene = None
+        if self.world is not None:
+            scene = self.world.scene(self.seq, now)
+            self._scene_out.put(scene.encode())
+        if self._sim_frames is not None:
+            self._sim_frames.offer(now, self.world)
+        if self._jsonl is not None:
+            try:
+                self._jsonl.write(telemetry_line(state, scene, self.counters()) + "\n")
+            except OSError as exc:
+                log.error("telemetry log %s: %s; no longer written", self._jsonl.name, exc)
+                self._jsonl = None
+        self.seq += 1
+
+    def counters(self) -> dict:
+        """The site's own counters: loop cycles, overruns and skipped cycles, the link's
+        (:meth:`HandLink.counters`), driver commands and limit violations."""
+        loop, driver = self.loop, self.controller.driver
+        return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped, **self.link.counters(),
+                "commands": driver.commands, "violations": driver.violations}
+
+    def close(self) -> None:
+        """Close the telemetry log (unless writing it failed: it was given up then)."""
+        if self._jsonl is not None:
+            self._jsonl.close()
+            self._jsonl = None

@@ -1,0 +1,31 @@
+"""The arm's drivers, one module per kind, and :func:`open_driver`, the one way to open one.
+
+* :mod:`~robot_site.drivers.base` -- :class:`RobotDriver`, what the site uses of a driver, and
+  :class:`Backend`, what opening a kind gives;
+* :mod:`~robot_site.drivers.sim` -- ``kind = "sim"`` (the default): the simulated arm, checked
+  against the model's limits, in the world of ``[world]`` (kinematic or MuJoCo).
+
+A new arm is a module here with its driver, a kind in :data:`robot_site.config.DRIVER_KINDS`
+(its settings in the ``[driver]`` section, :class:`robot_site.config.DriverConfig`) and a branch
+of :func:`open_driver`.
+"""
+
+from __future__ import annotations
+
+from robot_site.config import DRIVER_KINDS, SiteConfig
+from robot_site.drivers.base import Backend, RobotDriver
+from robot_site.drivers.sim import open_simulated
+from robot_site.model import RobotModel
+from shared.config import ConfigError
+
+__all__ = ["Backend", "RobotDriver", "open_driver"]
+
+
+def open_driver(config: SiteConfig, model: RobotModel) -> Backend:
+    """The driver of ``config.driver.kind`` for ``model``, commanded at ``config.control.rate_hz``.
+    Raises ``ConfigError`` for an unknown kind (naming the known ones), ``ValueError`` for
+    settings the driver cannot use."""
+    kind = config.driver.kind
+    if kind == "sim":
+        return open_simulated(config, model)
+    raise ConfigError(f"driver.kind: unknown driver {kind!r}, expected one of {', '.join(DRIVER_KINDS)}")

@@ -1,0 +1,51 @@
+"""What the site needs of an arm's driver (:class:`RobotDriver`), and what opening a driver kind
+gives (:class:`Backend`).
+
+A driver streams joint positions at the control rate over its arm's own interface. The site uses
+exactly this of it:
+
+* ``read_joints() -> (q_rad, dq_rad_s)``: the measured joints;
+* ``command(q_rad, dq_rad_s, gripper_closed)``: the next joint set-point, once per cycle;
+* ``fault() -> str | None``: why the arm cannot move (None when it can); the controller latches
+  FAULT on it;
+* ``close()``;
+* ``commands``: set-points accepted so far, and ``violations``: set-points refused for breaking a
+  limit (both in the telemetry and the ``--jsonl`` counters).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from robot_site.ee_camera import EECamera
+from robot_site.worlds.base import World
+
+
+class RobotDriver(Protocol):
+    """An arm's driver (module docstring)."""
+
+    #: set-points accepted since the driver was opened
+    commands: int
+    #: set-points refused for breaking a limit
+    violations: int
+
+    def read_joints(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None: ...
+
+    def fault(self) -> str | None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class Backend:
+    """An opened driver kind: the driver, and for a simulated arm the world it moves (whose scene
+    the site publishes) and the EE camera rendered from that world (``camera.source = "sim"``)."""
+
+    driver: RobotDriver
+    world: World | None = None
+    sim_camera: EECamera | None = None

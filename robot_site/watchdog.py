@@ -1,0 +1,75 @@
+"""The dropout watchdog: :class:`HoldOnDropout`, the site's mode machine over
+:class:`shared.messages.Mode` (``TRACK``, ``HOLD``, ``ESTOP``, ``FAULT``), fed once per cycle with
+what :class:`robot_site.link.HandLink` admitted:
+
+* ``TRACK → HOLD`` when no fresh sample came for ``timeout_s`` (default 0.150 s, about 4 frames
+  at 30 Hz), a sample says ``tracking = false``, or the station's liveliness token is gone (a
+  station must declare ``hmi/<robot>/alive/station``: without it the site never tracks).
+  In HOLD the controller freezes the desired pose at the last commanded pose and brings the arm
+  to a jerk-limited stop.
+* ``HOLD → TRACK`` after ``resume_samples`` consecutive fresh samples (default 3) with the station
+  alive; the controller re-references the hand (the first sample after a gap gives a zero
+  twist), so the arm never jumps toward where the hand went meanwhile.
+* ``EStop(engage=True)`` → ``ESTOP``, latched until an ``EStop(engage=False)``, then ``HOLD``.
+* ``FAULT`` (driver fault, a command that failed its limit check) latches until restart.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from robot_site.config import LinkConfig
+from shared.messages import EStop, HandSample, Mode
+
+log = logging.getLogger(__name__)
+
+
+class HoldOnDropout:
+    """``update(now_s, sample, station_alive, estop) -> mode`` once per control cycle."""
+
+    def __init__(self, config: LinkConfig | None = None):
+        self.config = config or LinkConfig()
+        self.mode = Mode.HOLD
+        self.reason = "waiting for hand samples"
+        self._last_fresh_s: float | None = None
+        self._fresh = 0
+
+    def _stop(self, mode: Mode, reason: str) -> None:
+        self._fresh = 0
+        if self.mode != mode:
+            log.warning("%s -> %s: %s", self.mode, mode, reason)
+        self.mode, self.reason = mode, reason
+
+    def fault(self, reason: str) -> None:
+        """Latch FAULT (until restart)."""
+        if self.mode != Mode.FAULT:
+            log.error("%s -> FAULT: %s", self.mode, reason)
+        self.mode, self.reason = Mode.FAULT, reason
+
+    def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
+               estop: EStop | None = None) -> Mode:
+        if self.mode == Mode.FAULT:
+            return Mode.FAULT
+        if estop is not None:
+            if estop.engage:
+                self._stop(Mode.ESTOP, f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else ""))
+            elif self.mode == Mode.ESTOP:
+                log.warning("ESTOP -> HOLD: released by %s", estop.source)
+                self.mode, self.reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
+        if self.mode == Mode.ESTOP:
+            return Mode.ESTOP
+        cfg = self.config
+        if self._last_fresh_s is not None and now_s - self._last_fresh_s > cfg.timeout_s:
+            self._stop(Mode.HOLD, f"no fresh hand sample for {1e3 * cfg.timeout_s:.0f} ms")
+        if sample is not None:
+            if sample.tracking:
+                self._last_fresh_s = now_s
+                self._fresh += 1
+            else:
+                self._stop(Mode.HOLD, "hand not tracked by the station")
+        if not station_alive:
+            self._stop(Mode.HOLD, "no station liveliness token")
+        if self.mode == Mode.HOLD and self._fresh >= cfg.resume_samples:
+            log.info("HOLD -> TRACK after %d fresh samples", self._fresh)
+            self.mode, self.reason = Mode.TRACK, "tracking"
+        return self.mode
