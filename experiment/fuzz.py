@@ -66,8 +66,7 @@ import numpy as np
 import zenoh
 
 from experiment.live import Checklist, LiveSite, rss_kib
-from robot_site.config import AMTConfig
-from robot_site.config import LinkConfig
+from robot_site.config import AMTConfig, LinkConfig
 from shared import keys, messages
 from shared.messages import EStop, HandSample, Mode, ProtocolError, Rejection, decode
 

@@ -95,7 +95,7 @@ class ControlConfig:
 
 @dataclass
 class AMTConfig:
-    """AMT parameters (module docstring gives the reasons for the defaults)."""
+    """AMT parameters (:mod:`robot_site.amt` gives the reasons for the defaults)."""
 
     mapping: str = "amt"
     scale_fine: float = 0.8

@@ -1,5 +1,5 @@
 """Jerk-limited joint commands: Ruckig in velocity-control mode, plus the loop's own position-
-limit braking and a final limit check (DESIGN.md §4).
+limit braking and a final limit check.
 
 Each control cycle :meth:`VelocityTrajectory.update` takes a joint velocity target (from the IK)
 and returns the next command ``(q, q̇, q̈)`` one cycle ahead, following the Ruckig style: one

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from experiment.processes import Process
-from robot_site.config import AMTConfig
 from robot_site.cli import main as site_main
+from robot_site.config import AMTConfig
 from shared import keys, messages, session
 
 ROBOT = "loop0"

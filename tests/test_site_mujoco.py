@@ -13,9 +13,9 @@ import pytest
 
 from experiment import lockstep
 from robot_site.config import EECameraConfig
+from robot_site.drivers.sim import MujocoDriver
 from robot_site.loader import load_robot
 from robot_site.worlds.base import BLOCK_SIZE_M, flat_pose
-from robot_site.drivers.sim import MujocoDriver
 from robot_site.worlds.mujoco_world import MujocoWorld, open_camera
 from robot_site.workspace import solve_pose, tool_down
 from shared.geometry import rpy_matrix

@@ -15,12 +15,11 @@ from site_support import write_urdf_arm
 
 from experiment.processes import Process
 from robot_site.camera_stream import CameraStreamer, SimulatedFrames
-from robot_site.config import StreamConfig
-from robot_site.worlds.kinematic import KinematicWorld
-from robot_site.config import EECameraConfig
+from robot_site.config import EECameraConfig, StreamConfig
 from robot_site.ee_camera import SimulatedEECamera
 from robot_site.loader import load_robot
 from robot_site.model_server import describe
+from robot_site.worlds.kinematic import KinematicWorld
 from shared import keys, messages, session
 from shared import robot_description as rd
 from shared.geometry import matrix_from_quat
