@@ -30,7 +30,7 @@ from operator_station.view.remote_site import RemoteSite
 from operator_station.view.render import render
 from operator_station.view.server import OperatorView, open_view, parse_address
 from operator_station.view.speed import SpeedMeter
-from robot_site.ee_camera import CameraConfig
+from robot_site.config import EECameraConfig
 from robot_site.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
@@ -226,7 +226,7 @@ def test_remote_site_shows_only_valid_models_scenes_and_frames(router_endpoint):
         assert "model" not in slots() and remote.description is None
         (text, data), = [v for slot, v in pushed if slot == "ee"]
         assert data == jpeg.tobytes() and json.loads(text)["width_px"] == 32
-        answer[0] = describe(load_robot("puma560"), "arm4", CameraConfig()).encode()
+        answer[0] = describe(load_robot("puma560"), "arm4", EECameraConfig()).encode()
         _until(lambda: "model" in slots(), 5, "the description after the site answered properly")
         model = json.loads([v for slot, v in pushed if slot == "model"][0])
         assert model["type"] == "model" and model["name"] == "puma560" and len(model["joints"]) == 6

@@ -189,7 +189,8 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
     from operator_station.pipeline import StationPipeline
     from operator_station.sim.source import FPS, SyntheticSource
     from operator_station.view.remote_site import RemoteSite
-    from robot_site.camera_stream import CameraStreamer, StreamConfig
+    from robot_site.camera_stream import CameraStreamer
+    from robot_site.config import StreamConfig
 
     stream_config, station_config = StreamConfig(), StationConfig()
     total = (VIDEO_BLOCKS + 1) * PIPELINE_FRAMES  # one block of warm-up, then one per block, in sequence
@@ -257,12 +258,12 @@ def _site_loop_with_video(site_session, station_session, stream_config) -> dict:
     """Deadline misses of the site's 500 Hz loop with its EE camera stream off and on (alternating),
     the stream subscribed to on ``station_session`` (a stream nobody subscribes to sends nothing)."""
     from robot_site.camera_stream import CameraStreamer, SimulatedFrames
-    from robot_site.ee_camera import CameraConfig
+    from robot_site.config import EECameraConfig
 
     cycles, misses = {False: 0, True: 0}, {False: 0, True: 0}
     for block in range(6):
         video = block % 2 == 1
-        frames = SimulatedFrames(CameraConfig(), stream_config) if video else None
+        frames = SimulatedFrames(EECameraConfig(), stream_config) if video else None
         streamer = CameraStreamer(site_session, "bench", "ee", frames, stream_config) if video else None
         viewer = station_session.declare_subscriber(streamer.key, lambda sample: None) if video else None
         try:

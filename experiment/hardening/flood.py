@@ -39,7 +39,7 @@ import numpy as np
 from experiment.bench.samples import CIRCLE_CENTRE_M, on_circle_m
 from experiment.bench.stats import percentile
 from experiment.live import Checklist, LiveSite, cpu_s
-from robot_site.link import LinkConfig
+from robot_site.config import LinkConfig
 from shared import keys, messages
 from shared import session as zsession
 from shared.messages import Mode

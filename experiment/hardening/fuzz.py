@@ -49,8 +49,7 @@ import zenoh
 from experiment.hardening.fuzz_oracle import INVALID, REPLAYED, SenderOrder, Verdicts
 from experiment.hardening.fuzz_payloads import P0_M, Fuzzer, estop_body, hand_body
 from experiment.live import Checklist, LiveSite, rss_kib
-from robot_site.amt import AMTConfig
-from robot_site.link import LinkConfig
+from robot_site.config import AMTConfig, LinkConfig
 from shared import keys
 from shared.messages import EStop, Mode
 

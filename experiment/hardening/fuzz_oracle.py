@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from robot_site.link import LinkConfig
+from robot_site.config import LinkConfig
 from shared.messages import EStop, HandSample, ProtocolError, Rejection, decode
 
 INVALID, STALE, FUTURE, REPLAYED = Rejection.INVALID, Rejection.STALE, Rejection.FUTURE, Rejection.REPLAYED
