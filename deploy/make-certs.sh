@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Make the TLS material of one hmi-teleop deployment (docs/across_networks.md):
+# Make the TLS material of one hmi-teleop deployment (README, "Across networks"):
 # a private certificate authority (CA) and a router certificate signed by it.
 #
 #   deploy/make-certs.sh [-o DIR] [-d DAYS] [-n NAME] [-f] NAME_OR_IP [NAME_OR_IP ...]

@@ -1,2 +1,2 @@
 """Operator station: RGB-D source → CamShift tracker → markers → particle filter → hand pose →
-publisher (DESIGN.md §3). Imports ``shared``, never ``robot_site``."""
+publisher (docs/design.md). Imports ``shared``, never ``robot_site``."""

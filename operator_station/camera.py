@@ -1,4 +1,4 @@
-"""Kinect v1 camera maths shared by the sources and the marker detector (DESIGN §3).
+"""Kinect v1 camera maths shared by the sources and the marker detector (docs/design.md).
 
 * Raw 11-bit disparity ↔ metres: ``z = 1 / (raw · A + B)`` with ``A = −0.0030711016``,
   ``B = 3.3309495161``; raw 2047 means "no reading". Depth in metres is float32 with NaN

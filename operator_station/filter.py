@@ -6,7 +6,7 @@ with the same constant-velocity (CV) model per marker, state ``[p, v]`` (m, m/s)
     p_t = p_{t−1} + v_{t−1}·Δt + ½·a·Δt²,   v_t = v_{t−1} + a·Δt,   a ~ N(0, σ_a² I)
 
 Measurement noise per axis: lateral σ_lat (x, y) and axial σ_ax(z) = σ_ax0 + σ_ax2·(z/1 m − 0.4)²
-(the Kinect's axial noise grows with z², DESIGN §5).
+(the Kinect's axial noise grows with z², docs/design.md).
 
 Kinect errors are not all Gaussian (``kinect_model``): flying pixels, a depth frame half a
 frame late at an edge, and the detector taking the forearm's skin for a hidden palm marker

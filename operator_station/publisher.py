@@ -1,4 +1,4 @@
-"""Publishing the station's estimates over Zenoh (DESIGN §2).
+"""Publishing the station's estimates over Zenoh (docs/design.md).
 
 One ``HandSample`` per frame on ``hmi/<robot>/hand`` (real-time, express, dropped under
 congestion: see ``shared.session.QOS``) and a liveliness token on

@@ -1,4 +1,4 @@
-"""Zenoh key expressions of the system, in one place (DESIGN.md §2).
+"""Zenoh key expressions of the system, in one place (docs/design.md).
 
 Several robots share one router by robot id: every key starts with ``hmi/<robot>/``.
 """

@@ -1,4 +1,4 @@
-"""Wire messages and their msgpack codec (DESIGN.md §2; the field tables are ``docs/protocol.md``).
+"""Wire messages and their msgpack codec (docs/design.md; the field tables are ``docs/protocol.md``).
 
 Every message is a msgpack map with an envelope and a body:
 

@@ -1,4 +1,4 @@
-"""``hmi-router``: the Zenoh router that station and site connect to (DESIGN.md §2).
+"""``hmi-router``: the Zenoh router that station and site connect to (docs/design.md).
 
 A plain Zenoh router (``mode: router``) configured by ``deploy/router.json5`` -- Zenoh's
 own JSON5 format, so the official ``zenohd -c deploy/router.json5`` can replace it. It

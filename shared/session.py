@@ -1,4 +1,4 @@
-"""Opening Zenoh sessions and declaring publishers with per-key QoS (DESIGN.md §2).
+"""Opening Zenoh sessions and declaring publishers with per-key QoS (docs/design.md).
 
 Station and site are Zenoh *clients* of a router by default: each needs only an
 outbound connection, which is how the system crosses networks and NATs.

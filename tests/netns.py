@@ -1,4 +1,4 @@
-"""Network namespaces for the across-networks tests (issue 6) and the linked routers (issue 17).
+"""Network namespaces for the across-networks tests and the linked routers.
 
 Topology, made fresh by :func:`make_topology` and removed by :meth:`Topology.remove`::
 
@@ -6,7 +6,7 @@ Topology, made fresh by :func:`make_topology` and removed by :meth:`Topology.rem
     to-router 10.N.M.2/30 ─── to-station 10.N.M.1/30
                                to-site    10.N.M.5/30 ───── to-router 10.N.M.6/30
 
-:func:`make_linked_topology` makes four (issue 17): station — router A — router B — site, in a
+:func:`make_linked_topology` makes four: station — router A — router B — site, in a
 line, each router namespace forwarding nothing (:class:`LinkedTopology`).
 
 Both ends of each veth pair are created inside test namespaces (never in the
@@ -492,7 +492,7 @@ def deployment(topology, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def linked_topology():
-    """Fresh station / router A / router B / site namespaces (prefix ``hmi17-``, issue 17)."""
+    """Fresh station / router A / router B / site namespaces (prefix ``hmi17-``)."""
     yield from _namespaces_for_module(lambda: make_linked_topology("hmi17-"))
 
 

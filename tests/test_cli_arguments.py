@@ -1,5 +1,5 @@
 """Every CLI refuses bad arguments and configuration at once, with exit status 2, before it opens
-Zenoh or waits for anything (issue 11). Each command is pointed at a router endpoint where nothing
+Zenoh or waits for anything. Each command is pointed at a router endpoint where nothing
 listens: a command that got as far as Zenoh would wait there for ever (the timeout fails it)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``hmi-estop`` against a real ``hmi-site`` through a real ``hmi-router`` (issue 17).
+"""``hmi-estop`` against a real ``hmi-site`` through a real ``hmi-router``.
 
 The command a hardware e-stop button's script runs: it engages the site's ESTOP, releases it,
 and says by its exit status whether a subscriber (the site) was there and a router reachable.

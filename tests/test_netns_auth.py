@@ -1,4 +1,4 @@
-"""Across networks (issue 6): isolation, transports, login and access control.
+"""Across networks: isolation, transports, login and access control.
 
 Three network namespaces (tests/netns.py): the station and the site each reach only
 the router's namespace, where the real ``hmi-router`` runs with the shipped

@@ -1,4 +1,4 @@
-"""Across networks (issue 6): the shipped deployment files themselves (no root needed).
+"""Across networks: the shipped deployment files themselves (no root needed).
 
 The network-namespace tests use these files with only paths, addresses and passwords
 replaced; here they are checked as shipped: Zenoh's own parser reads them, the

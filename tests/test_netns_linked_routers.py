@@ -1,4 +1,4 @@
-"""Linked routers (issue 17): a station LAN and a site LAN joined by two routers over TLS.
+"""Linked routers: a station LAN and a site LAN joined by two routers over TLS.
 
 Four network namespaces (``tests/netns.py``, :class:`~netns.LinkedTopology`), in a line:
 station — router A (``deploy/router-station-side.json5``) — router B
@@ -9,7 +9,7 @@ station — router A (``deploy/router-station-side.json5``) — router B
 ``hmi-estop`` in the site's namespace, logged in at B as ``estop``.
 
 The HOLD bound: when the link goes, hand samples stop; the site holds once it has had no fresh
-sample for its watchdog timeout (``LinkConfig.timeout_s``, 150 ms), which is what the issue's
+sample for its watchdog timeout (``LinkConfig.timeout_s``, 150 ms), which is what the target of
 "HOLD within 200 ms" rests on. The tests assert HOLD within that configured timeout plus a
 generous scheduling margin (telemetry every 20 ms, a 2–3× slower machine) and print the figure.
 """

@@ -1,4 +1,4 @@
-"""Across networks (issue 6): a real ``hmi-site`` driven from the station's namespace.
+"""Across networks: a real ``hmi-site`` driven from the station's namespace.
 
 The real ``hmi-router`` (``deploy/router-secure.json5``) runs in the router namespace;
 ``hmi-site`` (simulated arm) in the site namespace and the scripted station

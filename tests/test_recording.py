@@ -1,4 +1,4 @@
-"""Sessions as MCAP (issue 15): ``hmi-record`` and ``hmi-replay`` through a real router.
+"""Sessions as MCAP: ``hmi-record`` and ``hmi-replay`` through a real router.
 
 A short distributed run (router, ``hmi-site``, ``hmi-station --source synthetic:wave``, an E-stop
 from this test) is recorded by an ``hmi-record`` process and read back with the ``mcap`` reader;

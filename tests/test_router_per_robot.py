@@ -1,4 +1,4 @@
-"""Access per robot on one router (issue 17): ``deploy/router-per-robot.json5`` as shipped,
+"""Access per robot on one router: ``deploy/router-per-robot.json5`` as shipped,
 with only its listener moved to a free loopback port and fresh passwords.
 
 Two robots, two station users: ``station-robotA`` and ``station-robotB`` each stream a hand path

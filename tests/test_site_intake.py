@@ -1,4 +1,4 @@
-"""The site's intake through a real router (issue 11): hand samples wait in Zenoh's native ring
+"""The site's intake through a real router: hand samples wait in Zenoh's native ring
 (newest kept) and are decoded newest first; e-stops have a lossless FIFO, drained every cycle."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The site's fixed-rate loop under real-time scheduling (``--rt-priority``, issue 11): granted,
+"""The site's fixed-rate loop under real-time scheduling (``--rt-priority``): granted,
 its thread runs under SCHED_FIFO; refused (no privilege), it says so and runs as before."""
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ fuzz campaign (:mod:`experiment.hardening.fuzz`) is accounted for.
 A fuzzed payload that would be *admitted* -- well-formed, fresh and newer than the station's
 last sample -- is by definition indistinguishable from the station's own: it is never sent (a
 valid-but-extreme sample is given a replayed or stale envelope instead). Keeping strangers off
-the keys is the router's access control (``docs/across_networks.md``), not the decoder's (what
+the keys is the router's access control (README, "Across networks"), not the decoder's (what
 extreme values do when they are admitted is the campaign's ``wild`` phase).
 """
 

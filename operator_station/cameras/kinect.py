@@ -1,4 +1,4 @@
-"""``kinect``: Kinect v1 frames through libfreenect's asynchronous C API (DESIGN §3).
+"""``kinect``: Kinect v1 frames through libfreenect's asynchronous C API (docs/design.md).
 
 ``libfreenect.so.0.5`` (Debian ``libfreenect0.5``) is loaded with ctypes. The calls:
 ``freenect_init``, ``freenect_select_subdevices`` (camera only), ``freenect_num_devices``,

@@ -3,7 +3,7 @@
 The station reads a RealSense camera through the SDK's Python binding ``pyrealsense2`` (the
 ``hmi-teleop[realsense]`` extra): a ``rs.pipeline`` streaming colour (BGR8) and depth (Z16), both
 640 × 480 at 30 Hz, with depth aligned to the colour image by the SDK (``rs.align``), so that every
-3D point is in the colour camera's frame as with the Kinect (DESIGN §3). Depth in metres is Z16
+3D point is in the colour camera's frame as with the Kinect (docs/design.md). Depth in metres is Z16
 times the stream's depth units (1 mm on a D4xx by default); 0 is "no reading" (NaN). Intrinsics
 come from the colour stream (:attr:`RealSenseSource.intrinsics`); the station uses them unless
 its configuration's ``[camera.color]`` differs from the built-in defaults (a calibration).

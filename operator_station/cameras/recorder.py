@@ -1,7 +1,7 @@
 """``hmi-station --record DIR``: write any source as a fakenect recording directory.
 
 The format is what libfreenect's ``fakenect-record`` writes and its fakenect library
-replays (DESIGN §3), so a recording made here replays through the real libfreenect:
+replays (docs/design.md), so a recording made here replays through the real libfreenect:
 
 * ``INDEX.txt``: one file name per line, in playback order;
 * ``r-<time>-<timestamp>.ppm``: ``P6 640 480 255`` header line, then 640×480 packed RGB;

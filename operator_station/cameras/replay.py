@@ -1,4 +1,4 @@
-"""``replay:<dir>``: frames from a fakenect recording directory (DESIGN §3).
+"""``replay:<dir>``: frames from a fakenect recording directory (docs/design.md).
 
 Reads ``INDEX.txt`` (one file name per line: ``r-<time>-<timestamp>.ppm`` colour,
 ``d-<time>-<timestamp>.pgm`` 11-bit depth, ``a-…`` accelerometer, ignored here) as

@@ -1,4 +1,4 @@
-"""A live camera that may go away mid-stream (issue 7): report it, say "no hand", retry.
+"""A live camera that may go away mid-stream: report it, say "no hand", retry.
 
 :class:`RetryingSource` wraps a source factory. Opening it the first time may fail as before (no
 Kinect plugged in: ``SourceError``, the station exits 2). Once it streams, a ``SourceError`` from
