@@ -17,8 +17,10 @@ import cv2
 import numpy as np
 import pyrealsense2 as rs
 
-from operator_station.cameras.synthetic import SCENARIOS, GloveRenderer, GloveState
+from operator_station.cameras.truth import GloveState
 from operator_station.config import CameraIntrinsics
+from operator_station.sim.renderer import GloveRenderer
+from operator_station.sim.scenarios import SCENARIOS
 
 FPS = 30
 DEPTH_UNITS_M = 0.001

@@ -1,4 +1,4 @@
-"""Across networks (issue 6): a real ``hmi-site`` driven from the station's namespace.
+"""Across networks: a real ``hmi-site`` driven from the station's namespace.
 
 The real ``hmi-router`` (``deploy/router-secure.json5``) runs in the router namespace;
 ``hmi-site`` (simulated arm) in the site namespace and the scripted station
@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from netns import TLS_PORT, VENV_BIN, deployment, start_router, tool, topology  # noqa: F401
-from robot_site.amt import AMTConfig
+from robot_site.config import AMTConfig
 from robot_site.loader import load_robot
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]

@@ -1,4 +1,4 @@
-"""The site's intake through a real router (issue 11): hand samples wait in Zenoh's native ring
+"""The site's intake through a real router: hand samples wait in Zenoh's native ring
 (newest kept) and are decoded newest first; e-stops have a lossless FIFO, drained every cycle."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ import time
 import zenoh
 from site_support import hand_sample
 
-from robot_site.link import HAND_RING_CAPACITY, MAX_HAND_DECODES_PER_CYCLE, HandLink, LinkConfig
+from robot_site.config import LinkConfig
+from robot_site.link import HAND_RING_CAPACITY, MAX_HAND_DECODES_PER_CYCLE, HandLink
 from shared import keys, session
 from shared.messages import EStop, HandSample
 

@@ -16,10 +16,12 @@ import pytest
 
 from operator_station.calibration import CalibrationError, calibrate, calibration_box, mask_image, write_config
 from operator_station.cameras.recorder import Recorder
-from operator_station.cameras.synthetic import NEUTRAL_ORIENTATION, GlovePalette, GloveState, SyntheticSource
+from operator_station.cameras.truth import GloveState
 from operator_station.cli import DEFAULT_CONFIG, main
 from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline
+from operator_station.sim.glove import NEUTRAL_ORIENTATION, GlovePalette
+from operator_station.sim.source import SyntheticSource
 from shared import config as shared_config
 
 #: BGR of sRGB green (40, 170, 60), orange (235, 120, 30) and purple (130, 40, 160): hues 64, 13, 142

@@ -1,0 +1,109 @@
+"""``hmi-bench site``: the control cycle's compute time and the real-time loop's deadline misses.
+
+1. Compute time: :meth:`SiteController.step` (watchdog, AMT, virtual pose, DLS IK on Pinocchio,
+   Ruckig, position-limit braking, limit check, sim driver and its world (``--world``: kinematic
+   or MuJoCo, whose camera cycles render offscreen); the EE camera on every
+   ``rate/50``-th cycle) in simulated time, with a hand moving on a 5 cm circle at 30 Hz, timed
+   cycle by cycle on ``perf_counter``. Quoted: median and p99 over all cycles, over the cycles
+   without the camera, and over the camera cycles; plus the two big stages alone (``ik.solve``,
+   ``VelocityTrajectory.update``).
+2. Deadline misses: the CLI's :class:`~robot_site.runtime.FixedRateLoop` at 500 Hz and at 1 kHz for
+   ``--seconds`` each, running the same step plus the CLI's 50 Hz telemetry (RobotState and
+   SceneState built and encoded), with samples arriving at 30 Hz
+   (:func:`experiment.bench.site_loop.deadline_misses`). A miss is a cycle that ends after the
+   next cycle's release.
+
+Targets: median ≤ 100 µs; misses ≤ 0.1 % at 500 Hz and ≤ 1 % at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+import numpy as np
+
+from experiment.bench.samples import hand_on_circle
+from experiment.bench.site_loop import SimulatedSite, deadline_misses, simulated_site
+from experiment.bench.stats import stats_us
+
+log = logging.getLogger("hmi.bench.site")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seconds", type=float, default=30.0,
+                        help="real-time run per rate for the deadline-miss rate (default 30)")
+    parser.add_argument("--cycles", type=int, default=20000, help="cycles timed for the compute time (default 20000)")
+    parser.add_argument("--model", default="grb3016", help="robot model (default grb3016)")
+    parser.add_argument("--mapping", default="amt", choices=["amt", "direct"], help="hand mapping (default amt)")
+    parser.add_argument("--world", default="kinematic", choices=["kinematic", "mujoco"],
+                        help="simulated world the driver moves (default kinematic)")
+
+
+def _site(args: argparse.Namespace) -> SimulatedSite:
+    return SimulatedSite(args.model, args.mapping, args.world)
+
+
+def _compute_time(args) -> dict:
+    controller, _ = simulated_site(_site(args), 500.0)
+    dt, t0 = controller.dt_s, 1.7e9
+    every = max(1, round(500.0 / controller.config.camera.rate_hz))
+    times = np.empty(args.cycles)
+    seq = 0
+    for k in range(args.cycles):
+        now = t0 + k * dt
+        sample = None
+        if k % 17 == 0:  # ≈ 30 Hz at 500 Hz
+            seq += 1
+            sample = hand_on_circle(seq, now)
+        start = time.perf_counter()
+        controller.step(now, sample)
+        times[k] = time.perf_counter() - start
+    camera = np.arange(args.cycles) % every == 0
+    warm = np.arange(args.cycles) >= 100
+    ik, traj, model = controller.ik, controller.trajectory, controller.model
+    q = controller.out.q.copy()
+    err = np.array([1e-3, -1e-3, 5e-4, 1e-3, 0.0, -1e-3])
+    target = 0.1 * model.dq_max
+    stage = {}
+    for name, call in (("ik_solve", lambda: ik.solve(q, err)), ("ruckig_update", lambda: traj.update(target))):
+        samples = []
+        for _ in range(5000):
+            start = time.perf_counter()
+            call()
+            samples.append(time.perf_counter() - start)
+        stage[name] = stats_us(samples, "max_us", "n")
+    return {
+        "step": stats_us(times[warm], "max_us", "n"),
+        "step_without_camera": stats_us(times[warm & ~camera], "max_us", "n"),
+        "step_with_camera": stats_us(times[warm & camera], "max_us", "n"),
+        "stages": stage,
+        "mode_at_end": controller.watchdog.mode,
+        "driver_violations": controller.driver.violations,
+    }
+
+
+def run(args: argparse.Namespace) -> dict:
+    if args.seconds <= 0 or args.cycles < 1000:
+        raise SystemExit("hmi-bench site: --seconds must be > 0 and --cycles >= 1000")
+    log.info("timing %d control cycles", args.cycles)
+    compute = _compute_time(args)
+    misses = []
+    for rate in (500.0, 1000.0):
+        log.info("real-time loop at %.0f Hz for %.0f s", rate, args.seconds)
+        misses.append(deadline_misses(_site(args), rate, args.seconds))
+    return {
+        "benchmark": "site",
+        "model": args.model,
+        "world": args.world,
+        "mapping": args.mapping,
+        "compute": compute,
+        "deadline": misses,
+        "targets": {"median_us": 100.0, "miss_pct_500hz": 0.1, "miss_pct_1khz": 1.0},
+        "met": {
+            "median": compute["step"]["median_us"] <= 100.0,
+            "misses_500hz": misses[0]["miss_pct"] <= 0.1,
+            "misses_1khz": misses[1]["miss_pct"] <= 1.0,
+        },
+    }
