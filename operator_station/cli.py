@@ -9,7 +9,9 @@ its own streams), ``--jsonl FILE`` each frame's estimate. A RealSense source's c
 replace the configured ones unless ``[camera.color]`` differs from the built-in defaults. Exit status: 0 done, 2 bad
 arguments, configuration or source. A Kinect or RealSense that goes away mid-stream does not end the station:
 it is logged, ``tracking = false`` is published and the camera is reopened with back-off
-(:mod:`operator_station.cameras.retrying`).
+(:mod:`operator_station.cameras.retrying`). ``--calibrate OUT.toml`` learns the glove's and
+markers' colour thresholds from a few seconds of frames instead of publishing
+(:mod:`operator_station.calibration`).
 
 This module parses the arguments and wires the parts: the loop is
 :meth:`operator_station.runner.StationRunner.run`, and anything that wants each (frame,
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from operator_station import calibration
 from operator_station.cameras.base import FrameSource, SourceError
 from operator_station.cameras.factory import OPERATOR_SPEC, SPEC_FORMS, needs_session, open_source
 from operator_station.cameras.realsense import RECORDING_SUFFIX
@@ -47,6 +50,8 @@ from shared.logs import setup_logging
 log = logging.getLogger("hmi.station")
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "station.toml"
+CAPTURE_S = 3.0  # --calibrate: seconds of frames
+LEAD_S = 3.0     # --calibrate with a live camera: seconds to bring the hand into the box first
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,6 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "records its own streams)")
     p.add_argument("--jsonl", metavar="FILE", default=None,
                    help="write each frame's estimate as a JSON line to FILE")
+    p.add_argument("--calibrate", metavar="OUT.toml", default=None,
+                   help="learn the colour thresholds of your glove and light instead of publishing: hold the gloved "
+                        "hand, markers towards the camera, in the box drawn on the operator view, opening and "
+                        f"pinching, for --duration s (default {CAPTURE_S:g}; a live camera first waits {LEAD_S:g} s); "
+                        "writes OUT.toml (the --config file with [tracker.glove], [markers.palm], [markers.tips] "
+                        "replaced; load it with --config OUT.toml) and OUT.masks.png. A bad capture writes nothing "
+                        "(exit 2, with the reason)")
     p.add_argument("--no-publish", action="store_true", help="run without Zenoh (no session, nothing published)")
     view = p.add_mutually_exclusive_group()
     view.add_argument("--view", nargs="?", metavar="HOST:PORT", type=parse_address, default=DEFAULT_VIEW,
@@ -138,7 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     except shared_config.ConfigError as exc:
         return _fail(f"bad configuration: {exc}")
     settings = None
-    if not args.no_publish:
+    if args.calibrate:
+        if needs_session(args.source):
+            parser.error(f"--calibrate needs a camera, a recording or a synthetic scenario, not {args.source}")
+        if (problem := calibration.output_problem(args.calibrate)) is not None:
+            return _fail(problem)
+    elif not args.no_publish:
         try:
             settings = zsession.settings_from_args(args)
         except ValueError as exc:
@@ -155,8 +172,14 @@ def main(argv: list[str] | None = None) -> int:
             Path(args.operator_log).touch()
         except OSError as exc:
             return _fail(f"--operator-log {args.operator_log}: {exc.strerror}")
+    capture, duration_s = None, args.duration
     with StationRunner() as runner:
         try:
+            if args.calibrate:
+                lead_s = LEAD_S if args.source.partition(":")[0] in LIVE_SOURCES else 0.0
+                capture = calibration.CalibrationCapture(lead_s)
+                runner.add(capture)
+                duration_s = lead_s + (args.duration or CAPTURE_S)
             # everything that can be refused is opened before Zenoh (a client waits for its router)
             source = None if needs_session(args.source) else runner.own(_open_camera(args, config, sdk_records,
                                                                                     runner.stop))
@@ -188,15 +211,34 @@ def main(argv: list[str] | None = None) -> int:
             if args.view is not None:
                 operator_view = open_view(args.view, session, config.robot, config.camera.color)
                 if operator_view is not None:
-                    runner.add(runner.own(operator_view))
+                    runner.own(operator_view)
+                    runner.add(operator_view if capture is None else
+                               calibration.showing_box(operator_view, config.camera.color))
             log.info("station for robot %s: source %s, filter %s%s", config.robot, args.source, config.filter.kind,
-                     "" if settings is not None else " (not publishing)")
-            stats = runner.run(source, StationPipeline(config), args.frames, args.duration)
+                     "" if settings is not None else " (calibrating the colours)" if capture else " (not publishing)")
+            stats = runner.run(source, StationPipeline(config), args.frames, duration_s)
         except (SourceError, RecorderError) as exc:
             return _fail(str(exc))
     log.info("done (%s): %d frames, tracking in %.1f %%, %d bad frames, pipeline median %.2f ms",
              stats.ended, stats.frames, 100.0 * stats.tracked / max(stats.frames, 1), stats.errors,
              1e3 * float(np.median(stats.pipeline_s)) if stats.pipeline_s else float("nan"))
+    return 0 if capture is None else _save_calibration(capture, config, config_path, args)
+
+
+def _save_calibration(capture: calibration.CalibrationCapture, config: StationConfig, config_path: str | None,
+                      args: argparse.Namespace) -> int:
+    """``--calibrate``: the thresholds learnt from the captured frames, written; 2 if refused."""
+    try:
+        learnt = calibration.calibrate(capture.frames, config)
+        calibration.save(learnt, args.calibrate, config_path, args.source, config)
+    except calibration.CalibrationError as exc:
+        return _fail(f"calibration refused: {exc}; nothing written")
+    except OSError as exc:
+        return _fail(f"--calibrate {args.calibrate}: {exc.strerror}")
+    log.info("calibrated from %d of %d frames (glove, palm and both tips found in %.0f %% of them): %s",
+             learnt.frames_used, learnt.frames_total, 100 * learnt.detected_fraction, calibration.describe(learnt))
+    log.info("wrote %s and its masks %s: use it with hmi-station --config %s", args.calibrate,
+             calibration.masks_path(args.calibrate), args.calibrate)
     return 0
 
 

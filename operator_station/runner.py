@@ -5,7 +5,8 @@
 session, publisher, view: closed in the reverse order, through a :class:`contextlib.ExitStack`,
 when the ``with`` block ends), :meth:`~StationRunner.add` each consumer (anything that wants each
 (frame, estimate)), then :meth:`~StationRunner.run`. The loop itself logs tracking changes, bad
-frames and a status line every few seconds (:class:`StatusLog`).
+frames and a status line every few seconds (:class:`StatusLog`), and says when the glove's colour
+is hardly ever seen (:class:`GloveColourWatch`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import logging
 import signal
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, TypeVar
 
@@ -26,6 +28,8 @@ from operator_station.pipeline import HandEstimate, StationPipeline
 log = logging.getLogger("hmi.station")
 
 STATUS_EVERY_S = 5.0
+WINDOW_FRAMES = 90
+SEEN_BELOW = 0.1
 
 Consumer = Callable[[Frame, HandEstimate], None]
 
@@ -73,6 +77,31 @@ class StatusLog:
             self.last_status, self.frames_then = now, self.stats.frames
 
 
+class GloveColourWatch:
+    """Consumer that logs, once, when the tracker found no glove colour (``estimate.camshift_box is
+    None``) in all but ``SEEN_BELOW`` of the last ``WINDOW_FRAMES`` frames (3 s at 30 Hz), and again
+    only after the glove was seen in most of a window since: a stream whose colours are not what the
+    thresholds expect (red and blue swapped by a wrong colour format, a dim or coloured light, a glove
+    of other colours) would otherwise say nothing but "tracking 0 %"."""
+
+    def __init__(self, window_frames: int = WINDOW_FRAMES) -> None:
+        self.seen: deque[bool] = deque(maxlen=window_frames)
+        self.warned = False
+
+    def __call__(self, frame: Frame, estimate: HandEstimate) -> None:
+        self.seen.append(estimate.camshift_box is not None)
+        if len(self.seen) < self.seen.maxlen:
+            return
+        seen = sum(self.seen)
+        if not self.warned and seen < SEEN_BELOW * len(self.seen):
+            what = "no glove colour seen" if seen == 0 else f"glove colour seen in only {seen} of the last"
+            log.warning("%s in %d frames: check the colour format and lighting, or calibrate the colours "
+                        "(hmi-station --calibrate)", what, len(self.seen))
+            self.warned = True
+        elif self.warned and seen > len(self.seen) / 2:
+            self.warned = False
+
+
 class StationRunner:
     """The station's resources, consumers and frame loop (module docstring).
 
@@ -115,7 +144,7 @@ class StationRunner:
                 previous = signal.signal(sig, lambda signum, frame: self.stop.set())
                 self._signals.callback(signal.signal, sig, previous)
         stats = RunStats()
-        status = StatusLog(stats)
+        status, watch = StatusLog(stats), GloveColourWatch()
         t_first = None
         while not self.stop.is_set():
             if max_frames is not None and stats.frames >= max_frames:
@@ -137,7 +166,7 @@ class StationRunner:
             stats.errors += estimate.error is not None
             if "total" in estimate.timings_s:
                 stats.pipeline_s.append(estimate.timings_s["total"])
-            for consume in (*self.consumers, status):
+            for consume in (*self.consumers, status, watch):
                 consume(frame, estimate)
         else:
             stats.ended = "stopped"
