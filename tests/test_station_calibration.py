@@ -136,3 +136,14 @@ def test_hmi_station_refuses_a_bad_capture_and_writes_nothing(tmp_path, caplog):
 
 def test_the_box_is_the_middle_of_the_image():
     assert calibration_box(StationConfig().camera.color) == (107, 40, 533, 440)
+
+
+def test_a_stream_without_the_glove_colour_says_so(tmp_path, caplog):
+    wrong = tmp_path / "wrong.toml"  # thresholds for a glove the rendered scene does not have
+    wrong.write_text("[tracker.glove]\nhue_ranges = [[150, 160]]\n")
+    assert main(["--source", "synthetic:wave", "--config", str(wrong), "--duration", "4", "--fast",
+                 "--no-publish", "--no-view"]) == 0
+    assert "no glove colour seen in 90 frames: check the colour format and lighting" in caplog.text, caplog.text
+    caplog.clear()
+    assert main(["--source", "synthetic:wave", "--duration", "4", "--fast", "--no-publish", "--no-view"]) == 0
+    assert "no glove colour seen" not in caplog.text
