@@ -335,7 +335,7 @@ def _check(calibration: Calibration, frames: list[Frame], config: StationConfig)
 def describe(calibration: Calibration) -> str:
     """One line: each threshold."""
     def one(r: HsvRange) -> str:
-        return f"hue {' + '.join(f'{lo}–{hi}' for lo, hi in r.hue_ranges)}, S ≥ {r.s_min}, V ≥ {r.v_min}"
+        return f"hue {' + '.join(f'{lo}-{hi}' for lo, hi in r.hue_ranges)}, S >= {r.s_min}, V >= {r.v_min}"
 
     return "; ".join(f"{name} {one(r)}" for name, r in (("glove", calibration.glove), ("palm", calibration.palm),
                                                         ("tips", calibration.tips)))

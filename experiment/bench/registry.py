@@ -12,7 +12,7 @@ import json
 import sys
 from types import ModuleType
 
-from experiment.bench import amt_study, e2e, fleet, flood, fuzz, site, soak, station, tracking, transport
+from experiment.bench import amt_study, calibration, e2e, fleet, flood, fuzz, site, soak, station, tracking, transport
 from shared.logs import setup_logging
 
 #: command name → (benchmark module, one-line summary for ``--help``)
@@ -26,6 +26,7 @@ BENCHMARKS: dict[str, tuple[ModuleType, str]] = {
     "fuzz": (fuzz, "100,000 random and mutated payloads at a running site, a station interleaved"),
     "flood": (flood, "20,000 hand samples per second at a running site: misses, newest only, RSS"),
     "fleet": (fleet, "N station/site pairs (30 Hz hand, 50 Hz state each) through one router"),
+    "calibration": (calibration, "gloves of other colours: default thresholds against colour calibration"),
     "amt-study": (amt_study, "AMT design study on the training seeds 100-139: Pareto front of time against error"),
 }
 
