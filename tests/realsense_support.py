@@ -48,7 +48,8 @@ class Recorded:
 
 def _intrinsics(intr: CameraIntrinsics) -> rs.intrinsics:
     out = rs.intrinsics()
-    out.width, out.height, out.fx, out.fy, out.ppx, out.ppy = intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy
+    out.width, out.height = intr.width, intr.height
+    out.fx, out.fy, out.ppx, out.ppy = intr.fx, intr.fy, intr.cx, intr.cy
     out.model, out.coeffs = rs.distortion.none, [0.0] * 5
     return out
 

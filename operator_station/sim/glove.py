@@ -1,4 +1,5 @@
-"""The glove as the synthetic source renders it: its geometry (hand frame, metres) and colours.
+"""The glove as the synthetic source renders it: its geometry (hand frame, metres) and colours
+(:class:`GlovePalette`: yellow with a red palm marker and blue tip markers unless given others).
 
 A flat glove (hand frame of :mod:`operator_station.pose`): palm 85 × 80 mm with the red palm
 marker (radius 10 mm) at the origin; index finger and thumb whose tip markers (blue, radius

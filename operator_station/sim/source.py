@@ -21,11 +21,11 @@ class SyntheticSource:
     """Frames of a scenario at 30 fps with ground truth (``Frame.truth``).
 
     ``pose_input(t_s) -> GloveState`` (e.g. a simulated operator) replaces the scenario's
-    motion; the scenario still decides occlusions; ``palette`` colours the glove and its markers. ``t_capture_s`` is the UNIX time at which a
-    real-time frame is delivered, else ``t0_s + t_s`` with ``t0_s`` the UNIX time at start unless
-    given. ``realtime`` paces frames at 30 fps and, like a camera, drops the frames a slow reader
-    missed (``dropped`` counts them; ``Frame.index`` skips them).
-    The stream ends after ``duration_s`` (default: the scenario's 30 s, or never with a
+    motion; the scenario still decides occlusions; ``palette`` colours the glove and its markers.
+    ``t_capture_s`` is the UNIX time at which a real-time frame is delivered, else ``t0_s + t_s``
+    with ``t0_s`` the UNIX time at start unless given. ``realtime`` paces frames at 30 fps and, like a
+    camera, drops the frames a slow reader missed (``dropped`` counts them; ``Frame.index`` skips
+    them). The stream ends after ``duration_s`` (default: the scenario's 30 s, or never with a
     ``pose_input``).
     """
 
