@@ -23,8 +23,9 @@ opening and pinching; :func:`calibrate` learns the thresholds from those frames:
    circle) widened by ``HUE_MARGIN`` but not past half-way to another colour; ``s_min`` and
    ``v_min`` fractions (``S_FRACTION``, ``V_FRACTION``) of the 5th percentile of its pixels'
    saturation and value — room for highlights and dimmer light — and ``s_min`` above the
-   saturation (99.9th percentile) of the hand's pixels off the glove of the same hue (the forearm,
-   a sleeve), unless that leaves less than half the colour's own pixels (then refused);
+   saturation of the hand's pixels off the glove of the same hue (the forearm, a sleeve) but for
+   ``OFF_GLOVE_SHARE`` as many as the colour has, unless that leaves less than half the colour's own
+   pixels (then refused);
 5. **the check**: the station's own tracker and marker detector with those thresholds, run on the
    same frames, must find the glove, the palm marker and both tips in ``CHECK_FRACTION`` of them.
 
@@ -68,6 +69,7 @@ V_FRACTION = 0.45              # v_min = V_FRACTION · 5th percentile of its val
 MIN_GLOVE_PX = 300             # a glove region smaller than this is not the glove
 MIN_CORE_PX = 2                # a marker colour needs this many core pixels per frame on average
 USABLE_FRACTION = 0.5          # of the frames must have the whole glove in the box
+OFF_GLOVE_SHARE = 0.01         # off-glove pixels a colour's s_min may let through, per pixel of the colour
 CHECK_FRACTION = 0.8           # of the usable frames must give the glove, palm and both tips
 MARKER_REACH_PX = 15           # a marker may stick out this far beyond the glove's hull (a tip marker 14 mm
                                # across at 0.6 m); off the glove starts there
@@ -248,8 +250,9 @@ def _hsv_range(pixels: np.ndarray, peak: int, half_width: float, off: np.ndarray
     v_min = max(int(V_FRACTION * np.percentile(pixels[:, 2], 5)), V_FLOOR // 2)
     d_off = _hue_offset(off[:, 0], peak)
     same = off[(d_off >= lo) & (d_off <= hi) & (off[:, 2] >= v_min)]
-    if len(same):
-        s_min = max(s_min, int(np.percentile(same[:, 1], 99.9)) + 1)
+    allowed = max(1, int(OFF_GLOVE_SHARE * len(pixels)))
+    if len(same) > allowed:  # above all but ``allowed`` of them
+        s_min = max(s_min, int(np.partition(same[:, 1], -allowed)[-allowed]) + 1)
     if s_min > np.median(pixels[:, 1]):
         raise CalibrationError(f"the colour of hue {peak} on the glove is also on the hand off the glove (a sleeve, "
                                "the forearm) as saturated: use marker and glove colours unlike skin and clothing")
@@ -305,11 +308,15 @@ def calibrate(frames: list[Frame], config: StationConfig) -> Calibration:
     largest = [np.median([_largest_blob(v, r) for _, v in used]) for r in (a, b)]
     palm, tips = (a, b) if largest[0] >= largest[1] else (b, a)
     calibration = Calibration(glove, palm, tips, len(used), len(frames), 0.0, used[len(used) // 2][0])
-    calibration.detected_fraction = _check(calibration, [f for f, _ in used], config)
+    found = _check(calibration, [f for f, _ in used], config)
+    calibration.detected_fraction = found["all"]
     if calibration.detected_fraction < CHECK_FRACTION:
-        raise CalibrationError(f"with the learnt thresholds the station finds the glove, the palm and both tips in "
-                               f"only {100 * calibration.detected_fraction:.0f} % of the frames "
-                               f"({100 * CHECK_FRACTION:.0f} % needed): {describe(calibration)}")
+        raise CalibrationError(
+            f"with the learnt thresholds the station finds the glove, the palm and both tips in only "
+            f"{100 * found['all']:.0f} % of the frames ({100 * CHECK_FRACTION:.0f} % needed; glove "
+            f"{100 * found['glove']:.0f} %, palm {100 * found['palm']:.0f} %, tips {100 * found['tips']:.0f} %: "
+            f"the tracker takes the largest region of the glove's colour, is something else of that colour larger?): "
+            f"{describe(calibration)}")
     return calibration
 
 
@@ -319,17 +326,19 @@ def _largest_blob(view: _View, colour: HsvRange) -> int:
     return int(stats[1:, cv2.CC_STAT_AREA].max()) if n > 1 else 0
 
 
-def _check(calibration: Calibration, frames: list[Frame], config: StationConfig) -> float:
-    """Fraction of ``frames`` in which the station's tracker and detector find glove, palm and both tips."""
+def _check(calibration: Calibration, frames: list[Frame], config: StationConfig) -> dict[str, float]:
+    """Fractions of ``frames`` in which the station's tracker and detector find the glove, the palm,
+    both tips, and all of them."""
     learnt = calibration.apply(config)
     tracker = CamShiftTracker(learnt.tracker)
     detector = MarkerDetector(learnt.markers, learnt.tracker.glove, learnt.camera.color)
-    found = 0
-    for frame in frames:
+    found = np.zeros((len(frames), 3), bool)
+    for row, frame in zip(found, frames):
         window = tracker.update(frame)
         valid = detector.detect(frame, window).valid
-        found += bool(window.found and valid[PALM] and valid[THUMB] and valid[INDEX])
-    return found / len(frames)
+        row[:] = window.found, valid[PALM], valid[THUMB] and valid[INDEX]
+    glove, palm, tips = found.mean(axis=0)
+    return {"glove": glove, "palm": palm, "tips": tips, "all": float(found.all(axis=1).mean())}
 
 
 def describe(calibration: Calibration) -> str:
