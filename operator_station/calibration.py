@@ -63,9 +63,10 @@ HAND_DEPTH_SPAN_M = 0.25       # the hand tilted 40° over its 0.2 m, and a marg
 SATURATED = 100                # S (0–255) of a glove or marker colour: a coloured, not a greyish, material
 V_FLOOR = 40                   # darker pixels have no reliable hue
 HUE_BAND = 12                  # half-width (OpenCV hue, 0–179) of one colour when picking its pixels
-HUE_MARGIN = 4                 # added either side of the observed hues (the light's colour drifts)
+HUE_MARGIN = 8                 # added either side of the observed hues (the light's colour drifts; brighter
+                               # light clips a channel and shifts the hue)
 S_FRACTION = 0.6               # s_min = S_FRACTION · 5th percentile of the colour's saturation
-V_FRACTION = 0.45              # v_min = V_FRACTION · 5th percentile of its value (light 0.5× dimmer)
+V_FRACTION = 0.3               # v_min = V_FRACTION · 5th percentile of its value (light 0.5× dimmer, shading)
 MIN_GLOVE_PX = 300             # a glove region smaller than this is not the glove
 MIN_CORE_PX = 2                # a marker colour needs this many core pixels per frame on average
 USABLE_FRACTION = 0.5          # of the frames must have the whole glove in the box
