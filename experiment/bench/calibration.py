@@ -27,7 +27,8 @@ from operator_station.sim.source import FPS, SyntheticSource
 CAPTURE_S = 3.0
 PALM_RMSE_BOUND_MM = 3.0
 #: BGR albedos; ``green``: sRGB green (40, 170, 60) glove, orange (235, 120, 30) palm, purple (130, 40, 160) tips;
-#: ``blue``: sRGB blue (40, 90, 200) glove, yellow (235, 200, 40) palm, red (205, 40, 40) tips
+#: ``blue``: sRGB blue (40, 90, 200) glove, yellow (235, 200, 40) palm, red (205, 40, 40) tips — the rendered
+#: room has a blue object larger than the glove, which the tracker would take: the calibration's check refuses it
 PALETTES = {"default": GlovePalette(),
             "green": GlovePalette(glove=(60.0, 170.0, 40.0), palm=(30.0, 120.0, 235.0), tips=(160.0, 40.0, 130.0)),
             "blue": GlovePalette(glove=(200.0, 90.0, 40.0), palm=(40.0, 200.0, 235.0), tips=(40.0, 40.0, 205.0))}
