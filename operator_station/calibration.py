@@ -269,7 +269,7 @@ def calibrate(frames: list[Frame], config: StationConfig) -> Calibration:
     views = [_hand(f, box) for f in frames]
     hands = [v for v in views if v is not None]
     if not hands:
-        raise CalibrationError("no depth in the box: hold the gloved hand in the box, 0.6–1.5 m from the camera")
+        raise CalibrationError("no depth in the box: hold the gloved hand in the box, within 1.5 m of the camera")
     coloured = np.concatenate([v.hsv[..., 0][v.near & _saturated(v.hsv)] for v in hands])
     glove_peaks = _peaks(coloured, 1, [])
     if not glove_peaks or glove_peaks[0][1] < MIN_GLOVE_PX * len(hands) // 2:
@@ -322,7 +322,7 @@ def calibrate(frames: list[Frame], config: StationConfig) -> Calibration:
 
 
 def _largest_blob(view: _View, colour: HsvRange) -> int:
-    mask = hsv_mask(view.hsv, colour) & view.hull.view(np.uint8) * 255
+    mask = hsv_mask(view.hsv, colour) & view.reach.view(np.uint8) * 255
     n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     return int(stats[1:, cv2.CC_STAT_AREA].max()) if n > 1 else 0
 
