@@ -1,0 +1,91 @@
+"""``franky-sim`` as a separate process: a simulated FR3 that speaks libfranka's own protocol.
+
+franky-sim (Apache-2.0, a test dependency) simulates the arm in MuJoCo at 1 ms steps and serves it
+as a real FR3 does: the robot on TCP 1337 (its state by UDP at 1 kHz), the Franka Hand on 1338, at
+the loopback address it is given (``127.0.0.N``: one simulator per address). It is the clock of
+the simulated arm, so libfranka never misses a cycle, however slowly it runs. It simulates no
+safety behaviour (no limit checks, no reflexes): the site's own limits are what keep the arm in.
+
+Used by the tests (``tests/franka_support.py``) and the benchmark, as :class:`~experiment.processes.Router` is.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from experiment.processes import wait_for_port
+
+log = logging.getLogger("hmi.franka_sim")
+
+ROBOT_PORT, GRIPPER_PORT = 1337, 1338
+
+
+def free_loopback_host() -> str:
+    """A ``127.0.0.N`` address (N in 20..250) with nothing on the robot's and the hand's ports."""
+    for n in random.sample(range(20, 251), 231):
+        host = f"127.0.0.{n}"
+        try:
+            for port in (ROBOT_PORT, GRIPPER_PORT):
+                with socket.socket() as s:
+                    s.bind((host, port))
+            return host
+        except OSError:
+            continue
+    raise RuntimeError("no free 127.0.0.N address for franky-sim")
+
+
+class FrankySim:
+    """``franky-sim --simulator mujoco --hostname HOST``; a context manager that stops it."""
+
+    def __init__(self, host: str | None = None, log_file: Path | None = None):
+        self.host = host or free_loopback_host()
+        self.log_file = log_file
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout_s: float = 60.0) -> FrankySim:
+        script = Path(sys.executable).with_name("franky-sim")
+        out = open(self.log_file, "ab") if self.log_file else subprocess.DEVNULL
+        # always --simulator mujoco: the default ("auto") tries Genesis first and exits without it
+        self.proc = subprocess.Popen([sys.executable, str(script), "--simulator", "mujoco", "--hostname", self.host],
+                                     stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        if out is not subprocess.DEVNULL:
+            out.close()
+        try:
+            for port in (ROBOT_PORT, GRIPPER_PORT):
+                wait_for_port(port, timeout_s, self.host)
+        except TimeoutError:
+            self.stop()
+            raise
+        log.info("franky-sim at %s (pid %d)", self.host, self.proc.pid)
+        return self
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def kill(self) -> None:
+        """SIGKILL: the arm's connection is lost mid-motion, as a cut cable or a dead controller."""
+        if self.alive():
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGINT)  # its Ctrl+C shutdown closes the servers
+        try:
+            self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+    def __enter__(self) -> FrankySim:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,309 @@
+"""The Franka Research 3 (FR3) through libfranka: :class:`FrankaDriver`, the site's driver for a
+real arm (``hmi-site --driver franka:HOST``, ``driver.kind = "franka"``).
+
+libfranka needs an answer every millisecond; a Python loop sharing the GIL with Zenoh's callbacks
+cannot promise that. So the 1 kHz loop is libfranka's own, in C++: ``pylibfranka``'s
+``AsyncPositionControlHandler`` (libfranka's asynchronous joint position control) moves the arm
+toward the newest target with libfranka's trajectory generator, limited to the model's joint
+velocities, in libfranka's control thread. The site hands it its Ruckig output, one set-point per
+control cycle, so what the arm is asked to do is still the site's jerk-limited trajectory (against
+franky-sim libfranka's commanded position stays within 1.3 mrad of it, at 500 Hz). libfranka runs
+in processes of their own (:mod:`robot_site.drivers.franka_bridge`, the reason is there); this
+driver reads and writes its shared memory and never waits for the arm.
+
+* Start-up: connect (``connect_timeout_s``, default 4 s; an unreachable arm is a clear error),
+  refuse an arm in an error state (``recover = true`` or ``hmi-site --recover`` runs libfranka's
+  ``automatic_error_recovery`` first: an explicit operator request, never automatic) or with its
+  joints outside the model's limits; the site then starts from the measured joints (no jump).
+* ``command``: every set-point is checked against the model's limits (position, velocity, and the
+  step from the previous one) before it goes out; one that fails is refused, counted in
+  ``violations`` and latches a fault. After a fault nothing more is sent.
+* ``fault``: libfranka's reason (a control exception, a reflex, a lost connection, an aborted
+  motion), or the arm's state not refreshed for ``state_timeout_s`` (default 50 ms: libfranka
+  itself notices a lost connection only after its 1 s UDP timeout).
+* ``read_joints``: the measured joints (the state libfranka last read, at most ``period_s`` old).
+* The Franka Hand: ``gripper_closed`` becoming true grasps (``grasp_width_m``, ``grasp_force_n``,
+  any width within ``grasp_epsilon_m`` of it counts), false opens to ``open_width_m``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import logging
+import os
+import re
+import select
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_site.drivers.franka_bridge import N_JOINTS, SharedState, Slot
+from robot_site.model import RobotModel
+from shared.config import require_positive
+
+log = logging.getLogger(__name__)
+
+REALTIME_MODES = ("enforce", "ignore")
+_HOSTNAME = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)(\.(?!-)[A-Za-z0-9-]{1,63}(?<!-))*")
+
+
+class FrankaUnavailable(RuntimeError):
+    """The arm cannot be driven: unreachable, in an error state, or outside its limits."""
+
+
+def check_host(host: str) -> str:
+    """``host`` if it is an IP address or a hostname, else ``ValueError`` saying what is wrong."""
+    if not host:
+        raise ValueError("the Franka driver needs the arm's address: --driver franka:HOST (driver.host)")
+    try:
+        ipaddress.ip_address(host)
+        return host
+    except ValueError:
+        pass
+    if len(host) > 253 or not _HOSTNAME.fullmatch(host) or host.replace(".", "").isdigit():
+        raise ValueError(f"driver.host: {host!r} is neither an IP address nor a hostname")
+    return host
+
+
+@dataclass
+class FrankaConfig:
+    """``[driver.franka]``: how the site drives an FR3 (see ``deploy/site.toml``)."""
+
+    #: libfranka's realtime check: "enforce" needs a PREEMPT_RT kernel; "ignore" otherwise (simulator)
+    realtime: str = "enforce"
+    #: run libfranka's automatic error recovery before starting (an operator's explicit request)
+    recover: bool = False
+    connect_timeout_s: float = 4.0
+    state_timeout_s: float = 0.05
+    #: how often the bridge passes the newest target and reads the arm's state (s)
+    period_s: float = 0.002
+    hand: bool = True
+    grasp_width_m: float = 0.0
+    grasp_epsilon_m: float = 0.08
+    grasp_force_n: float = 20.0
+    open_width_m: float = 0.08
+    gripper_speed_m_s: float = 0.1
+
+    def validate(self) -> None:
+        if self.realtime not in REALTIME_MODES:
+            raise ValueError(f"realtime: expected one of {', '.join(REALTIME_MODES)}, got {self.realtime!r}")
+        require_positive(self, "connect_timeout_s", "state_timeout_s", "period_s", "grasp_force_n",
+                         "open_width_m", "gripper_speed_m_s")
+        if not 0.0 <= self.grasp_width_m <= self.open_width_m:
+            raise ValueError("grasp_width_m: must be within [0, open_width_m]")
+
+
+class _Bridge:
+    """One ``franka_bridge`` process: JSON lines to its stdin, from its stdout (never blocking)."""
+
+    def __init__(self, *args: str):
+        self.process = subprocess.Popen([sys.executable, "-m", "robot_site.drivers.franka_bridge", *args],
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self._buffer = b""
+
+    def receive(self, timeout_s: float = 0.0) -> list | None:
+        """The next message, waiting at most ``timeout_s``; None if none came. An ended process
+        gives ``["error", ...]``."""
+        deadline = time.monotonic() + timeout_s
+        while b"\n" not in self._buffer:
+            left = deadline - time.monotonic()
+            if not select.select([self.process.stdout], [], [], max(0.0, left))[0]:
+                return None
+            chunk = os.read(self.process.stdout.fileno(), 65536)
+            if not chunk:
+                return ["error", f"libfranka's process ended (exit code {self.process.wait()})"]
+            self._buffer += chunk
+        line, self._buffer = self._buffer.split(b"\n", 1)
+        return json.loads(line)
+
+    def send(self, *message) -> None:
+        self.process.stdin.write((json.dumps(message) + "\n").encode())
+        self.process.stdin.flush()
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def close(self) -> None:
+        try:
+            self.process.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.process.wait(1.0)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+
+
+class FrankaDriver:
+    """A real FR3 behind the :class:`robot_site.drivers.base.RobotDriver` methods (module docstring)."""
+
+    RTOL = 1e-6
+
+    def __init__(self, model: RobotModel, host: str, config: FrankaConfig, rate_hz: float):
+        if model.n != N_JOINTS:
+            raise ValueError(f"the Franka driver drives a 7-joint arm; model {model.name} has {model.n} joints")
+        self.model, self.host, self.config = model, check_host(host), config
+        self._step_lim = model.dq_max / rate_hz * (1.0 + self.RTOL) + 1e-12
+        self._dq_lim = model.dq_max * (1.0 + self.RTOL)
+        self.commands = 0
+        self.violations = 0
+        self._fault: str | None = None
+        fd, self._shm_path = tempfile.mkstemp(prefix="hmi-franka-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+        os.close(fd)
+        self._shared = SharedState(self._shm_path, create=True)
+        c = config
+        arm_args = ["arm", self.host, "--shm", self._shm_path, "--realtime", c.realtime, "--period", str(c.period_s),
+                    "--max-dq", *map(str, model.dq_max.tolist())] + (["--recover"] if c.recover else [])
+        self._arm = _Bridge(*arm_args)
+        self._hand = _Bridge("hand", self.host) if c.hand else None
+        self.gripper_closed = False
+        self.gripper_width_m: float | None = None
+        self._hand_busy = False
+        try:
+            self._last = self._start_arm()
+            if self._hand is not None:
+                self._start_hand()
+        except BaseException:
+            self.close()
+            raise
+        log.info("FR3 at %s: control running, joints %s deg%s", host, np.round(np.degrees(self._last), 2).tolist(),
+                 ", Franka Hand connected" if c.hand else "")
+
+    # -- start-up ---------------------------------------------------------------------------
+    def _start_arm(self) -> np.ndarray:
+        timeout = self.config.connect_timeout_s
+        message = self._arm.receive(timeout)
+        if message is None:
+            raise FrankaUnavailable(f"the FR3 at {self.host} did not answer within {timeout:g} s: check the "
+                                    "network (ping it), that FCI is enabled in Desk and the brakes are open")
+        kind, detail = message
+        if kind == "refused":
+            raise FrankaUnavailable(f"the FR3 at {self.host} cannot start: {detail}; clear it in Desk, or "
+                                    "start with --recover (libfranka's automatic error recovery)")
+        if kind != "ready":
+            raise FrankaUnavailable(f"the FR3 at {self.host}: {detail}")
+        q = np.array(detail, float)
+        if not self.model.within_limits(q):
+            out = [n for n, v, lo, hi in zip(self.model.joint_names, q, self.model.q_min, self.model.q_max)
+                   if not lo <= v <= hi]
+            raise FrankaUnavailable(f"the FR3's joints {np.round(np.degrees(q), 2).tolist()} deg are outside "
+                                    f"the limits of {self.model.name} at {', '.join(out)}: move the arm inside "
+                                    "them (guiding mode in Desk) and start again")
+        self._send_target(q)
+        return q
+
+    def _start_hand(self) -> None:
+        message = self._hand.receive(self.config.connect_timeout_s)
+        if message is None:
+            raise FrankaUnavailable(f"the Franka Hand at {self.host} did not answer within "
+                                    f"{self.config.connect_timeout_s:g} s (hand = false drives the arm alone)")
+        kind, detail = message
+        if kind != "ready":
+            raise FrankaUnavailable(f"the Franka Hand at {self.host}: {detail}")
+        self.gripper_width_m = float(detail)
+
+    # -- RobotDriver --------------------------------------------------------------------------
+    def read_joints(self) -> tuple[np.ndarray, np.ndarray]:
+        state = self._shared.read(Slot.STATE_SEQ, Slot.Q, 2 * N_JOINTS)
+        return state[:N_JOINTS], state[N_JOINTS:]
+
+    def commanded_joints(self) -> np.ndarray:
+        """The joint positions libfranka last commanded the arm (its ``q_d``, rad)."""
+        return self._shared.read(Slot.STATE_SEQ, Slot.Q_D, N_JOINTS)
+
+    def robot_time_s(self) -> float:
+        """The arm's own clock (s): the simulator's simulated time."""
+        return float(self._shared.read(Slot.STATE_SEQ, Slot.ROBOT_TIME, 1)[0])
+
+    def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None:
+        if self.fault() is not None:
+            return
+        q, dq = np.asarray(q_rad, float), np.asarray(dq_rad_s, float)
+        problem = self._check(q, dq)
+        if problem is not None:
+            self.violations += 1
+            self._latch(f"command {self.commands} refused: {problem}")
+            return
+        self._send_target(q)
+        self._last = q
+        self.commands += 1
+        if bool(gripper_closed) != self.gripper_closed:
+            self.gripper_closed = bool(gripper_closed)
+            self._request_hand()
+
+    def fault(self) -> str | None:
+        if self._fault is None:
+            self._poll()
+        return self._fault
+
+    def close(self) -> None:
+        self._shared.values[Slot.STOP] = 1.0
+        for bridge in (self._arm, self._hand):
+            if bridge is not None:
+                bridge.close()
+        try:
+            os.unlink(self._shm_path)
+        except FileNotFoundError:
+            pass
+
+    # -- internals ------------------------------------------------------------------------------
+    def _check(self, q: np.ndarray, dq: np.ndarray) -> str | None:
+        """None if the set-point is within the limits (one ``<=`` conjunction: NaN fails it)."""
+        m = self.model
+        ok = ((q >= m.q_min) & (q <= m.q_max) & (np.abs(dq) <= self._dq_lim)
+              & (np.abs(q - self._last) <= self._step_lim))
+        if ok.all():
+            return None
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+            return "not finite"
+        if not m.within_limits(q):
+            return f"position {np.round(q, 5).tolist()} outside the limits"
+        return "velocity beyond the limit"
+
+    def _send_target(self, q: np.ndarray) -> None:
+        self._shared.write(Slot.TARGET_SEQ, {Slot.TARGET: q})
+
+    def _latch(self, reason: str) -> None:
+        if self._fault is None:
+            self._fault = reason
+            log.error("FR3: %s; nothing more is commanded", reason)
+
+    def _poll(self) -> None:
+        """Latch libfranka's reason, a stale state or an ended bridge; collect the hand's answers."""
+        message = self._arm.receive()
+        if message is not None:
+            self._latch(str(message[-1]))
+            return
+        age_s = time.monotonic() - self._shared.read(Slot.STATE_SEQ, Slot.HEARTBEAT, 1)[0]
+        if age_s > self.config.state_timeout_s:
+            self._latch(f"no state from the FR3 for {age_s * 1e3:.0f} ms (limit {self.config.state_timeout_s * 1e3:.0f}"
+                        " ms): connection lost or the arm does not answer")
+        if self._hand_busy and (answer := self._hand.receive()) is not None:
+            self._hand_busy = False
+            kind, *detail = answer
+            if kind == "error":
+                log.error("Franka Hand: %s", detail[0])
+                return
+            ok, self.gripper_width_m = detail
+            log.info("Franka Hand: %s %s, width %.4f m", kind, "done" if ok else "missed (no object?)",
+                     self.gripper_width_m)
+            if (kind == "grasp") != self.gripper_closed:  # the glove changed its mind meanwhile
+                self._request_hand()
+
+    def _request_hand(self) -> None:
+        if self._hand is None or self._hand_busy:
+            return
+        c = self.config
+        try:
+            self._hand.send(*(("grasp", c.grasp_width_m, c.gripper_speed_m_s, c.grasp_force_n, c.grasp_epsilon_m)
+                              if self.gripper_closed else ("move", c.open_width_m, c.gripper_speed_m_s)))
+            self._hand_busy = True
+        except OSError as exc:  # its process ended (logged when its answer was collected)
+            log.error("Franka Hand: no longer commanded (%s)", exc)
+            self._hand = None
