@@ -35,7 +35,7 @@ def circle(radius_m: float = 0.04, period_s: float = 4.0, centre=(0.0, 0.0, 0.8)
 class RealTimeSite:
     """The site's controller on the FR3 driver, stepped at ``RATE_HZ`` on the wall clock, fed
     synthetic hand samples at 30 Hz. ``record`` keeps, per cycle: the mode, the site's command,
-    the measured joints (libfranka's state) and libfranka's own commanded joints."""
+    the measured joints (libfranka's state), libfranka's own commanded joints and the hand's width."""
 
     def __init__(self, sim: FrankySim, mapping: str = "direct", **driver_settings):
         self.model = load_robot("fr3")
@@ -64,15 +64,28 @@ class RealTimeSite:
                 next_sample += 1.0 / sample_hz
             out = self.controller.step(time.time(), sample, station_alive)
             q, _ = self.driver.read_joints()
-            self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q, self.driver.commanded_joints()))
+            self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q, self.driver.commanded_joints(),
+                             self.driver.gripper_width_m))
             release += period
             if until is not None and until(out):
                 return
 
-    def tcp_error_mm(self, since: int = 0) -> np.ndarray:
-        """Per cycle: distance (mm) from the measured TCP to the TCP of the site's command."""
+    def tcp_error_mm(self, mode=None) -> np.ndarray:
+        """Per cycle (of ``mode``, or all): distance (mm) from the measured TCP to the TCP of the
+        site's command."""
         return np.array([1e3 * np.linalg.norm(self.model.fk(measured)[:3, 3] - self.model.fk(commanded)[:3, 3])
-                         for _, _, _, commanded, measured, _ in self.log[since:]])
+                         for _, m, _, commanded, measured, *_ in self.log if mode is None or m == mode])
+
+    def sent(self) -> list[np.ndarray]:
+        """Spy on the set-points the driver actually sends to libfranka (the call goes through)."""
+        sent, send = [], self.driver._send_target
+
+        def record(q):
+            sent.append(np.array(q, float))
+            send(q)
+
+        self.driver._send_target = record
+        return sent
 
     def close(self) -> None:
         self.driver.close()

@@ -8,6 +8,8 @@ import time
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from experiment.franka_sim import FrankySim, free_loopback_host
 from robot_site.drivers.franka import FrankaDriver, FrankaUnavailable, check_host
@@ -76,5 +78,123 @@ def test_start_reads_the_arm_and_commands_stay_where_it_is(sim):
         assert len(commanded) > 100
         assert np.abs(commanded - q0).max() < 1e-6
         assert site.driver.fault() is None and site.driver.violations == 0
+    finally:
+        site.close()
+
+
+#: the measured TCP follows the site's commanded TCP within this while tracking the hand circle
+#: (mm, every cycle): the 25 mm franky-sim's own tests allow. franky-sim's joint servo lags its
+#: commanded position by about 0.1 s of simulated time, and on this shared 2-core host it runs at
+#: 0.2-0.8x real time, which stretches that lag in wall time (measured here: median 4-7 mm,
+#: largest 9-14 mm for the hand's 24 mm/s).
+TRACKING_MAX_MM = 25.0
+#: franky-sim on this shared host pauses up to ~0.15 s (its state stops, as a robot that does not
+#: answer): the tests that are not about a lost connection allow that much
+PAUSE_S = 0.3
+
+
+def test_the_site_drives_the_simulated_fr3_along_the_hand_circle_and_grips(sim):
+    site = RealTimeSite(sim, state_timeout_s=PAUSE_S)
+    try:
+        site.run(10.0, circle(0.03, 8.0), grip=lambda t: 3.0 < t < 6.0)
+        closed = min(entry[6] for entry in site.log)
+        site.run(15.0, circle(0.03, 8.0), until=lambda out: site.driver.gripper_width_m > 0.07)
+        assert site.driver.fault() is None, site.driver.fault()
+        assert site.driver.violations == 0
+        modes = [entry[1] for entry in site.log]
+        assert modes.count(TRACK) > 0.5 * len(modes)
+        err = site.tcp_error_mm(TRACK)
+        assert err.max() <= TRACKING_MAX_MM, (np.median(err), err.max())
+        travel = np.ptp([site.model.fk(entry[4])[:3, 3] for entry in site.log], axis=0)
+        assert travel[:2].min() > 0.02  # it did move along the circle (measured)
+        assert closed < 0.01 and site.driver.gripper_width_m > 0.07  # the hand closed, then opened
+    finally:
+        site.close()
+
+
+def test_link_cut_holds_the_arm_at_rest_and_it_resumes_without_a_jump(sim):
+    site = RealTimeSite(sim, state_timeout_s=PAUSE_S)
+    try:
+        path = circle(0.03, 8.0)
+        site.run(3.0, path)
+        cut = len(site.log)
+        site.run(2.0, None, station_alive=False)  # the station is gone: no samples, no liveliness
+        held = site.log[cut:]
+        assert held[-1][1] == HOLD
+        last = [entry for entry in held if entry[0] >= held[-1][0] - 0.5]  # its last 0.5 s
+        assert np.abs(last[-1][5] - last[0][5]).max() < 1e-6  # libfranka's command at rest
+        assert np.abs(last[-1][4] - last[0][4]).max() < 2e-3  # and the arm (measured), within 2 mrad
+        resume = len(site.log)
+        site.run(2.0, path)
+        assert any(entry[1] == TRACK for entry in site.log[resume:])
+        commands = np.array([entry[3] for entry in site.log[cut - 1:] if entry[2]])
+        step = np.abs(np.diff(commands, axis=0)).max(axis=0)
+        assert np.all(step <= site.model.dq_max / 500.0 * (1 + 1e-6))  # no jump: within one cycle's travel
+        assert site.driver.fault() is None and site.driver.violations == 0
+    finally:
+        site.close()
+
+
+def test_the_simulator_killed_mid_motion_faults_within_100_ms_and_nothing_more_is_sent(fresh_sim):
+    site = RealTimeSite(fresh_sim)
+    try:
+        path = circle(0.03, 4.0)
+        site.run(1.5, path)
+        assert site.log[-1][1] == TRACK
+        fresh_sim.kill()
+        killed = time.perf_counter()
+        site.run(2.0, path, until=lambda out: out.mode == FAULT)
+        faulted = site.log[-1][0]
+        assert site.log[-1][1] == FAULT
+        assert faulted - killed <= 0.1, faulted - killed
+        assert "FR3" in site.controller.watchdog.reason
+        commands = site.driver.commands
+        after = len(site.log)
+        site.run(1.0, path)  # the station keeps sending: no TRACK, no command
+        assert all(entry[1] == FAULT and not entry[2] for entry in site.log[after:])
+        assert site.driver.commands == commands
+    finally:
+        site.close()
+
+
+def _hand_streams():
+    """Random hand streams: a walk of jumps up to 0.3 m a sample (far beyond a hand's speed),
+    the glove's grip and tracking flags at random."""
+    step = st.tuples(*[st.floats(-0.3, 0.3)] * 3, st.booleans(), st.integers(0, 9))
+    return st.lists(step, min_size=20, max_size=60)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                HealthCheck.function_scoped_fixture])
+@given(stream=_hand_streams())
+def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim, stream):
+    site = RealTimeSite(sim, mapping="position", state_timeout_s=PAUSE_S)
+    try:
+        sent = site.sent()
+        position = np.array([0.0, 0.0, 0.8])
+        steps = iter(stream)
+
+        def path(t):
+            nonlocal position
+            dx, dy, dz, _, _ = next(steps, (0.0, 0.0, 0.0, False, 0))
+            position = np.clip(position + (dx, dy, dz), -1.5, 1.5)
+            return position
+
+        site.run(len(stream) / 30.0, path, grip=lambda t: bool(int(t * 7) % 2))
+        m, dt = site.model, 1.0 / 500.0
+        q = np.array(sent)
+        assert len(q) > 100
+        assert np.all((q >= m.q_min) & (q <= m.q_max))
+        tol = 1.0 + 1e-6
+        d1 = np.diff(q, axis=0)
+        assert np.all(np.abs(d1) <= m.dq_max * dt * tol + 1e-12)
+        assert np.all(np.abs(np.diff(d1, axis=0)) <= m.ddq_max * dt**2 * tol + 1e-12)
+        assert np.all(np.abs(np.diff(d1, n=2, axis=0)) <= m.dddq_max * dt**3 * tol + 1e-12)
+        # what libfranka commanded the arm; franky-sim reports q_d = 0 in some of its first states
+        # of a motion (outside the FR3's joint 4 and 6 limits: no command of the arm's)
+        q_d = np.array([entry[5] for entry in site.log])
+        q_d = q_d[np.abs(q_d).sum(axis=1) > 0.0]
+        assert np.all((q_d >= m.q_min) & (q_d <= m.q_max))
+        assert site.driver.violations == 0
     finally:
         site.close()

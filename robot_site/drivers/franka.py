@@ -19,7 +19,7 @@ driver reads and writes its shared memory and never waits for the arm.
   step from the previous one) before it goes out; one that fails is refused, counted in
   ``violations`` and latches a fault. After a fault nothing more is sent.
 * ``fault``: libfranka's reason (a control exception, a reflex, a lost connection, an aborted
-  motion), or the arm's state not refreshed for ``state_timeout_s`` (default 50 ms: libfranka
+  motion), or the arm's state not refreshed for ``state_timeout_s`` (default 80 ms: libfranka
   itself notices a lost connection only after its 1 s UDP timeout).
 * ``read_joints``: the measured joints (the state libfranka last read, at most ``period_s`` old).
 * The Franka Hand: ``gripper_closed`` becoming true grasps (``grasp_width_m``, ``grasp_force_n``,
@@ -79,7 +79,7 @@ class FrankaConfig:
     #: run libfranka's automatic error recovery before starting (an operator's explicit request)
     recover: bool = False
     connect_timeout_s: float = 4.0
-    state_timeout_s: float = 0.05
+    state_timeout_s: float = 0.08
     #: how often the bridge passes the newest target and reads the arm's state (s)
     period_s: float = 0.002
     hand: bool = True
@@ -153,6 +153,8 @@ class FrankaDriver:
         self._dq_lim = model.dq_max * (1.0 + self.RTOL)
         self.commands = 0
         self.violations = 0
+        #: the longest the arm's state went without a refresh, seen by ``fault()`` (s)
+        self.max_state_age_s = 0.0
         self._fault: str | None = None
         fd, self._shm_path = tempfile.mkstemp(prefix="hmi-franka-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
         os.close(fd)
@@ -281,6 +283,7 @@ class FrankaDriver:
             self._latch(str(message[-1]))
             return
         age_s = time.monotonic() - self._shared.read(Slot.STATE_SEQ, Slot.HEARTBEAT, 1)[0]
+        self.max_state_age_s = max(self.max_state_age_s, age_s)
         if age_s > self.config.state_timeout_s:
             self._latch(f"no state from the FR3 for {age_s * 1e3:.0f} ms (limit {self.config.state_timeout_s * 1e3:.0f}"
                         " ms): connection lost or the arm does not answer")
