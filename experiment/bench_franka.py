@@ -1,0 +1,150 @@
+"""``hmi-bench site --driver franka``: the site on the Franka driver against franky-sim, and the
+kinematic sim driver on the same FR3 model in the same run.
+
+For each driver, the site's real-time loop (:class:`~robot_site.cli.FixedRateLoop`, 500 Hz,
+``--seconds``) runs :meth:`SiteController.step` and the CLI's 50 Hz telemetry (``RobotState``
+built and encoded) while a synthetic hand repeats: ``REST_S`` still (tracking), then ``MOVE_S``
+moving at ``HAND_SPEED_M_S`` along the console's x, forth and back in turn. Quoted:
+
+* the cycle's compute time (median, p99) and the deadline misses (cycles ending after the next
+  release), as ``hmi-bench site`` quotes them;
+* the hand-to-arm latency of each move: from the capture time of the first moved hand sample to
+  the first cycle whose *measured* TCP (FK of the joints the driver reads: libfranka's state for
+  the FR3, the command itself for the kinematic driver) is ``MOTION_MM`` from where it rested;
+* for the FR3, franky-sim's real-time factor over the run (its clock in the arm's state against
+  the wall clock) and the longest the arm's state went without a refresh.
+
+The simulated FR3 runs at the simulator's pace (0.2-0.8x real time on a shared 2-core host), so
+its latency includes the simulator being slow; the real-time factor is quoted beside it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+log = logging.getLogger("hmi.bench.site")
+
+RATE_HZ = 500.0
+REST_S, MOVE_S = 2.0, 1.0
+HAND_SPEED_M_S = 0.1
+MOTION_MM = 0.5
+SAMPLE_HZ = 30.0
+
+
+def _hand(seq: int, t: float, x_m: float):
+    from shared.messages import HandSample
+
+    palm = (x_m, 0.0, 0.8)
+    return HandSample(seq=seq, t=t, t_capture=t, frame=seq, tracking=True, position_m=palm,
+                      orientation_wxyz=(1.0, 0.0, 0.0, 0.0), grip_closed=False, aperture_m=0.08,
+                      markers_m=(palm, palm, palm))
+
+
+def _stats(values: list[float], scale: float, unit: str) -> dict:
+    if not values:
+        return {f"median_{unit}": None, f"p99_{unit}": None, f"max_{unit}": None, "n": 0}
+    v = np.asarray(values) * scale
+    return {f"median_{unit}": round(float(np.median(v)), 2), f"p99_{unit}": round(float(np.percentile(v, 99)), 2),
+            f"max_{unit}": round(float(v.max()), 2), "n": int(v.size)}
+
+
+def _drive(controller, seconds: float) -> dict:
+    """The real-time loop on ``controller`` with the resting/moving hand (module docstring)."""
+    from robot_site.cli import FixedRateLoop
+
+    model, driver = controller.model, controller.driver
+    loop = FixedRateLoop(RATE_HZ)
+    telemetry_every = round(RATE_HZ / 50.0)
+    period = REST_S + MOVE_S
+    s = {"seq": 0, "next": time.time(), "start": time.time(), "onset": None, "rest_tcp": None}
+    compute, latencies = [], []
+
+    def body() -> None:
+        begin = time.perf_counter()
+        now = time.time()
+        phase = (now - s["start"]) % period
+        sample = None
+        if now >= s["next"]:
+            s["next"] += 1.0 / SAMPLE_HZ
+            s["seq"] += 1
+            forth = int((now - s["start"]) // period) % 2 == 0  # forth along x, then back
+            moved = max(0.0, phase - REST_S) * HAND_SPEED_M_S
+            sample = _hand(s["seq"], now, moved if forth else MOVE_S * HAND_SPEED_M_S - moved)
+            if moved > 0.0 and s["onset"] is None and s["rest_tcp"] is not None:
+                s["onset"] = now
+        controller.step(now, sample)
+        q, _ = driver.read_joints()
+        tcp = model.fk(q)[:3, 3]
+        if phase < REST_S:
+            s["rest_tcp"], s["onset"] = tcp.copy(), None
+        elif s["onset"] is not None and np.linalg.norm(tcp - s["rest_tcp"]) * 1e3 >= MOTION_MM:
+            latencies.append(now - s["onset"])
+            s["onset"], s["rest_tcp"] = None, None
+        if loop.cycles % telemetry_every == 0:
+            controller.state_message(s["seq"], now).encode()
+        compute.append(time.perf_counter() - begin)
+
+    loop.run(body, threading.Event(), seconds)
+    return {
+        "cycles": loop.cycles,
+        "misses": loop.overruns,
+        "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 4),
+        "cycle_compute": _stats(compute, 1e6, "us"),
+        "hand_to_arm_latency": _stats(latencies, 1e3, "ms"),
+        "mode_at_end": controller.watchdog.mode,
+        "fault": driver.fault(),
+        "driver_commands": driver.commands,
+        "driver_violations": driver.violations,
+    }
+
+
+def run_franka(args) -> dict:
+    """The FR3 on franky-sim, then the kinematic sim driver, on the ``fr3`` model (module docstring)."""
+    from experiment.franka_sim import FrankySim
+    from robot_site.control import SiteConfig, SiteController
+    from robot_site.driver import SimDriver
+    from robot_site.drivers.franka import FrankaConfig, FrankaDriver, FrankaUnavailable
+    from robot_site.loader import load_robot
+
+    config = SiteConfig()
+    config.robot.model, config.amt.mapping = "fr3", args.mapping
+    model = load_robot("fr3")
+    with FrankySim() as sim:
+        try:
+            driver = FrankaDriver(model, sim.host, FrankaConfig(realtime="ignore"), RATE_HZ)
+        except FrankaUnavailable as exc:
+            raise SystemExit(f"hmi-bench site --driver franka: {exc}") from None
+        try:
+            log.info("site on the FR3 (franky-sim at %s) for %.0f s", sim.host, args.seconds)
+            t_robot, t_wall = driver.robot_time_s(), time.perf_counter()
+            franka = _drive(SiteController(config, model, driver), args.seconds)
+            franka["simulator_real_time_factor"] = round(
+                (driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall), 3)
+            franka["max_state_age_ms"] = round(driver.max_state_age_s * 1e3, 1)
+        finally:
+            driver.close()
+    log.info("site on the kinematic sim driver (fr3 model) for %.0f s", args.seconds)
+    kinematic = _drive(SiteController(config, model, SimDriver(model, None, RATE_HZ)), args.seconds)
+
+    def ratio(key: str, stat: str) -> float | None:
+        a, b = franka[key][stat], kinematic[key][stat]
+        return None if a is None or not b else round(a / b, 2)
+
+    return {
+        "benchmark": "site",
+        "driver": "franka",
+        "model": "fr3",
+        "mapping": args.mapping,
+        "rate_hz": RATE_HZ,
+        "seconds": args.seconds,
+        "franka": franka,
+        "kinematic": kinematic,
+        "ratio_franka_to_kinematic": {
+            "cycle_compute_median": ratio("cycle_compute", "median_us"),
+            "hand_to_arm_latency_median": ratio("hand_to_arm_latency", "median_ms"),
+        },
+    }
