@@ -128,13 +128,14 @@ class _Bridge:
     def alive(self) -> bool:
         return self.process.poll() is None
 
-    def close(self) -> None:
+    def close(self, grace_s: float) -> None:
+        """End of input (the hand's end), ``grace_s`` to finish, then SIGKILL."""
         try:
             self.process.stdin.close()
         except OSError:
             pass
         try:
-            self.process.wait(1.0)
+            self.process.wait(grace_s)
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.wait()
@@ -172,7 +173,7 @@ class FrankaDriver:
             if self._hand is not None:
                 self._start_hand()
         except BaseException:
-            self.close()
+            self.close(grace_s=0.0)  # an arm that never started has nothing to finish
             raise
         log.info("FR3 at %s: control running, joints %s deg%s", host, np.round(np.degrees(self._last), 2).tolist(),
                  ", Franka Hand connected" if c.hand else "")
@@ -244,11 +245,12 @@ class FrankaDriver:
             self._poll()
         return self._fault
 
-    def close(self) -> None:
+    def close(self, grace_s: float = 1.0) -> None:
+        """Stop control (libfranka's handler stops the arm) and end the bridge processes."""
         self._shared.values[Slot.STOP] = 1.0
         for bridge in (self._arm, self._hand):
             if bridge is not None:
-                bridge.close()
+                bridge.close(grace_s)
         try:
             os.unlink(self._shm_path)
         except FileNotFoundError:
