@@ -185,9 +185,13 @@ class CameraStreamer:
 def open_ee_stream(session, robot: str, stream: StreamConfig, camera: EECameraConfig, ee_camera) -> tuple[
         CameraStreamer | None, SimulatedFrames | None]:
     """The EE camera's stream for the site: simulated frames (returned, for the control loop to
-    :meth:`~SimulatedFrames.offer` snapshots to) or a real camera's; (None, None) when disabled."""
+    :meth:`~SimulatedFrames.offer` snapshots to) or a real camera's; (None, None) when disabled or
+    without a camera (``ee_camera`` None)."""
     if not stream.enabled:
         log.info("camera stream disabled (stream.enabled = false)")
+        return None, None
+    if ee_camera is None:
+        log.info("camera stream off: no EE camera")
         return None, None
     frames = SimulatedFrames(camera, stream) if camera.source == "sim" else None
     return CameraStreamer(session, robot, "ee", frames or VideoFrames(ee_camera), stream), frames

@@ -21,7 +21,8 @@ reason in the telemetry and the log; the process keeps running and reporting.
 Scheduling (:mod:`robot_site.runtime`): cycle k is released at ``t0 + k·T``; a cycle that ends
 after the next release is an *overrun*, and a loop a whole period behind skips the lost releases.
 The controller's clock is UNIX time that never jumps. SIGINT/SIGTERM (or ``--duration``) end the
-loop cleanly; bad arguments or configuration exit 2.
+loop cleanly; bad arguments or configuration exit 2 (before Zenoh opens), a real arm that cannot
+be driven (``--driver franka:HOST``: unreachable, in an error state, outside its limits) exits 1.
 """
 
 from __future__ import annotations
@@ -34,9 +35,10 @@ import threading
 from pathlib import Path
 
 from robot_site.camera_stream import open_ee_stream
-from robot_site.config import MAPPINGS, WORLD_KINDS, SiteConfig
+from robot_site.config import DRIVER_KINDS, MAPPINGS, WORLD_KINDS, SiteConfig
 from robot_site.control import build_site
 from robot_site.cycle import SiteCycle
+from robot_site.drivers import ArmUnavailable
 from robot_site.link import HandLink
 from robot_site.loader import available_robots
 from robot_site.model_server import ModelServer, describe
@@ -56,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hmi-site",
         description="Robot site: follows the operator's hand samples from Zenoh with AMT, "
-        "damped-least-squares IK and Ruckig jerk-limited joint commands (simulated arm and world).",
+        "damped-least-squares IK and Ruckig jerk-limited joint commands, on a simulated arm and world "
+        "or a Franka Research 3 (--driver franka:HOST).",
     )
     p.add_argument("--config", action="append", metavar="FILE", default=[],
                    help="settings file, repeatable: a .toml file is the site's configuration "
@@ -85,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "scheduler (control.rt_priority; default 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--jsonl", default=None, metavar="FILE", help="write the telemetry to FILE, one JSON per line")
+    p.add_argument("--driver", type=_driver_spec, default=None, metavar="KIND[:HOST]",
+                   help="the arm: sim (the simulated arm in --world) or franka:HOST, a Franka Research 3 at its FCI "
+                   "address through libfranka, with --model fr3 (driver.kind, driver.host; default sim)")
+    p.add_argument("--recover", action="store_true",
+                   help="with --driver franka: run libfranka's automatic error recovery before starting, the "
+                   "operator's explicit request to clear the arm's errors (driver.franka.recover)")
     p.add_argument("--world", choices=WORLD_KINDS, default=None,
                    help="simulated world: kinematic (the block moves with the closed gripper) or mujoco "
                    "(physics: servoed arm, gripper, contact and friction) (world.kind; default kinematic)")
@@ -95,6 +104,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     zsession.add_arguments(p, config_flag="--zenoh-config")
     return p
+
+
+def _driver_spec(text: str) -> tuple[str, str | None]:
+    """``--driver KIND[:HOST]`` as (kind, host or None); an unknown kind is refused here."""
+    kind, colon, host = text.partition(":")
+    if kind not in DRIVER_KINDS:
+        raise argparse.ArgumentTypeError(f"unknown driver {kind!r}: expected {' or '.join(DRIVER_KINDS)}[:HOST]")
+    return kind, host if colon else None
 
 
 def _split_configs(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Path | None:
@@ -121,12 +138,19 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {"robot.id": args.robot, "robot.model": args.model, "robot.limits": args.limits,
                  "robot.tcp_frame": args.tcp_frame, "robot.tcp_offset_m": args.tcp_offset,
                  "amt.mapping": args.mapping, "control.rate_hz": args.rate, "control.rt_priority": args.rt_priority,
-                 "world.seed": args.seed, "world.kind": args.world}
+                 "world.seed": args.seed, "world.kind": args.world,
+                 "driver.franka.recover": True if args.recover else None}
+    if args.driver is not None:
+        overrides["driver.kind"], overrides["driver.host"] = args.driver
     try:
         config = cfg.load(SiteConfig, site_toml, overrides)
         settings = zsession.settings_from_args(args)
         if args.no_camera_stream:
             config.stream.enabled = False
+    except (cfg.ConfigError, ValueError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
+    try:
         controller, world = build_site(config)
         description = describe(controller.model, config.robot.id, config.camera,
                                config.robot.model if Path(config.robot.model).suffix == ".urdf" else None)
@@ -134,11 +158,15 @@ def main(argv: list[str] | None = None) -> int:
     except (cfg.ConfigError, ValueError, OSError) as exc:
         log.error("%s", exc)
         return 2
+    except ArmUnavailable as exc:  # a real arm: unreachable, in an error state or outside its limits
+        log.error("%s", exc)
+        return 1
     model, driver, camera = controller.model, controller.driver, controller.ee_camera
     robot = config.robot.id
-    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s world seed %d", robot, model.name,
-             " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping,
-             config.control.rate_hz, config.world.kind, config.world.seed)
+    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s", robot, model.name,
+             " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping, config.control.rate_hz,
+             f"{config.world.kind} world seed {config.world.seed}" if world is not None
+             else f"{config.driver.kind} driver at {config.driver.host}")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.set())
@@ -171,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         pub_state.undeclare()
         pub_scene.undeclare()
         zs.close()
-        camera.close()
+        if camera is not None:
+            camera.close()
         driver.close()
         cycle.close()
     return 0

@@ -10,6 +10,8 @@ site's, so every stage may import its section from here.
 
 from __future__ import annotations
 
+import ipaddress
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +21,9 @@ from shared.config import require_positive
 from shared.geometry import CONSOLE_TO_BASE
 
 #: ``driver.kind``: the drivers :func:`robot_site.drivers.open_driver` opens
-DRIVER_KINDS = ("sim",)
+DRIVER_KINDS = ("sim", "franka")
+#: ``driver.franka.realtime``: libfranka's realtime check (enforce needs a PREEMPT_RT kernel)
+FRANKA_REALTIME = ("enforce", "ignore")
 #: ``world.kind``: the simulated world of the sim driver, kinematic (default, faster) or MuJoCo physics
 WORLD_KINDS = ("kinematic", "mujoco")
 #: ``amt.mapping``: hand → robot mapping (:mod:`robot_site.amt`, :mod:`robot_site.position_mapping`)
@@ -55,17 +59,73 @@ class RobotConfig:
             raise ValueError(f"tcp_offset_m: expected [x, y, z] in metres, got {list(self.tcp_offset_m)}")
 
 
+_HOSTNAME = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)(\.(?!-)[A-Za-z0-9-]{1,63}(?<!-))*")
+
+
+def check_host(host: str) -> str:
+    """``host`` if it is an IP address or a hostname, else ``ValueError`` saying what is wrong."""
+    try:
+        ipaddress.ip_address(host)
+        return host
+    except ValueError:
+        pass
+    if len(host) > 253 or not _HOSTNAME.fullmatch(host) or host.replace(".", "").isdigit():
+        raise ValueError(f"host: {host!r} is neither an IP address nor a hostname")
+    return host
+
+
+@dataclass
+class FrankaConfig:
+    """``[driver.franka]``: how the site drives a Franka Research 3
+    (:mod:`robot_site.drivers.franka`). ``realtime``: libfranka's realtime check (one of
+    :data:`FRANKA_REALTIME`); ``recover``: run libfranka's automatic error recovery before
+    starting (the operator's explicit request, ``hmi-site --recover``); an arm that has not
+    answered within ``connect_timeout_s`` is an error; its state not refreshed for
+    ``state_timeout_s`` is a FAULT; ``period_s``: how often the newest set-point goes to libfranka.
+    The Franka Hand (``hand``): a grasp closes toward ``grasp_width_m`` with ``grasp_force_n``
+    (any width within ``grasp_epsilon_m`` of it counts), a release opens to ``open_width_m``, both
+    at ``gripper_speed_m_s``."""
+
+    realtime: str = "enforce"
+    recover: bool = False
+    connect_timeout_s: float = 4.0
+    state_timeout_s: float = 0.08
+    period_s: float = 0.002
+    hand: bool = True
+    grasp_width_m: float = 0.0
+    grasp_epsilon_m: float = 0.08
+    grasp_force_n: float = 20.0
+    open_width_m: float = 0.08
+    gripper_speed_m_s: float = 0.1
+
+    def validate(self) -> None:
+        if self.realtime not in FRANKA_REALTIME:
+            raise ValueError(f"realtime: expected one of {', '.join(FRANKA_REALTIME)}, got {self.realtime!r}")
+        require_positive(self, "connect_timeout_s", "state_timeout_s", "period_s", "grasp_force_n",
+                         "open_width_m", "gripper_speed_m_s")
+        if not 0.0 <= self.grasp_width_m <= self.open_width_m:
+            raise ValueError("grasp_width_m: must be within [0, open_width_m]")
+
+
 @dataclass
 class DriverConfig:
     """Which driver moves the arm (:func:`robot_site.drivers.open_driver`): ``kind`` is one of
     :data:`DRIVER_KINDS`; ``sim`` (the default) is the simulated arm in the ``[world]`` section's
-    world."""
+    world, ``franka`` a Franka Research 3 at ``host`` (its FCI address), set up by ``franka``."""
 
     kind: str = "sim"
+    host: str = ""
+    franka: FrankaConfig = field(default_factory=FrankaConfig)
 
     def validate(self) -> None:
         if self.kind not in DRIVER_KINDS:
             raise ValueError(f"kind: unknown driver {self.kind!r}, expected one of {', '.join(DRIVER_KINDS)}")
+        if self.kind == "sim" and self.host:
+            raise ValueError(f"host: the simulated arm has no address (host = {self.host!r} is for a real arm)")
+        if self.kind == "franka":
+            if not self.host:
+                raise ValueError("host: the Franka driver needs the arm's FCI address (--driver franka:HOST)")
+            check_host(self.host)
 
 
 @dataclass

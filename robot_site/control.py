@@ -229,10 +229,14 @@ class SiteController:
 def build_site(config: SiteConfig) -> tuple[SiteController, World | None]:
     """The site on the arm of ``config.driver`` (:func:`robot_site.drivers.open_driver`): the
     ``config.robot`` model, its driver at the control rate and the EE camera of
-    ``config.camera.source``; with the world the driver moves (None for a real arm). Raises
-    ``ConfigError``/``ValueError`` for unusable settings."""
+    ``config.camera.source`` (None: a real arm and ``source = "sim"``); with the world the driver
+    moves (None for a real arm). Raises ``ConfigError``/``ValueError`` for unusable settings,
+    :class:`~robot_site.drivers.ArmUnavailable` for a real arm that cannot be driven."""
     r = config.robot
     model = load_robot(r.model, r.limits or None, r.tcp_frame, r.tcp_offset_m)
     backend = open_driver(config, model)
     camera = backend.sim_camera if config.camera.source == "sim" else VideoCaptureCamera(config.camera)
+    if camera is None:
+        log.warning("no EE camera: camera.source = 'sim' renders the simulated world, which a real arm has none "
+                    "of (camera.source = 'video' uses a wrist camera); AMT runs at its neutral scale")
     return SiteController(config, model, backend.driver, camera), backend.world

@@ -8,8 +8,9 @@ import time
 import numpy as np
 
 from experiment.franka_sim import FrankySim
-from robot_site.control import SiteConfig, SiteController
-from robot_site.drivers.franka import FrankaConfig, FrankaDriver
+from robot_site.config import FrankaConfig, SiteConfig
+from robot_site.control import SiteController
+from robot_site.drivers.franka import FrankaDriver
 from robot_site.loader import load_robot
 from tests.site_support import hand_sample
 

@@ -12,9 +12,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from experiment.franka_sim import FrankySim, free_loopback_host
-from robot_site.drivers.franka import FrankaDriver, FrankaUnavailable, check_host
-from robot_site.link import FAULT, HOLD, TRACK
+from robot_site.config import check_host
+from robot_site.drivers import ArmUnavailable
+from robot_site.drivers.franka import FrankaDriver
 from robot_site.loader import load_robot
+from shared.messages import Mode
 from tests.franka_support import RealTimeSite, circle, sim_config
 
 franky = pytest.importorskip("franky")
@@ -63,7 +65,7 @@ def test_bad_hosts_are_refused():
 def test_an_arm_that_is_not_there_is_a_clear_error_within_5_s():
     host = free_loopback_host()  # nothing listens there
     start = time.monotonic()
-    with pytest.raises(FrankaUnavailable, match=host):
+    with pytest.raises(ArmUnavailable, match=host):
         FrankaDriver(load_robot("fr3"), host, sim_config(), 500.0)
     assert time.monotonic() - start < 5.0
 
@@ -102,8 +104,8 @@ def test_the_site_drives_the_simulated_fr3_along_the_hand_circle_and_grips(sim):
         assert site.driver.fault() is None, site.driver.fault()
         assert site.driver.violations == 0
         modes = [entry[1] for entry in site.log]
-        assert modes.count(TRACK) > 0.5 * len(modes)
-        err = site.tcp_error_mm(TRACK)
+        assert modes.count(Mode.TRACK) > 0.5 * len(modes)
+        err = site.tcp_error_mm(Mode.TRACK)
         assert err.max() <= TRACKING_MAX_MM, (np.median(err), err.max())
         travel = np.ptp([site.model.fk(entry[4])[:3, 3] for entry in site.log], axis=0)
         assert travel[:2].min() > 0.02  # it did move along the circle (measured)
@@ -120,13 +122,13 @@ def test_link_cut_holds_the_arm_at_rest_and_it_resumes_without_a_jump(sim):
         cut = len(site.log)
         site.run(2.0, None, station_alive=False)  # the station is gone: no samples, no liveliness
         held = site.log[cut:]
-        assert held[-1][1] == HOLD
+        assert held[-1][1] == Mode.HOLD
         last = [entry for entry in held if entry[0] >= held[-1][0] - 0.5]  # its last 0.5 s
         assert np.abs(last[-1][5] - last[0][5]).max() < 1e-6  # libfranka's command at rest
         assert np.abs(last[-1][4] - last[0][4]).max() < 2e-3  # and the arm (measured), within 2 mrad
         resume = len(site.log)
         site.run(2.0, path)
-        assert any(entry[1] == TRACK for entry in site.log[resume:])
+        assert any(entry[1] == Mode.TRACK for entry in site.log[resume:])
         commands = np.array([entry[3] for entry in site.log[cut - 1:] if entry[2]])
         step = np.abs(np.diff(commands, axis=0)).max(axis=0)
         assert np.all(step <= site.model.dq_max / 500.0 * (1 + 1e-6))  # no jump: within one cycle's travel
@@ -140,18 +142,18 @@ def test_the_simulator_killed_mid_motion_faults_within_100_ms_and_nothing_more_i
     try:
         path = circle(0.03, 4.0)
         site.run(1.5, path)
-        assert site.log[-1][1] == TRACK
+        assert site.log[-1][1] == Mode.TRACK
         fresh_sim.kill()
         killed = time.perf_counter()
-        site.run(2.0, path, until=lambda out: out.mode == FAULT)
+        site.run(2.0, path, until=lambda out: out.mode == Mode.FAULT)
         faulted = site.log[-1][0]
-        assert site.log[-1][1] == FAULT
+        assert site.log[-1][1] == Mode.FAULT
         assert faulted - killed <= 0.1, faulted - killed
         assert "FR3" in site.controller.watchdog.reason
         commands = site.driver.commands
         after = len(site.log)
         site.run(1.0, path)  # the station keeps sending: no TRACK, no command
-        assert all(entry[1] == FAULT and not entry[2] for entry in site.log[after:])
+        assert all(entry[1] == Mode.FAULT and not entry[2] for entry in site.log[after:])
         assert site.driver.commands == commands
     finally:
         site.close()

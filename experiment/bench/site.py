@@ -14,6 +14,9 @@
    next cycle's release.
 
 Targets: median ≤ 100 µs; misses ≤ 0.1 % at 500 Hz and ≤ 1 % at 1 kHz.
+
+``--driver franka`` runs the site on the Franka driver against franky-sim instead, beside the
+kinematic sim driver on the same FR3 model (:mod:`experiment.bench.site_franka`).
 """
 
 from __future__ import annotations
@@ -39,6 +42,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mapping", default="amt", choices=["amt", "direct"], help="hand mapping (default amt)")
     parser.add_argument("--world", default="kinematic", choices=["kinematic", "mujoco"],
                         help="simulated world the driver moves (default kinematic)")
+    parser.add_argument("--driver", default="sim", choices=["sim", "franka"],
+                        help="sim (default) or franka: the FR3 driver on franky-sim (model fr3, --seconds, "
+                        "--mapping) against the kinematic sim driver in the same run")
 
 
 def _site(args: argparse.Namespace) -> SimulatedSite:
@@ -87,6 +93,10 @@ def _compute_time(args) -> dict:
 def run(args: argparse.Namespace) -> dict:
     if args.seconds <= 0 or args.cycles < 1000:
         raise SystemExit("hmi-bench site: --seconds must be > 0 and --cycles >= 1000")
+    if args.driver == "franka":
+        from experiment.bench import site_franka  # starts franky-sim: only when asked for
+
+        return site_franka.run(args)
     log.info("timing %d control cycles", args.cycles)
     compute = _compute_time(args)
     misses = []

@@ -11,6 +11,8 @@ exactly this of it:
 * ``close()``;
 * ``commands``: set-points accepted so far, and ``violations``: set-points refused for breaking a
   limit (both in the telemetry and the ``--jsonl`` counters).
+
+A real arm's driver that cannot start raises :class:`ArmUnavailable`.
 """
 
 from __future__ import annotations
@@ -22,6 +24,11 @@ import numpy as np
 
 from robot_site.ee_camera import EECamera
 from robot_site.worlds.base import World
+
+
+class ArmUnavailable(RuntimeError):
+    """A real arm cannot be driven: unreachable, in an error state, or outside its limits (the
+    message says which, and what to do). ``hmi-site`` exits 1 on it."""
 
 
 class RobotDriver(Protocol):

@@ -1,5 +1,6 @@
 """The Franka Research 3 (FR3) through libfranka: :class:`FrankaDriver`, the site's driver for a
-real arm (``hmi-site --driver franka:HOST``, ``driver.kind = "franka"``).
+real arm (``hmi-site --driver franka:HOST``, ``driver.kind = "franka"``; its settings are
+:class:`robot_site.config.FrankaConfig`, ``[driver.franka]``).
 
 libfranka needs an answer every millisecond; a Python loop sharing the GIL with Zenoh's callbacks
 cannot promise that. So the 1 kHz loop is libfranka's own, in C++: ``pylibfranka``'s
@@ -28,11 +29,9 @@ driver reads and writes its shared memory and never waits for the arm.
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import logging
 import os
-import re
 import select
 import subprocess
 import sys
@@ -42,61 +41,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot_site.config import FrankaConfig, check_host
+from robot_site.drivers.base import ArmUnavailable
 from robot_site.drivers.franka_bridge import N_JOINTS, SharedState, Slot
 from robot_site.model import RobotModel
-from shared.config import require_positive
 
 log = logging.getLogger(__name__)
-
-REALTIME_MODES = ("enforce", "ignore")
-_HOSTNAME = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)(\.(?!-)[A-Za-z0-9-]{1,63}(?<!-))*")
-
-
-class FrankaUnavailable(RuntimeError):
-    """The arm cannot be driven: unreachable, in an error state, or outside its limits."""
-
-
-def check_host(host: str) -> str:
-    """``host`` if it is an IP address or a hostname, else ``ValueError`` saying what is wrong."""
-    if not host:
-        raise ValueError("the Franka driver needs the arm's address: --driver franka:HOST (driver.host)")
-    try:
-        ipaddress.ip_address(host)
-        return host
-    except ValueError:
-        pass
-    if len(host) > 253 or not _HOSTNAME.fullmatch(host) or host.replace(".", "").isdigit():
-        raise ValueError(f"driver.host: {host!r} is neither an IP address nor a hostname")
-    return host
-
-
-@dataclass
-class FrankaConfig:
-    """``[driver.franka]``: how the site drives an FR3 (see ``deploy/site.toml``)."""
-
-    #: libfranka's realtime check: "enforce" needs a PREEMPT_RT kernel; "ignore" otherwise (simulator)
-    realtime: str = "enforce"
-    #: run libfranka's automatic error recovery before starting (an operator's explicit request)
-    recover: bool = False
-    connect_timeout_s: float = 4.0
-    state_timeout_s: float = 0.08
-    #: how often the bridge passes the newest target and reads the arm's state (s)
-    period_s: float = 0.002
-    hand: bool = True
-    grasp_width_m: float = 0.0
-    grasp_epsilon_m: float = 0.08
-    grasp_force_n: float = 20.0
-    open_width_m: float = 0.08
-    gripper_speed_m_s: float = 0.1
-
-    def validate(self) -> None:
-        if self.realtime not in REALTIME_MODES:
-            raise ValueError(f"realtime: expected one of {', '.join(REALTIME_MODES)}, got {self.realtime!r}")
-        require_positive(self, "connect_timeout_s", "state_timeout_s", "period_s", "grasp_force_n",
-                         "open_width_m", "gripper_speed_m_s")
-        if not 0.0 <= self.grasp_width_m <= self.open_width_m:
-            raise ValueError("grasp_width_m: must be within [0, open_width_m]")
-
 
 class _Bridge:
     """One ``franka_bridge`` process: JSON lines to its stdin, from its stdout (never blocking)."""
@@ -148,7 +98,8 @@ class FrankaDriver:
 
     def __init__(self, model: RobotModel, host: str, config: FrankaConfig, rate_hz: float):
         if model.n != N_JOINTS:
-            raise ValueError(f"the Franka driver drives a 7-joint arm; model {model.name} has {model.n} joints")
+            raise ValueError(f"the Franka driver drives the FR3's 7 joints; model {model.name} has {model.n}: "
+                             "give --model fr3 (robot.model)")
         self.model, self.host, self.config = model, check_host(host), config
         self._step_lim = model.dq_max / rate_hz * (1.0 + self.RTOL) + 1e-12
         self._dq_lim = model.dq_max * (1.0 + self.RTOL)
@@ -183,19 +134,19 @@ class FrankaDriver:
         timeout = self.config.connect_timeout_s
         message = self._arm.receive(timeout)
         if message is None:
-            raise FrankaUnavailable(f"the FR3 at {self.host} did not answer within {timeout:g} s: check the "
+            raise ArmUnavailable(f"the FR3 at {self.host} did not answer within {timeout:g} s: check the "
                                     "network (ping it), that FCI is enabled in Desk and the brakes are open")
         kind, detail = message
         if kind == "refused":
-            raise FrankaUnavailable(f"the FR3 at {self.host} cannot start: {detail}; clear it in Desk, or "
+            raise ArmUnavailable(f"the FR3 at {self.host} cannot start: {detail}; clear it in Desk, or "
                                     "start with --recover (libfranka's automatic error recovery)")
         if kind != "ready":
-            raise FrankaUnavailable(f"the FR3 at {self.host}: {detail}")
+            raise ArmUnavailable(f"the FR3 at {self.host}: {detail}")
         q = np.array(detail, float)
         if not self.model.within_limits(q):
             out = [n for n, v, lo, hi in zip(self.model.joint_names, q, self.model.q_min, self.model.q_max)
                    if not lo <= v <= hi]
-            raise FrankaUnavailable(f"the FR3's joints {np.round(np.degrees(q), 2).tolist()} deg are outside "
+            raise ArmUnavailable(f"the FR3's joints {np.round(np.degrees(q), 2).tolist()} deg are outside "
                                     f"the limits of {self.model.name} at {', '.join(out)}: move the arm inside "
                                     "them (guiding mode in Desk) and start again")
         self._send_target(q)
@@ -204,11 +155,11 @@ class FrankaDriver:
     def _start_hand(self) -> None:
         message = self._hand.receive(self.config.connect_timeout_s)
         if message is None:
-            raise FrankaUnavailable(f"the Franka Hand at {self.host} did not answer within "
+            raise ArmUnavailable(f"the Franka Hand at {self.host} did not answer within "
                                     f"{self.config.connect_timeout_s:g} s (hand = false drives the arm alone)")
         kind, detail = message
         if kind != "ready":
-            raise FrankaUnavailable(f"the Franka Hand at {self.host}: {detail}")
+            raise ArmUnavailable(f"the Franka Hand at {self.host}: {detail}")
         self.gripper_width_m = float(detail)
 
     # -- RobotDriver --------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """``hmi-bench site --driver franka``: the site on the Franka driver against franky-sim, and the
 kinematic sim driver on the same FR3 model in the same run.
 
-For each driver, the site's real-time loop (:class:`~robot_site.cli.FixedRateLoop`, 500 Hz,
+For each driver, the site's real-time loop (:class:`~robot_site.runtime.FixedRateLoop`, 500 Hz,
 ``--seconds``) runs :meth:`SiteController.step` and the CLI's 50 Hz telemetry (``RobotState``
 built and encoded) while a synthetic hand repeats: ``REST_S`` still (tracking), then ``MOVE_S``
 moving at ``HAND_SPEED_M_S`` along the console's x, forth and back in turn. Quoted:
@@ -26,6 +26,8 @@ import time
 
 import numpy as np
 
+from experiment.bench.stats import percentile, stats_us
+
 log = logging.getLogger("hmi.bench.site")
 
 RATE_HZ = 500.0
@@ -44,17 +46,15 @@ def _hand(seq: int, t: float, x_m: float):
                       markers_m=(palm, palm, palm))
 
 
-def _stats(values: list[float], scale: float, unit: str) -> dict:
-    if not values:
-        return {f"median_{unit}": None, f"p99_{unit}": None, f"max_{unit}": None, "n": 0}
-    v = np.asarray(values) * scale
-    return {f"median_{unit}": round(float(np.median(v)), 2), f"p99_{unit}": round(float(np.percentile(v, 99)), 2),
-            f"max_{unit}": round(float(v.max()), 2), "n": int(v.size)}
+def _latency_ms(seconds: list[float]) -> dict:
+    ms = [1e3 * s for s in seconds]
+    return {"median_ms": percentile(ms, 50, 1), "p99_ms": percentile(ms, 99, 1),
+            "max_ms": percentile(ms, 100, 1), "n": len(ms)}
 
 
 def _drive(controller, seconds: float) -> dict:
     """The real-time loop on ``controller`` with the resting/moving hand (module docstring)."""
-    from robot_site.cli import FixedRateLoop
+    from robot_site.runtime import FixedRateLoop
 
     model, driver = controller.model, controller.driver
     loop = FixedRateLoop(RATE_HZ)
@@ -93,8 +93,8 @@ def _drive(controller, seconds: float) -> dict:
         "cycles": loop.cycles,
         "misses": loop.overruns,
         "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 4),
-        "cycle_compute": _stats(compute, 1e6, "us"),
-        "hand_to_arm_latency": _stats(latencies, 1e3, "ms"),
+        "cycle_compute": stats_us(compute, "max_us", "n"),
+        "hand_to_arm_latency": _latency_ms(latencies),
         "mode_at_end": controller.watchdog.mode,
         "fault": driver.fault(),
         "driver_commands": driver.commands,
@@ -102,12 +102,14 @@ def _drive(controller, seconds: float) -> dict:
     }
 
 
-def run_franka(args) -> dict:
+def run(args) -> dict:
     """The FR3 on franky-sim, then the kinematic sim driver, on the ``fr3`` model (module docstring)."""
     from experiment.franka_sim import FrankySim
-    from robot_site.control import SiteConfig, SiteController
-    from robot_site.driver import SimDriver
-    from robot_site.drivers.franka import FrankaConfig, FrankaDriver, FrankaUnavailable
+    from robot_site.config import FrankaConfig, SiteConfig
+    from robot_site.control import SiteController
+    from robot_site.drivers import ArmUnavailable
+    from robot_site.drivers.franka import FrankaDriver
+    from robot_site.drivers.sim import SimDriver
     from robot_site.loader import load_robot
 
     config = SiteConfig()
@@ -116,7 +118,7 @@ def run_franka(args) -> dict:
     with FrankySim() as sim:
         try:
             driver = FrankaDriver(model, sim.host, FrankaConfig(realtime="ignore"), RATE_HZ)
-        except FrankaUnavailable as exc:
+        except ArmUnavailable as exc:
             raise SystemExit(f"hmi-bench site --driver franka: {exc}") from None
         try:
             log.info("site on the FR3 (franky-sim at %s) for %.0f s", sim.host, args.seconds)
