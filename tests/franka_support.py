@@ -65,8 +65,8 @@ class RealTimeSite:
                 next_sample += 1.0 / sample_hz
             out = self.controller.step(time.time(), sample, station_alive)
             q, _ = self.driver.read_joints()
-            self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q, self.driver.commanded_joints(),
-                             self.driver.gripper_width_m))
+            self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q,
+                             self.driver.commanded_joints(), self.driver.gripper_width_m))
             release += period
             if until is not None and until(out):
                 return

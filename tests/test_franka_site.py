@@ -3,6 +3,7 @@ driving the simulated FR3 (franky-sim, a separate process) through a real router
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 import time
@@ -16,7 +17,10 @@ from robot_site.cli import main as site_main
 from shared import keys, messages, session
 from shared.messages import Mode
 
-pytest.importorskip("pylibfranka")  # the franka extra
+# the franka extra, used by the driver's own processes: not imported here (pylibfranka and franky,
+# which tests/test_franka.py imports, cannot share one process: both register libfranka's types)
+if importlib.util.find_spec("pylibfranka") is None:
+    pytest.skip("pylibfranka (the franka extra) is not installed", allow_module_level=True)
 
 ROBOT = "fr3sim"
 #: the driver's settings for franky-sim on this shared host: no realtime kernel, and the
@@ -108,7 +112,8 @@ def test_a_station_drives_the_simulated_fr3_through_a_router_and_its_hand_closes
     assert {s.gripper_closed for s in tracking} == {True, False}
     # the hand's widths after each grasp and release, as the driver read them back through libfranka
     # (franky-sim's hand serves one client: the site's)
-    widths = [(kind, float(w)) for kind, w in re.findall(r"Franka Hand: (grasp|move) \S+.*?, width ([0-9.]+) m", log_text)]
+    answers = re.findall(r"Franka Hand: (grasp|move) \S+.*?, width ([0-9.]+) m", log_text)
+    widths = [(kind, float(w)) for kind, w in answers]
     closed = [i for i, (kind, w) in enumerate(widths) if kind == "grasp" and w < 0.01]
     assert closed and any(kind == "move" and w > 0.07 for kind, w in widths[closed[0]:]), widths
     lines = (tmp_path / "telemetry.jsonl").read_text().splitlines()

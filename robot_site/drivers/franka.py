@@ -108,7 +108,8 @@ class FrankaDriver:
         #: the longest the arm's state went without a refresh, seen by ``fault()`` (s)
         self.max_state_age_s = 0.0
         self._fault: str | None = None
-        fd, self._shm_path = tempfile.mkstemp(prefix="hmi-franka-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+        shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None  # memory, not disk, where there is one
+        fd, self._shm_path = tempfile.mkstemp(prefix="hmi-franka-", dir=shm_dir)
         os.close(fd)
         self._shared = SharedState(self._shm_path, create=True)
         c = config

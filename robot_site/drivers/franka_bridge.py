@@ -20,6 +20,7 @@ import argparse
 import enum
 import json
 import mmap
+import os
 import sys
 import time
 
@@ -132,11 +133,13 @@ def serve_arm(args: argparse.Namespace) -> None:
 
 
 def _control(franka, robot, handler, period_s: float, shared: SharedState) -> None:
-    """Every ``period_s``: the site's newest target to libfranka, the arm's state to the site."""
+    """Every ``period_s``: the site's newest target to libfranka, the arm's state to the site,
+    until the site says stop or is gone."""
     Target = franka.AsyncPositionControlHandler.JointPositionTarget
     sent_seq = -1.0
+    site = os.getppid()
     try:
-        while shared.values[Slot.STOP] == 0.0:
+        while shared.values[Slot.STOP] == 0.0 and os.getppid() == site:  # a killed site ends control too
             seq = shared.values[Slot.TARGET_SEQ]
             if seq != sent_seq:
                 target = shared.read(Slot.TARGET_SEQ, Slot.TARGET, N_JOINTS)
