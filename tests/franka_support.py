@@ -12,6 +12,7 @@ from robot_site.config import FrankaConfig, SiteConfig
 from robot_site.control import SiteController
 from robot_site.drivers.franka import FrankaDriver
 from robot_site.loader import load_robot
+from shared.messages import EStop
 from tests.site_support import hand_sample
 
 RATE_HZ = 500.0
@@ -48,9 +49,9 @@ class RealTimeSite:
         self.log: list[tuple] = []
 
     def run(self, duration_s: float, path=None, grip=lambda t: False, sample_hz: float = 30.0,
-            station_alive: bool = True, until=None) -> None:
+            station_alive: bool = True, until=None, estop: EStop | None = None) -> None:
         """Step for ``duration_s`` (or until ``until(out)`` is true); ``path(t) -> position``
-        (None: no samples) sampled at ``sample_hz``."""
+        (None: no samples) sampled at ``sample_hz``; ``estop`` arrives with the first cycle."""
         period = 1.0 / RATE_HZ
         start = release = time.perf_counter()
         next_sample = start
@@ -63,7 +64,8 @@ class RealTimeSite:
                 self.seq += 1
                 sample = hand_sample(self.seq, time.time(), path(t_rel), grip_closed=grip(t_rel))
                 next_sample += 1.0 / sample_hz
-            out = self.controller.step(time.time(), sample, station_alive)
+            out = self.controller.step(time.time(), sample, station_alive, estop)
+            estop = None
             q, _ = self.driver.read_joints()
             self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q,
                              self.driver.commanded_joints(), self.driver.gripper_width_m))

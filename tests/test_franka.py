@@ -16,7 +16,7 @@ from robot_site.config import check_host
 from robot_site.drivers import ArmUnavailable
 from robot_site.drivers.franka import FrankaDriver
 from robot_site.loader import load_robot
-from shared.messages import Mode
+from shared.messages import EStop, Mode
 from tests.franka_support import RealTimeSite, circle, sim_config
 
 franky = pytest.importorskip("franky")
@@ -132,6 +132,29 @@ def test_link_cut_holds_the_arm_at_rest_and_it_resumes_without_a_jump(sim):
         commands = np.array([entry[3] for entry in site.log[cut - 1:] if entry[2]])
         step = np.abs(np.diff(commands, axis=0)).max(axis=0)
         assert np.all(step <= site.model.dq_max / 500.0 * (1 + 1e-6))  # no jump: within one cycle's travel
+        assert site.driver.fault() is None and site.driver.violations == 0
+    finally:
+        site.close()
+
+
+def test_an_estop_brakes_the_arm_to_rest_and_after_the_release_it_resumes_without_a_jump(sim):
+    site = RealTimeSite(sim, state_timeout_s=PAUSE_S)
+    try:
+        path = circle(0.03, 4.0)
+        site.run(2.0, path)
+        assert site.log[-1][1] == Mode.TRACK
+        engaged = len(site.log)
+        site.run(2.0, path, estop=EStop(seq=1, t=time.time(), engage=True, source="test", reason="drill"))
+        stopped = site.log[engaged:]
+        assert all(entry[1] == Mode.ESTOP for entry in stopped)  # latched while the station streams on
+        last = [entry for entry in stopped if entry[0] >= stopped[-1][0] - 0.5]
+        assert np.abs(last[-1][5] - last[0][5]).max() < 1e-6  # libfranka's command at rest
+        assert np.abs(last[-1][4] - last[0][4]).max() < 2e-3  # and the arm (measured), within 2 mrad
+        released = len(site.log)
+        site.run(2.0, path, estop=EStop(seq=2, t=time.time(), engage=False, source="test"))
+        assert any(entry[1] == Mode.TRACK for entry in site.log[released:])
+        commands = np.array([entry[3] for entry in site.log[engaged - 1:] if entry[2]])
+        assert np.all(np.abs(np.diff(commands, axis=0)).max(axis=0) <= site.model.dq_max / 500.0 * (1 + 1e-6))
         assert site.driver.fault() is None and site.driver.violations == 0
     finally:
         site.close()
