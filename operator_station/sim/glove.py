@@ -1,4 +1,5 @@
-"""The glove as the synthetic source renders it: its geometry (hand frame, metres) and colours.
+"""The glove as the synthetic source renders it: its geometry (hand frame, metres) and colours
+(:class:`GlovePalette`: yellow with a red palm marker and blue tip markers unless given others).
 
 A flat glove (hand frame of :mod:`operator_station.pose`): palm 85 × 80 mm with the red palm
 marker (radius 10 mm) at the origin; index finger and thumb whose tip markers (blue, radius
@@ -11,6 +12,8 @@ colour-marker detector meets in practice.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,6 +32,17 @@ MARKER_RADII_M = (PALM_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M, TIP_MARKER_RADIUS_M
 YELLOW = np.array([40.0, 200.0, 235.0])
 RED = np.array([40.0, 40.0, 205.0])
 BLUE = np.array([200.0, 90.0, 25.0])
+
+
+@dataclass(frozen=True)
+class GlovePalette:
+    """BGR albedo of the glove, the palm marker and the tip markers (the defaults: yellow, red, blue)."""
+
+    glove: tuple[float, float, float] = tuple(YELLOW)
+    palm: tuple[float, float, float] = tuple(RED)
+    tips: tuple[float, float, float] = tuple(BLUE)
+
+
 #: skin of the forearm, one per seed: the ColorChecker's "dark skin" and "light skin" patches
 #: (McCamy, Marcus & Davidson 1976; sRGB values of BabelColor), BGR. Its hue lies next to the red
 #: marker's: an imposter for the palm threshold under warm light and noise.

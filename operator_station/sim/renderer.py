@@ -22,8 +22,8 @@ from operator_station.cameras.truth import GloveState, GloveTruth
 from operator_station.config import CameraIntrinsics
 from operator_station.pose import MARKER_NAMES, PALM
 from operator_station.sim import kinect_model
-from operator_station.sim.glove import (BLUE, FOREARM_LIFT_M, FOREARM_OUTLINE, MARKER_RADII_M, OCCLUDER_OFFSET_M,
-                                        OCCLUDER_SCALE, RED, SKIN, YELLOW, disc, glove_markers, glove_outline,
+from operator_station.sim.glove import (FOREARM_LIFT_M, FOREARM_OUTLINE, MARKER_RADII_M, OCCLUDER_OFFSET_M,
+                                        OCCLUDER_SCALE, SKIN, GlovePalette, disc, glove_markers, glove_outline,
                                         hand_markers)
 from shared.geometry import matrix_from_rotation_vector, rotation_angle_rad, rotation_vector
 
@@ -71,8 +71,10 @@ class GloveRenderer:
     motion blur. ``depth_offset_s`` is fixed per seed, within ±half a frame.
     """
 
-    def __init__(self, intrinsics: CameraIntrinsics | None = None, seed: int = 0) -> None:
+    def __init__(self, intrinsics: CameraIntrinsics | None = None, seed: int = 0,
+                 palette: GlovePalette = GlovePalette()) -> None:
         self.intr = intrinsics or CameraIntrinsics()
+        self.palette = tuple(np.array(c) for c in (palette.glove, palette.palm, palette.tips))
         self.rng = np.random.default_rng(seed)
         self.background_bgr, self.background_depth_m = _background(self.rng, self.intr)
         cv2.setRNGSeed(int(seed))
@@ -170,19 +172,20 @@ class GloveRenderer:
         R, p = np.asarray(state.orientation), np.asarray(state.palm_position_m)
         diffuse, specular = kinect_model.reflected_gain(R[:, 2], p)
         highlight = 255.0 * specular
+        glove, palm, tips = self.palette
         roi = color[y0:y1, x0:x1]
         off = np.array([x0, y0], dtype=float)
         _fill(roi, self._to_px(state, [FOREARM_OUTLINE], off, FOREARM_LIFT_M), self.skin * diffuse + highlight,
               cv2.LINE_AA)
-        _fill(roi, self._to_px(state, glove_outline(state.aperture_m), off), YELLOW * diffuse + highlight,
+        _fill(roi, self._to_px(state, glove_outline(state.aperture_m), off), glove * diffuse + highlight,
               cv2.LINE_AA)
         if facing:
             discs = [disc(m[:2], r) for m, r in zip(hand_markers(state.aperture_m), MARKER_RADII_M)]
             for i, poly in enumerate(self._to_px(state, discs, off)):
                 if not hidden[i]:
-                    _fill(roi, [poly], (RED if i == PALM else BLUE) * diffuse + highlight, cv2.LINE_AA)
+                    _fill(roi, [poly], (palm if i == PALM else tips) * diffuse + highlight, cv2.LINE_AA)
             _fill(roi, self._to_px(state, self._occluders(state, hidden), off, OCCLUDER_OFFSET_M),
-                  YELLOW * diffuse * 0.95 + highlight, cv2.LINE_AA)
+                  glove * diffuse * 0.95 + highlight, cv2.LINE_AA)
         roi[:] = cv2.GaussianBlur(roi, (3, 3), 0.7)
         kinect_model.motion_blur(roi, velocity_px)
 

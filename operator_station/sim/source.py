@@ -10,6 +10,7 @@ from typing import Callable
 from operator_station.cameras.base import EndOfStream, Frame
 from operator_station.cameras.truth import GloveState
 from operator_station.config import CameraIntrinsics
+from operator_station.sim.glove import GlovePalette
 from operator_station.sim.renderer import GloveRenderer
 from operator_station.sim.scenarios import SCENARIOS
 
@@ -20,22 +21,23 @@ class SyntheticSource:
     """Frames of a scenario at 30 fps with ground truth (``Frame.truth``).
 
     ``pose_input(t_s) -> GloveState`` (e.g. a simulated operator) replaces the scenario's
-    motion; the scenario still decides occlusions. ``t_capture_s`` is the UNIX time at which a
-    real-time frame is delivered, else ``t0_s + t_s`` with ``t0_s`` the UNIX time at start unless
-    given. ``realtime`` paces frames at 30 fps and, like a camera, drops the frames a slow reader
-    missed (``dropped`` counts them; ``Frame.index`` skips them).
-    The stream ends after ``duration_s`` (default: the scenario's 30 s, or never with a
+    motion; the scenario still decides occlusions; ``palette`` colours the glove and its markers.
+    ``t_capture_s`` is the UNIX time at which a real-time frame is delivered, else ``t0_s + t_s``
+    with ``t0_s`` the UNIX time at start unless given. ``realtime`` paces frames at 30 fps and, like a
+    camera, drops the frames a slow reader missed (``dropped`` counts them; ``Frame.index`` skips
+    them). The stream ends after ``duration_s`` (default: the scenario's 30 s, or never with a
     ``pose_input``).
     """
 
     def __init__(self, scenario: str = "wave", seed: int = 0, intrinsics: CameraIntrinsics | None = None,
                  realtime: bool = False, duration_s: float | None = None,
-                 pose_input: Callable[[float], GloveState] | None = None, t0_s: float | None = None) -> None:
+                 pose_input: Callable[[float], GloveState] | None = None, t0_s: float | None = None,
+                 palette: GlovePalette = GlovePalette()) -> None:
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; scenarios: {', '.join(SCENARIOS)}")
         self.name = scenario
         self.scenario = SCENARIOS[scenario](seed)
-        self.renderer = GloveRenderer(intrinsics, seed)
+        self.renderer = GloveRenderer(intrinsics, seed, palette)
         self.pose_input = pose_input
         self.realtime = realtime
         if duration_s is None:
