@@ -68,6 +68,12 @@ CANDIDATES: dict[str, dict] = {
     # lost the operator in several trials): a gentle K(d) and a constant scale
     "c13": _candidate(0.20, 0.8, 1.25, 1.25),
     "c14": _candidate(0.20, 1.5, 1.5, 1.5),
+    # a third round, once the velocity mappings kept every movement (no saturation at a brisk
+    # reach, the lead over the arm kept): the coarse gains again, up to 4
+    "c15": _candidate(0.20, 1.0, 2.0, 2.0),
+    "c16": _candidate(0.20, 1.0, 3.0, 3.0),
+    "c17": _candidate(0.20, 0.8, 4.0, 4.0),
+    "c18": _candidate(0.20, 2.0, 2.0, 2.0),
 }
 
 

@@ -2,19 +2,26 @@
 
 The hand's *velocity* in the master space (the station's console frame) becomes the velocity
 of the robot TCP in the working space, scaled by ``K(d)``, a function of the distance ``d``
-between the end effector and the target that the EE camera measures:
+between the end effector and the target that the EE camera measures. It is integrated as a
+displacement, so that every movement arrives whole: each sample moves the desired TCP pose by
+``K`` times the step of the *filtered hand pose*, exactly, whatever the timing of the samples
+(and the controller keeps what the arm has not yet followed, :mod:`robot_site.lead`):
 
-* hand twist from the samples, with the station's capture timestamps, over a baseline of the
-  last ``n = velocity_window`` samples (console frame):
-  ``v_c = (p_k − p_{k−n+1}) / (t_k − t_{k−n+1})``, ``ω_c = log(R_k R_{k−n+1}ᵀ) / (t_k − t_{k−n+1})``.
-  A longer baseline divides the velocity noise of a jittery position estimate by ``n − 1``
-  (Kinect depth jitter of ~1 mm per frame is ~40 mm/s frame to frame, above any sensible tremor
-  dead band), at a delay of ``(n − 1)/2`` frames; and the integrated displacement still telescopes
-  to the hand's net motion (the sum of these velocities × Δt is the difference of running means);
-* rotated into the robot base frame: ``v_b = R_bc v_c``, ``ω_b = R_bc ω_c``;
-* the paper's thresholds (§5.1): ``|v| < v_min`` → 0 (physiological tremor, Kinect jitter),
-  ``|v| > v_max`` → ``v_max · v/|v|`` (tracking jumps, bursts), same with ``ω_min, ω_max``;
-* ``v_EE = K(d) · v_b`` and, with its own scale, ``ω_EE = K_rot(d) · ω_b``.
+* the filtered hand pose is the mean of the last ``n − 1`` samples (``n = velocity_window``):
+  ``p̄_k = mean(p_{k−n+2} … p_k)``, and its orientation ``R̄_k = exp(mean_i log(R_i R̄_{k−1}ᵀ)) R̄_{k−1}``
+  (one Karcher-mean step from the previous mean). A longer mean divides the noise of a jittery
+  position estimate by ``n − 1`` (Kinect depth jitter of ~1 mm per frame is ~40 mm/s frame to
+  frame, above any sensible tremor dead band), at a delay of ``(n − 2)/2`` frames. Its steps
+  ``Δp_k = p̄_k − p̄_{k−1}``, ``Δθ_k = log(R̄_k R̄_{k−1}ᵀ)`` telescope: their sum is the filtered
+  pose's whole change, the hand's net motion once it is still. With evenly spaced samples
+  ``Δp_k / Δt`` is the windowed velocity ``(p_k − p_{k−n+1}) / (t_k − t_{k−n+1})``;
+* the paper's thresholds (§5.1) on the windowed velocity ``v_c = (p_k − p_{k−n+1}) / (t_k − t_{k−n+1})``
+  and ``ω_c = log(R_k R_{k−n+1}ᵀ) / (t_k − t_{k−n+1})``: ``|v| < v_min`` → the step is dropped
+  (physiological tremor, Kinect jitter), ``|v| > v_max`` → the step is scaled by ``v_max/|v|``
+  (tracking jumps), same with ``ω_min, ω_max``;
+* rotated into the robot base frame and scaled: ``Δp_EE = K(d) R_bc Δp``, ``Δθ_EE = K_rot(d) R_bc Δθ``,
+  handed to the controller as the twist ``Δ/Δt`` over the sample's interval ``Δt`` (it integrates
+  exactly ``Δ`` by the next sample).
 
 The paper's K(d) and its constants are lost in the available text. Here ``K`` rises smoothly
 and monotonically from a *fine* scale ``K_fine`` at ``d ≤ d_near`` to a *coarse* scale
@@ -37,9 +44,12 @@ searched K(d) shapes; none of them was as fast as direct mapping under the simul
   learnt from one movement is wrong for the next once d has changed, its corrections overshoot
   and it gives up placing far from the outline;
 * ``v_min = 0.01 m/s``: about the RMS velocity of 0.15 mm RMS tremor at 10 Hz (2π·10 Hz·0.15 mm
-  = 9.4 mm/s); ``v_max = 0.4 m/s``: a brisk hand reach; a marker swap or tracking jump that
-  implies more is clipped. ``ω_max = 2.0 rad/s`` likewise; ``ω_min = 0.15 rad/s`` about the optical
-  axis (the windowed yaw rate of a still glove is ~0.05 rad/s RMS off the image centre);
+  = 9.4 mm/s); ``v_max = 2.0 m/s``, against tracking jumps (a marker swap) only: above the peak
+  tangential hand speed of unrestrained point-to-point arm movements, 0.5–1.5 m/s (Atkeson &
+  Hollerbach 1985), so no reach of a person is clipped (the simulated operator's peak is 1.0
+  m/s). ``ω_max = 10 rad/s`` likewise, above a quick turn of the forearm (the simulated
+  operator's turns peak near 6 rad/s); ``ω_min = 0.15 rad/s`` about the optical axis (the windowed
+  yaw rate of a still glove is ~0.05 rad/s RMS off the image centre);
 * ``velocity_window = 6``: a 0.17 s baseline at 30 Hz, shorter than a voluntary correction
   (≥ 0.2 s), so deliberate motion passes and per-frame jitter is averaged;
 * dead band per console axis, sized to what the Kinect measures (the station's filtered palm
@@ -74,7 +84,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared.config import require_positive
-from shared.geometry import CONSOLE_TO_BASE, matrix_from_quat, rotation_vector
+from shared.geometry import CONSOLE_TO_BASE, matrix_from_quat, matrix_from_rotation_vector, rotation_vector
 from shared.messages import HandSample
 
 MAPPINGS = ("amt", "direct", "position")
@@ -95,11 +105,11 @@ class AMTConfig:
     distance_near_m: float = 0.13
     distance_far_m: float = 0.20
     v_min_m_s: float = 0.01
-    v_max_m_s: float = 0.4
+    v_max_m_s: float = 2.0
     v_min_depth_m_s: float = 0.025
     w_min_rad_s: float = 0.15
     w_min_tilt_rad_s: float = 0.5
-    w_max_rad_s: float = 2.0
+    w_max_rad_s: float = 10.0
     velocity_window: int = 6
     #: "all": the hand's full angular velocity; "vertical": only its component about the base z
     #: axis (tool yaw), for table-top pick-and-place where the tool stays vertical
@@ -154,8 +164,9 @@ def amt_rotation_scale(distance_m: float | None, config: AMTConfig) -> float:
     return _scale(distance_m, config.rot_scale_fine, config.rot_scale_coarse, config.rot_scale_neutral, config)
 
 
-def threshold(v: np.ndarray, v_min: np.ndarray, v_max: float) -> np.ndarray:
-    """Paper §5.1: 0 inside the dead band, ``v`` in between, ``v_max · v/|v|`` above ``v_max``.
+def threshold_gain(v: np.ndarray, v_min: np.ndarray, v_max: float) -> float:
+    """Paper §5.1, as a factor on the motion: 0 inside the dead band, 1 in between, ``v_max/|v|``
+    above ``v_max``.
 
     The dead band is an ellipsoid with half-axes ``v_min`` (per console axis): the Kinect
     measures in the image plane far better than along its optical axis, so motion along (or
@@ -163,8 +174,8 @@ def threshold(v: np.ndarray, v_min: np.ndarray, v_max: float) -> np.ndarray:
     """
     speed = float(np.linalg.norm(v))
     if speed == 0.0 or float(np.linalg.norm(v / v_min)) < 1.0:
-        return np.zeros(3)
-    return v * (v_max / speed) if speed > v_max else v
+        return 0.0
+    return v_max / speed if speed > v_max else 1.0
 
 
 @dataclass
@@ -190,14 +201,18 @@ class AdaptiveMultispaceTransform:
         self._w_min = np.array([c.w_min_tilt_rad_s, c.w_min_tilt_rad_s, c.w_min_rad_s]) + 1e-12
         #: the last ``velocity_window`` samples: (t_capture_s, position_m, R)
         self._window: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=self.config.velocity_window)
+        #: the filtered hand pose: mean position (m) and mean orientation of the last n − 1 samples
+        self._mean_p = np.zeros(3)
+        self._mean_R = np.eye(3)
 
     def reset(self) -> None:
         """Forget the reference samples: the next sample gives a zero twist."""
         self._window.clear()
 
     def update(self, sample: HandSample, distance_m: float | None, virtual_pose: np.ndarray | None = None) -> EETwist:
-        """TCP twist (base frame) from the motion over the sample window (module docstring);
-        ``virtual_pose`` is not needed by a velocity mapping (the position mapping's signature)."""
+        """TCP twist (base frame) that moves the TCP by K times this sample's step of the filtered
+        hand pose over the sample's interval (module docstring); ``virtual_pose`` is not needed by
+        a velocity mapping (the position mapping's signature)."""
         c = self.config
         p = np.asarray(sample.position_m, float)
         R = matrix_from_quat(sample.orientation_wxyz)
@@ -210,11 +225,27 @@ class AdaptiveMultispaceTransform:
             window.clear()
         window.append((sample.t_capture, p, R))
         if len(window) < 2:
+            self._mean_p, self._mean_R = p.copy(), R.copy()
             return EETwist(np.zeros(3), np.zeros(3), 0.0, K, K_rot)
+        step_p, turn = self._filter_step()
         t_old, p_old, R_old = window[0]
         span = sample.t_capture - t_old
-        v = self.R_bc @ threshold((p - p_old) / span, self._v_min, c.v_max_m_s)
-        w = self.R_bc @ threshold(rotation_vector(R @ R_old.T) / span, self._w_min, c.w_max_rad_s)
+        step_p = step_p * threshold_gain((p - p_old) / span, self._v_min, c.v_max_m_s)
+        turn = turn * threshold_gain(rotation_vector(R @ R_old.T) / span, self._w_min, c.w_max_rad_s)
+        v = self.R_bc @ step_p / dt
+        w = self.R_bc @ turn / dt
         if c.rotation_axes == "vertical":
             w = np.array([0.0, 0.0, w[2]])
         return EETwist(K * v, K_rot * w, dt, K, K_rot)
+
+    def _filter_step(self) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the filtered hand pose to the mean of the window's last n − 1 samples; return
+        its step: the displacement (m) and the rotation vector ``log(R̄_k R̄_{k−1}ᵀ)`` (rad),
+        console frame. The orientation's mean is taken about the previous one (one Karcher-mean
+        step), so the steps compose exactly to the filtered pose's whole change."""
+        recent = list(self._window)[-(self.config.velocity_window - 1):]
+        mean_p = np.mean([s[1] for s in recent], axis=0)
+        step_p, self._mean_p = mean_p - self._mean_p, mean_p
+        turn = np.mean([rotation_vector(s[2] @ self._mean_R.T) for s in recent], axis=0)
+        self._mean_R = matrix_from_rotation_vector(turn) @ self._mean_R
+        return step_p, turn

@@ -13,9 +13,11 @@ the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
    twist for the sample's interval ``Δt``. The twist is integrated into the desired TCP pose, the
    paper's *virtual position*, over the next ``Δt`` (so each sample moves it by exactly
    ``K · v · Δt`` and nothing is integrated past it when samples stop):
-   ``p_v += v h``, ``R_v ← exp(ω h) R_v``. The virtual pose is kept within ``max_lag_m`` /
-   ``max_lag_rad`` of the commanded TCP (no wind-up when the arm is at a limit) and
-   ``floor_clearance_m`` above the table.
+   ``p_v += v h``, ``R_v ← exp(ω h) R_v``. What the arm has not followed yet is kept: the
+   virtual pose may lead the commanded TCP by what the arm closes in ``catch_up_s`` at its limits
+   (:mod:`robot_site.lead`; a longer lead means the arm is held back, at a limit or the edge of
+   its reach, and the excess is dropped: no wind-up), and stays ``floor_clearance_m`` above the
+   table.
 4. :class:`~robot_site.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist.
 5. :class:`~robot_site.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
    jerk-limited command and brakes before position limits; :class:`CommandGuard` checks it.
@@ -41,6 +43,7 @@ from robot_site.camera_stream import StreamConfig
 from robot_site.driver import RobotDriver
 from robot_site.ee_camera import CameraConfig, EECamera, VideoCaptureCamera
 from robot_site.ik import DampedLeastSquaresIK, IKConfig, pose_error
+from robot_site.lead import lead_bound
 from robot_site.link import FAULT, TRACK, HoldOnDropout, LinkConfig
 from robot_site.loader import load_robot
 from robot_site.model import RobotModel
@@ -85,9 +88,9 @@ class ControlConfig:
 
     rate_hz: float = 500.0
     telemetry_rate_hz: float = 50.0
-    #: anti-wind-up: the virtual pose stays this close to the commanded TCP (m, rad)
-    max_lag_m: float = 0.05
-    max_lag_rad: float = 0.35
+    #: anti-wind-up: the virtual pose leads the commanded TCP by at most what the arm closes from
+    #: rest in this time at its limits (s; :mod:`robot_site.lead`)
+    catch_up_s: float = 1.0
     #: the virtual TCP stays this far above the table top (m)
     floor_clearance_m: float = 0.01
     #: SCHED_FIFO priority of the control loop's thread, 1-99 (0: the normal scheduler); see
@@ -101,7 +104,7 @@ class ControlConfig:
             raise ValueError(f"rate_hz: {self.rate_hz} outside [10, 10000]")
         if not 0 < self.telemetry_rate_hz <= self.rate_hz:
             raise ValueError("telemetry_rate_hz: must be > 0 and <= rate_hz")
-        require_positive(self, "max_lag_m", "max_lag_rad")
+        require_positive(self, "catch_up_s")
 
 
 @dataclass
@@ -164,6 +167,9 @@ class SiteController:
         self.guard = CommandGuard(model, self.dt_s)
         self._camera_every = max(1, round(c.rate_hz / config.camera.rate_hz))
         self._floor_z = model.cell.table_z_m + c.floor_clearance_m
+        self.lead = lead_bound(model, c.catch_up_s)
+        log.info("the virtual pose leads the arm by at most %.3f m, %.3f rad (what it closes in %g s at its limits)",
+                 self.lead.linear_m, self.lead.angular_rad, c.catch_up_s)
         q, _ = driver.read_joints()
         self.trajectory.reset(q)  # raises ValueError outside the limits
         self._q_cmd = self.trajectory.output.position
@@ -245,16 +251,16 @@ class SiteController:
             self._advance(self._twist, h)
             self._twist_left_s -= h
             twist_ff = np.concatenate((self._twist.linear_m_s, self._twist.angular_rad_s)) * (h / self.dt_s)
-        v = self._virtual
-        lag = v[:3, 3] - pose[:3, 3]
-        dist = float(np.linalg.norm(lag))
-        if dist > self.config.control.max_lag_m:
-            v[:3, 3] = pose[:3, 3] + lag * (self.config.control.max_lag_m / dist)
+        v, bound = self._virtual, self.lead
+        lead = v[:3, 3] - pose[:3, 3]
+        dist = float(np.linalg.norm(lead))
+        if dist > bound.linear_m:
+            v[:3, 3] = pose[:3, 3] + lead * (bound.linear_m / dist)
         v[2, 3] = max(v[2, 3], self._floor_z)
         rot = pin.log3(v[:3, :3] @ pose[:3, :3].T)
         angle = float(np.linalg.norm(rot))
-        if angle > self.config.control.max_lag_rad:
-            v[:3, :3] = pin.exp3(rot * (self.config.control.max_lag_rad / angle)) @ pose[:3, :3]
+        if angle > bound.angular_rad:
+            v[:3, :3] = pin.exp3(rot * (bound.angular_rad / angle)) @ pose[:3, :3]
         return twist_ff
 
     def _command(self, dq_target: np.ndarray) -> CycleOutput:

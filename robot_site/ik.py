@@ -7,13 +7,20 @@ controlled loop the robust form is differential: each cycle the desired TCP twis
 
 becomes joint velocities by weighted damped least squares (Wampler 1986; Nakamura & Hanafusa 1986):
 
-    q̇ = J⁺ ẋ_ff + s · k_p · δq,     δq = J⁺ e,     J⁺ = W Jᵀ (J W Jᵀ + λ² I)⁻¹
+    q̇ = s · (J⁺ ẋ_ff + k_p · δq),     δq = J⁺ e,     J⁺ = W Jᵀ (J W Jᵀ + λ² I)⁻¹
 
-* ``δq`` is the joint motion that closes the pose error. Near the goal ``s = 1`` (a P-loop); a
-  large error (the goal jumped, the arm was held back) is closed along the braking curve,
-  ``s = min(1, min_i √(2 · ½q̈_max,i / |δq_i|) / k_p)``, so that no joint is asked for more than
-  half its deceleration to stop at the goal: a linear P-loop under acceleration limits would
-  overshoot and ring. ``s`` scales all joints alike, keeping the TCP's direction.
+* ``δq`` is the joint motion that closes the pose error, its position part shortened to at most
+  ``max_error_m`` and its rotation to ``max_error_rad``: ``J⁺e`` is a linearisation, good near
+  the arm; a goal further away (a virtual pose that leads the arm) is aimed at through the point
+  on the way, recomputed every cycle (with the whole lead in it, near the edge of the reach, the
+  linearised direction swung the arm about its goal). Near the goal ``s = 1`` (a P-loop with
+  feed-forward); otherwise the whole joint velocity is scaled onto the braking curve,
+  ``|q̇| ≤ √(2 A d)``: ``d = δq · q̇/|q̇|`` is the (aimed-at) goal's distance ahead along the motion and
+  ``A = min_i ½q̈_max,i / |q̇_i/|q̇||`` the deceleration along it that every joint allows at half
+  its limit. So the arm can always stop at the goal should the goal stop there (a hand's movement
+  always ends): a goal that leads the arm (a fast hand, a large K, the arm held back) is
+  closed without overshoot, which a P-loop with feed-forward under acceleration limits would
+  not do. ``s`` scales all joints alike, keeping the TCP's direction.
 * Damping grows near singularities from the manipulability w = √det(J Jᵀ) (Yoshikawa):
   λ² = λ_max² (1 − w / w₀)² for w < w₀, else 0. Away from singularities this is the exact
   inverse; near one the solution stays bounded (at most ‖ẋ‖ / 2λ_max in the lost direction)
@@ -57,9 +64,14 @@ class IKConfig:
     manipulability_threshold: float = 0.02
     #: joint-limit margin (deg): inside it, motion toward the limit is weighted down
     joint_margin_deg: float = 5.0
+    #: the pose error the IK acts on is at most this long (m, rad): a goal further away is aimed
+    #: at through the point on the way (the linearisation J⁺e holds locally)
+    max_error_m: float = 0.05
+    max_error_rad: float = 0.35
 
     def validate(self) -> None:
-        require_positive(self, "gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg")
+        require_positive(self, "gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg", "max_error_m",
+                         "max_error_rad")
 
 
 def pose_error(T_current: np.ndarray, T_desired: np.ndarray) -> np.ndarray:
@@ -79,7 +91,7 @@ class DampedLeastSquaresIK:
         self._margin = np.radians(self.config.joint_margin_deg)
         self._eye = np.eye(6)
         self._rhs = np.zeros((6, 2))
-        self._approach_accel = 2.0 * APPROACH_DECEL * model.ddq_max
+        self._approach_decel = APPROACH_DECEL * model.ddq_max
         #: damping λ and manipulability w of the last solve (telemetry, tests)
         self.damping = 0.0
         self.manipulability = 0.0
@@ -94,32 +106,40 @@ class DampedLeastSquaresIK:
         J = self.model.jacobian(q)
         rhs = self._rhs
         rhs[:, 0] = pose_error
+        c = self.config
+        for rows, reach in ((slice(0, 3), c.max_error_m), (slice(3, 6), c.max_error_rad)):
+            size = float(np.linalg.norm(pose_error[rows]))
+            if size > reach:  # a goal further away: aim at the point on the way within reach
+                rhs[rows, 0] *= reach / size
         rhs[:, 1] = 0.0 if twist_ff is None else twist_ff
         JJt = J @ J.T
         self.manipulability = w = float(np.sqrt(max(np.linalg.det(JJt), 0.0)))
         self.damping = lam = self.damping_for(w)
         steps = J.T @ np.linalg.solve(JJt + (lam * lam) * self._eye, rhs)
-        dq = self._feedback(steps[:, 0]) + steps[:, 1]
+        dq = self._approach(steps[:, 0], steps[:, 1])
         weights = self._limit_weights(q, dq)
         if weights is not None:
             # a joint weighted to 0 removes a column; a damping floor keeps J W Jᵀ invertible
             lam = max(lam, 0.1 * self.config.damping_max)
             JW = J * weights
             steps = JW.T @ np.linalg.solve(JW @ J.T + (lam * lam) * self._eye, rhs)
-            dq = self._feedback(steps[:, 0]) + steps[:, 1]
+            dq = self._approach(steps[:, 0], steps[:, 1])
         k = self.config.gain_1_s
         return np.clip(dq, -k * (q - self.model.q_min), k * (self.model.q_max - q))
 
-    def _feedback(self, dq_error: np.ndarray) -> np.ndarray:
-        """``k_p · δq``, scaled down (keeping its direction) where a joint could not stop in
-        ``|δq_i|`` at ``APPROACH_DECEL`` of its deceleration limit: ``|q̇_i| ≤ √(2 a_i |δq_i|)``."""
-        k = self.config.gain_1_s
-        distance = np.abs(dq_error)
-        if not distance.any():
-            return dq_error
+    def _approach(self, dq_error: np.ndarray, dq_ff: np.ndarray) -> np.ndarray:
+        """``dq_ff + k_p · δq``, scaled down (keeping its direction) onto the braking curve
+        ``|q̇| ≤ √(2 A d)`` toward the goal (module docstring)."""
+        dq = dq_ff + self.config.gain_1_s * dq_error
+        speed = float(np.linalg.norm(dq))
+        if speed == 0.0:
+            return dq
+        u = dq / speed
+        ahead = max(float(dq_error @ u), 0.0)
         with np.errstate(divide="ignore"):
-            scale = min(1.0, float(np.min(np.sqrt(self._approach_accel / distance))) / k)
-        return (k * scale) * dq_error
+            decel = float(np.min(self._approach_decel / np.abs(u)))
+        limit = np.sqrt(2.0 * decel * ahead)
+        return dq * (limit / speed) if speed > limit else dq
 
     def _limit_weights(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
         """Weights (distance/margin)² for joints inside the margin moving toward the limit."""

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import importlib.metadata
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 
 from robot_site.control import SiteConfig, build_simulated_site
+from shared import keys, messages
 from shared.messages import HandSample
 
 T0 = 1_700_000_000.0  # simulated wall-clock start (UNIX s)
@@ -77,6 +80,37 @@ class Rig:
             if record:
                 out.append(self.ee()[:3, 3])
         return np.array(out)
+
+
+class StateLog:
+    """RobotState telemetry received over Zenoh, with the receive time."""
+
+    def __init__(self, zs, robot: str):
+        self.states: list[messages.RobotState] = []
+        self.lock = threading.Lock()
+        self.sub = zs.declare_subscriber(keys.state(robot), self._on_state)
+
+    def _on_state(self, sample) -> None:
+        msg = messages.decode(sample.payload.to_bytes(), messages.RobotState)
+        with self.lock:
+            self.states.append(msg)
+
+    def wait_for(self, predicate, timeout_s: float) -> messages.RobotState | None:
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        while time.monotonic() < deadline:
+            with self.lock:
+                new = self.states[seen:]
+            for s in new:
+                if predicate(s):
+                    return s
+            seen += len(new)
+            time.sleep(0.01)
+        return None
+
+    def between(self, t0: float, t1: float) -> list[messages.RobotState]:
+        with self.lock:
+            return [s for s in self.states if t0 <= s.t <= t1]
 
 
 URDF_ARM = """<robot name="urdf_arm">

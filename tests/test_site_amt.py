@@ -8,7 +8,7 @@ from site_support import hand_sample
 
 from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, amt_rotation_scale, amt_scale
 from shared.config import ConfigError, from_dict
-from shared.geometry import quat_from_matrix, rpy_matrix
+from shared.geometry import matrix_from_quat, quat_from_matrix, rpy_matrix
 
 DT = 1.0 / 30.0
 
@@ -38,10 +38,17 @@ def test_direct_mapping_is_scale_one_everywhere():
 
 
 def _twist(config, p0, p1, q0=(1, 0, 0, 0), q1=(1, 0, 0, 0), distance=None, dt=DT):
+    """The twist of a steady hand motion by ``p1 − p0`` and ``q1 q0⁻¹`` every ``dt``, once it
+    has lasted a velocity window (the filtered hand pose then moves as the hand does)."""
     amt = AdaptiveMultispaceTransform(config)
     first = amt.update(hand_sample(0, 100.0, p0, q0), distance)
     assert np.all(first.linear_m_s == 0) and np.all(first.angular_rad_s == 0)
-    return amt.update(hand_sample(1, 100.0 + dt, p1, q1), distance)
+    R0 = matrix_from_quat(q0)
+    step_p, step_R = np.subtract(p1, p0), matrix_from_quat(q1) @ R0.T
+    for k in range(1, config.velocity_window + 1):
+        q = quat_from_matrix(np.linalg.matrix_power(step_R, k) @ R0)
+        twist = amt.update(hand_sample(k, 100.0 + k * dt, np.asarray(p0) + k * step_p, q), distance)
+    return twist
 
 
 @pytest.mark.parametrize("console_delta, base_direction", [
@@ -74,12 +81,12 @@ def test_dead_band_and_saturation():
     assert np.all(slow.linear_m_s == 0)  # tremor-slow motion is ignored
     ok = _twist(c, (0, 0, 1), (1.5 * c.v_min_m_s * DT, 0, 1))
     assert np.linalg.norm(ok.linear_m_s) == pytest.approx(1.5 * c.v_min_m_s)
-    jump = _twist(c, (0, 0, 1), (0.3, 0.2, 1))  # a 36 cm jump in one frame (marker swap)
+    jump = _twist(c, (0, 0, 1), (0.3, 0.2, 1))  # 36 cm a frame (marker swaps), far beyond a hand
     assert np.linalg.norm(jump.linear_m_s) == pytest.approx(c.v_max_m_s)
     # the direction is kept: console (0.3, 0.2, 0) is base (-0.2, -0.3, 0)
     np.testing.assert_allclose(jump.linear_m_s / c.v_max_m_s, np.array([-0.2, -0.3, 0]) / np.hypot(0.3, 0.2),
                                atol=1e-12)
-    spin = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 1.0)))  # 30 rad/s
+    spin = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 0.5)))  # 15 rad/s
     assert np.linalg.norm(spin.angular_rad_s) == pytest.approx(c.w_max_rad_s)
     drift = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 0.5 * c.w_min_rad_s * DT)))
     assert np.all(drift.angular_rad_s == 0)
@@ -108,7 +115,8 @@ def test_reset_gap_and_out_of_order_give_zero_twist():
     assert np.all(gap.linear_m_s == 0)
     # duplicate / older capture time: ignored, reference kept
     assert amt.update(hand_sample(3, 10.0 + DT + 0.5, (0.9, 0, 1)), None).duration_s == 0.0
-    after = amt.update(hand_sample(4, 10.0 + 2 * DT + 0.5, (0.3 + 0.002, 0, 1)), None)
+    for k in range(1, c.velocity_window + 1):  # then 2 mm a frame: the motion after the gap only
+        after = amt.update(hand_sample(3 + k, 10.0 + (1 + k) * DT + 0.5, (0.3 + 0.002 * k, 0, 1)), None)
     np.testing.assert_allclose(after.linear_m_s, [0, -0.002 / DT, 0], atol=1e-9)  # console +x → base −y
     assert after.duration_s == pytest.approx(DT)
 

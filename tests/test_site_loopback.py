@@ -12,11 +12,11 @@ import json
 import math
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
+from site_support import StateLog
 
 from experiment.processes import Process
 from robot_site.amt import AMTConfig
@@ -91,44 +91,13 @@ def test_cli_bad_arguments_exit_2(argv, capsys):
 
 
 # -- loopback ---------------------------------------------------------------------------------
-class StateLog:
-    """RobotState telemetry received over Zenoh, with the receive time."""
-
-    def __init__(self, zs):
-        self.states: list[messages.RobotState] = []
-        self.lock = threading.Lock()
-        self.sub = zs.declare_subscriber(keys.state(ROBOT), self._on_state)
-
-    def _on_state(self, sample) -> None:
-        msg = messages.decode(sample.payload.to_bytes(), messages.RobotState)
-        with self.lock:
-            self.states.append(msg)
-
-    def wait_for(self, predicate, timeout_s: float) -> messages.RobotState | None:
-        deadline = time.monotonic() + timeout_s
-        seen = 0
-        while time.monotonic() < deadline:
-            with self.lock:
-                new = self.states[seen:]
-            for s in new:
-                if predicate(s):
-                    return s
-            seen += len(new)
-            time.sleep(0.01)
-        return None
-
-    def between(self, t0: float, t1: float) -> list[messages.RobotState]:
-        with self.lock:
-            return [s for s in self.states if t0 <= s.t <= t1]
-
-
 @pytest.mark.slow
 def test_site_follows_a_hand_over_zenoh_and_holds_when_the_station_dies(router_endpoint, tmp_path):
     site = Process("hmi-site", ["--connect", router_endpoint, "--robot", ROBOT, "--mapping", "direct",
                                 "--duration", "60", "--jsonl", str(tmp_path / "telemetry.jsonl")],
                    log_file=tmp_path / "site.log")
     zs = session.open_session(session.ZenohSettings(connect=[router_endpoint]))
-    log = StateLog(zs)
+    log = StateLog(zs, ROBOT)
     station = None
     try:
         site.start()
