@@ -8,7 +8,8 @@ from site_support import hand_sample
 
 from robot_site.amt import AdaptiveMultispaceTransform, AMTConfig, amt_rotation_scale, amt_scale
 from shared.config import ConfigError, from_dict
-from shared.geometry import matrix_from_quat, quat_from_matrix, rpy_matrix
+from shared.geometry import (matrix_from_quat, matrix_from_rotation_vector, quat_from_matrix, rotation_vector,
+                             rpy_matrix)
 
 DT = 1.0 / 30.0
 
@@ -90,6 +91,37 @@ def test_dead_band_and_saturation():
     assert np.linalg.norm(spin.angular_rad_s) == pytest.approx(c.w_max_rad_s)
     drift = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 0.5 * c.w_min_rad_s * DT)))
     assert np.all(drift.angular_rad_s == 0)
+
+
+@pytest.mark.parametrize("mapping, scale, peak_m_s", [("direct", 1.0, 0.45), ("direct", 1.0, 1.0), ("amt", 2.0, 1.0)])
+@pytest.mark.parametrize("dead_band", [False, True])
+def test_the_steps_add_up_to_k_times_the_hand_motion_whatever_the_sample_timing(mapping, scale, peak_m_s, dead_band):
+    """A minimum-jerk reach of 0.2 m with a 0.5 rad turn, samples jittered by up to ±12 ms: the
+    twists, each held for its interval, integrate to K times the hand's displacement and turn --
+    exactly without dead bands, within 1 mm and 1° with them (they drop the reach's two ends, where
+    the hand is slower than v_min, 0.2 mm, and the turn's, slower than ω_min = 0.15 rad/s, 0.8°)."""
+    c = AMTConfig(mapping=mapping, scale_fine=scale, scale_coarse=scale, scale_neutral=scale, rot_scale_fine=scale,
+                  rot_scale_coarse=scale, rot_scale_neutral=scale)
+    if not dead_band:
+        c.v_min_m_s = c.v_min_depth_m_s = c.w_min_rad_s = c.w_min_tilt_rad_s = 0.0
+    amt = AdaptiveMultispaceTransform(c)
+    duration = 1.875 * 0.2 / peak_m_s
+    rng = np.random.default_rng(7)
+    nominal = np.arange(0.0, duration + 1.5, DT)
+    times = np.sort(nominal + rng.uniform(-0.012, 0.012, len(nominal)))
+    moved, turned = np.zeros(3), np.eye(3)
+    for k, t in enumerate(times):  # still for 0.25 s, the reach, still
+        s = min(max((t - 0.25) / duration, 0.0), 1.0)
+        s = s ** 3 * (10 - 15 * s + 6 * s * s)
+        q = quat_from_matrix(rpy_matrix(0, 0, 0.5 * s))  # about the optical axis (console z)
+        tw = amt.update(hand_sample(k, 100.0 + t, (0.0, -0.2 * s, 0.8), q), None)
+        moved += tw.linear_m_s * tw.duration_s
+        turned = matrix_from_rotation_vector(tw.angular_rad_s * tw.duration_s) @ turned
+    expected_move = scale * (amt.R_bc @ [0.0, -0.2, 0.0])
+    expected_turn = scale * (amt.R_bc @ [0.0, 0.0, 0.5])
+    tolerance_m, tolerance_rad = (1e-3, np.radians(1.0)) if dead_band else (1e-9, 1e-9)
+    assert np.linalg.norm(moved - expected_move) <= tolerance_m
+    assert np.linalg.norm(rotation_vector(turned) - expected_turn) <= tolerance_rad
 
 
 def test_scale_follows_distance():

@@ -29,9 +29,10 @@ JITTER_S = 0.012
 STILL_S = 1.5
 AMPLITUDE_M = 0.2
 #: the TCP is within 1 mm of its final position this long after the hand stopped (s): the arm
-#: trails a 1 m/s reach by up to ~0.15 m, which the IK's pose loop (time constant 1/k_p = 0.2 s)
-#: closes to 1 mm in about ln(150) × 0.2 s = 1 s; the rest is room for a loaded machine
-SETTLE_S = 2.0
+#: trails a 1 m/s reach by up to ~0.2 m (0.3 m at K = 1.5), which it closes braking toward a
+#: point at most ``ik.max_error_m`` ahead, then with the pose loop's time constant 1/k_p = 0.2 s;
+#: 1.0–1.5 s on the simulated clock, the rest is room for a loaded machine
+SETTLE_S = 2.5
 AFTER_S = 3.0
 
 
