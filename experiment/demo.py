@@ -29,9 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hmi-demo", description=__doc__.split("\n\n")[0],
                                 epilog="Example: hmi-demo --lockstep --trials 5 --mapping all --out out/exp")
     p.add_argument("--trials", type=int, default=1, help="trials per method (default 1)")
-    p.add_argument("--mapping", choices=[*trial.MAPPINGS, "both", "all"], default="both",
-                   help="amt, direct (velocity, scale 1), position (the paper's baseline), both (amt and direct, "
-                   "the default) or all three")
+    p.add_argument("--mapping", choices=[*trial.MAPPINGS, "both", "all"], default="all",
+                   help="amt, direct (velocity, scale 1), position (the paper's baseline), both (amt and direct) "
+                   "or all three (the default: the paper's comparison and direct mapping)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default out/demo)")
     p.add_argument("--lockstep", action="store_true",
                    help="one process, simulated clock, deterministic (default: separate processes, real time)")

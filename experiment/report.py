@@ -14,6 +14,8 @@ import statistics
 from dataclasses import asdict
 from pathlib import Path
 
+from scipy import stats
+
 from experiment.trial import TrialResult
 
 #: The paper's results (§6.2, Fig. 8, Table 2): "ours" is AMT, the baseline is position control
@@ -23,14 +25,28 @@ PAPER = {
     "position": {"error_x_mm": 5.77, "error_y_mm": 4.54, "error_rotation_deg": 2.44, "time_s": 165.66},
 }
 METRICS = ("error_x_mm", "error_y_mm", "error_rotation_deg", "time_s", "path_length_m", "corrections", "clutches")
+#: metrics given a 95 % bootstrap interval of their mean
+INTERVAL_METRICS = ("error_x_mm", "error_y_mm", "error_rotation_deg", "time_s")
+BOOTSTRAP_RESAMPLES = 10_000
 BASELINES = ("direct", "position")
 COLOURS = {"amt": "tab:red", "direct": "tab:blue", "position": "tab:green"}
 STYLES = {"amt": "-", "direct": ":", "position": "--"}
 
 
+def mean_interval(values: list[float], confidence: float = 0.95) -> list[float]:
+    """Percentile bootstrap interval of the mean (Efron & Tibshirani 1993; ``scipy.stats.bootstrap``,
+    ``BOOTSTRAP_RESAMPLES`` resamples, seeded: the same trials give the same interval)."""
+    if len(values) < 2 or min(values) == max(values):
+        return [round(statistics.fmean(values), 3)] * 2
+    ci = stats.bootstrap((values,), statistics.fmean, confidence_level=confidence, vectorized=False,
+                         n_resamples=BOOTSTRAP_RESAMPLES, method="percentile", random_state=0).confidence_interval
+    return [round(float(ci.low), 3), round(float(ci.high), 3)]
+
+
 def summarise(results: list[TrialResult]) -> dict:
-    """Per method: mean, min, max of every metric over its trials; plus AMT's time ratio to each
-    baseline run (``time_ratio_amt_to_<baseline>``) and to the faster of them."""
+    """Per method: mean, min, max of every metric over its trials, the 95 % bootstrap interval of
+    the mean time and errors (``<metric>_ci95``); plus AMT's time ratio to each baseline run
+    (``time_ratio_amt_to_<baseline>``) and to the faster of them."""
     out: dict = {"methods": {}}
     for mapping in sorted({r.mapping for r in results}):
         rs = [r for r in results if r.mapping == mapping]
@@ -40,6 +56,7 @@ def summarise(results: list[TrialResult]) -> dict:
             **{f"{m}_mean": round(statistics.fmean(getattr(r, m) for r in rs), 3) for m in METRICS},
             **{f"{m}_range": [round(min(getattr(r, m) for r in rs), 3), round(max(getattr(r, m) for r in rs), 3)]
                for m in METRICS},
+            **{f"{m}_ci95": mean_interval([getattr(r, m) for r in rs]) for m in INTERVAL_METRICS},
             "paper": PAPER.get(mapping),
         }
     methods = out["methods"]
@@ -71,6 +88,9 @@ def table(summary: dict) -> str:
                      f"{m['completed']:>2}/{m['trials']:<2}")
     lines.append("means over trials; the paper's in parentheses (Du et al. 2014, Fig. 8 and Table 2; "
                  "its baseline is position control)")
+    for mapping, m in summary["methods"].items():
+        lines.append(f"95 % bootstrap interval of the mean, {mapping}: "
+                     + ", ".join(f"{key} {m[key + '_ci95'][0]:.2f}–{m[key + '_ci95'][1]:.2f}" for key in INTERVAL_METRICS))
     for b in BASELINES:
         if f"time_ratio_amt_to_{b}" in summary:
             paper = f" (paper {summary['paper_time_ratio_amt_to_position']:.3f})" if b == "position" else ""
