@@ -19,7 +19,7 @@ import pytest
 from site_support import StateLog
 
 from experiment.processes import Process
-from robot_site.amt import AMTConfig
+from robot_site.config import AMTConfig
 from shared import keys, messages, session
 
 ROBOT = "loop0"

@@ -24,11 +24,13 @@ from experiment.processes import Process, Router, free_port, wait_for_port
 from operator_station.cli import main
 from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline
-from operator_station.cameras.synthetic import SyntheticSource
-from operator_station.remote_site import RemoteSite
-from operator_station.view import OperatorView, SpeedMeter, ViewConfig, open_view, parse_address
-from operator_station.view_render import render
-from robot_site.ee_camera import CameraConfig
+from operator_station.config import ViewConfig
+from operator_station.sim.source import SyntheticSource
+from operator_station.view.remote_site import RemoteSite
+from operator_station.view.render import render
+from operator_station.view.server import OperatorView, open_view, parse_address
+from operator_station.view.speed import SpeedMeter
+from robot_site.config import EECameraConfig
 from robot_site.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
@@ -40,8 +42,9 @@ except ImportError:  # the Chromium tests are skipped without selenium too
 
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 needs_chromium = pytest.mark.skipif(
-    CHROMIUM is None or CHROMEDRIVER is None,
-    reason="Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
+    CHROMIUM is None or CHROMEDRIVER is None or ActionChains is None,
+    reason="needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver) and the "
+           "selenium package (pip install -e '.[test]')")
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
                   "--window-size=1280,1000",
@@ -223,7 +226,7 @@ def test_remote_site_shows_only_valid_models_scenes_and_frames(router_endpoint):
         assert "model" not in slots() and remote.description is None
         (text, data), = [v for slot, v in pushed if slot == "ee"]
         assert data == jpeg.tobytes() and json.loads(text)["width_px"] == 32
-        answer[0] = describe(load_robot("puma560"), "arm4", CameraConfig()).encode()
+        answer[0] = describe(load_robot("puma560"), "arm4", EECameraConfig()).encode()
         _until(lambda: "model" in slots(), 5, "the description after the site answered properly")
         model = json.loads([v for slot, v in pushed if slot == "model"][0])
         assert model["type"] == "model" and model["name"] == "puma560" and len(model["joints"]) == 6
