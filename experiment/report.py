@@ -89,8 +89,8 @@ def table(summary: dict) -> str:
     lines.append("means over trials; the paper's in parentheses (Du et al. 2014, Fig. 8 and Table 2; "
                  "its baseline is position control)")
     for mapping, m in summary["methods"].items():
-        lines.append(f"95 % bootstrap interval of the mean, {mapping}: "
-                     + ", ".join(f"{key} {m[key + '_ci95'][0]:.2f}–{m[key + '_ci95'][1]:.2f}" for key in INTERVAL_METRICS))
+        intervals = (f"{key} {m[key + '_ci95'][0]:.2f}–{m[key + '_ci95'][1]:.2f}" for key in INTERVAL_METRICS)
+        lines.append(f"95 % bootstrap interval of the mean, {mapping}: " + ", ".join(intervals))
     for b in BASELINES:
         if f"time_ratio_amt_to_{b}" in summary:
             paper = f" (paper {summary['paper_time_ratio_amt_to_position']:.3f})" if b == "position" else ""
