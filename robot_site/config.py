@@ -134,9 +134,9 @@ class ControlConfig:
 
     rate_hz: float = 500.0
     telemetry_rate_hz: float = 50.0
-    #: anti-wind-up: the virtual pose stays this close to the commanded TCP (m, rad)
-    max_lag_m: float = 0.05
-    max_lag_rad: float = 0.35
+    #: anti-wind-up: the virtual pose leads the commanded TCP by at most what the arm closes from
+    #: rest in this time at its limits (s; :mod:`robot_site.lead`)
+    catch_up_s: float = 1.0
     #: the virtual TCP stays this far above the table top (m)
     floor_clearance_m: float = 0.01
     #: SCHED_FIFO priority of the control loop's thread, 1-99 (0: the normal scheduler); see
@@ -150,7 +150,7 @@ class ControlConfig:
             raise ValueError(f"rate_hz: {self.rate_hz} outside [10, 10000]")
         if not 0 < self.telemetry_rate_hz <= self.rate_hz:
             raise ValueError("telemetry_rate_hz: must be > 0 and <= rate_hz")
-        require_positive(self, "max_lag_m", "max_lag_rad")
+        require_positive(self, "catch_up_s")
 
 
 @dataclass
@@ -167,11 +167,11 @@ class AMTConfig:
     distance_near_m: float = 0.13
     distance_far_m: float = 0.20
     v_min_m_s: float = 0.01
-    v_max_m_s: float = 0.4
+    v_max_m_s: float = 2.0
     v_min_depth_m_s: float = 0.025
     w_min_rad_s: float = 0.15
     w_min_tilt_rad_s: float = 0.5
-    w_max_rad_s: float = 2.0
+    w_max_rad_s: float = 10.0
     velocity_window: int = 6
     #: "all": the hand's full angular velocity; "vertical": only its component about the base z
     #: axis (tool yaw), for table-top pick-and-place where the tool stays vertical
@@ -216,9 +216,14 @@ class IKConfig:
     manipulability_threshold: float = 0.02
     #: joint-limit margin (deg): inside it, motion toward the limit is weighted down
     joint_margin_deg: float = 5.0
+    #: the pose error the IK acts on is at most this long (m, rad): a goal further away is aimed
+    #: at through the point on the way (the linearisation J⁺e holds locally)
+    max_error_m: float = 0.05
+    max_error_rad: float = 0.35
 
     def validate(self) -> None:
-        require_positive(self, "gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg")
+        require_positive(self, "gain_1_s", "damping_max", "manipulability_threshold", "joint_margin_deg", "max_error_m",
+                         "max_error_rad")
 
 
 @dataclass

@@ -9,7 +9,8 @@ from site_support import hand_sample
 from robot_site.amt import AdaptiveMultispaceTransform, amt_rotation_scale, amt_scale
 from robot_site.config import AMTConfig
 from shared.config import ConfigError, from_dict
-from shared.geometry import quat_from_matrix, rpy_matrix
+from shared.geometry import (matrix_from_quat, matrix_from_rotation_vector, quat_from_matrix, rotation_vector,
+                             rpy_matrix)
 
 DT = 1.0 / 30.0
 
@@ -39,10 +40,17 @@ def test_direct_mapping_is_scale_one_everywhere():
 
 
 def _twist(config, p0, p1, q0=(1, 0, 0, 0), q1=(1, 0, 0, 0), distance=None, dt=DT):
+    """The twist of a steady hand motion by ``p1 − p0`` and ``q1 q0⁻¹`` every ``dt``, once it
+    has lasted a velocity window (the filtered hand pose then moves as the hand does)."""
     amt = AdaptiveMultispaceTransform(config)
     first = amt.update(hand_sample(0, 100.0, p0, q0), distance)
     assert np.all(first.linear_m_s == 0) and np.all(first.angular_rad_s == 0)
-    return amt.update(hand_sample(1, 100.0 + dt, p1, q1), distance)
+    R0 = matrix_from_quat(q0)
+    step_p, step_R = np.subtract(p1, p0), matrix_from_quat(q1) @ R0.T
+    for k in range(1, config.velocity_window + 1):
+        q = quat_from_matrix(np.linalg.matrix_power(step_R, k) @ R0)
+        twist = amt.update(hand_sample(k, 100.0 + k * dt, np.asarray(p0) + k * step_p, q), distance)
+    return twist
 
 
 @pytest.mark.parametrize("console_delta, base_direction", [
@@ -75,15 +83,46 @@ def test_dead_band_and_saturation():
     assert np.all(slow.linear_m_s == 0)  # tremor-slow motion is ignored
     ok = _twist(c, (0, 0, 1), (1.5 * c.v_min_m_s * DT, 0, 1))
     assert np.linalg.norm(ok.linear_m_s) == pytest.approx(1.5 * c.v_min_m_s)
-    jump = _twist(c, (0, 0, 1), (0.3, 0.2, 1))  # a 36 cm jump in one frame (marker swap)
+    jump = _twist(c, (0, 0, 1), (0.3, 0.2, 1))  # 36 cm a frame (marker swaps), far beyond a hand
     assert np.linalg.norm(jump.linear_m_s) == pytest.approx(c.v_max_m_s)
     # the direction is kept: console (0.3, 0.2, 0) is base (-0.2, -0.3, 0)
     np.testing.assert_allclose(jump.linear_m_s / c.v_max_m_s, np.array([-0.2, -0.3, 0]) / np.hypot(0.3, 0.2),
                                atol=1e-12)
-    spin = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 1.0)))  # 30 rad/s
+    spin = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 0.5)))  # 15 rad/s
     assert np.linalg.norm(spin.angular_rad_s) == pytest.approx(c.w_max_rad_s)
     drift = _twist(c, (0, 0, 1), (0, 0, 1), q1=quat_from_matrix(rpy_matrix(0, 0, 0.5 * c.w_min_rad_s * DT)))
     assert np.all(drift.angular_rad_s == 0)
+
+
+@pytest.mark.parametrize("mapping, scale, peak_m_s", [("direct", 1.0, 0.45), ("direct", 1.0, 1.0), ("amt", 2.0, 1.0)])
+@pytest.mark.parametrize("dead_band", [False, True])
+def test_the_steps_add_up_to_k_times_the_hand_motion_whatever_the_sample_timing(mapping, scale, peak_m_s, dead_band):
+    """A minimum-jerk reach of 0.2 m with a 0.5 rad turn, samples jittered by up to ±12 ms: the
+    twists, each held for its interval, integrate to K times the hand's displacement and turn --
+    exactly without dead bands, within 1 mm and 1° with them (they drop the reach's two ends, where
+    the hand is slower than v_min, 0.2 mm, and the turn's, slower than ω_min = 0.15 rad/s, 0.8°)."""
+    c = AMTConfig(mapping=mapping, scale_fine=scale, scale_coarse=scale, scale_neutral=scale, rot_scale_fine=scale,
+                  rot_scale_coarse=scale, rot_scale_neutral=scale)
+    if not dead_band:
+        c.v_min_m_s = c.v_min_depth_m_s = c.w_min_rad_s = c.w_min_tilt_rad_s = 0.0
+    amt = AdaptiveMultispaceTransform(c)
+    duration = 1.875 * 0.2 / peak_m_s
+    rng = np.random.default_rng(7)
+    nominal = np.arange(0.0, duration + 1.5, DT)
+    times = np.sort(nominal + rng.uniform(-0.012, 0.012, len(nominal)))
+    moved, turned = np.zeros(3), np.eye(3)
+    for k, t in enumerate(times):  # still for 0.25 s, the reach, still
+        s = min(max((t - 0.25) / duration, 0.0), 1.0)
+        s = s ** 3 * (10 - 15 * s + 6 * s * s)
+        q = quat_from_matrix(rpy_matrix(0, 0, 0.5 * s))  # about the optical axis (console z)
+        tw = amt.update(hand_sample(k, 100.0 + t, (0.0, -0.2 * s, 0.8), q), None)
+        moved += tw.linear_m_s * tw.duration_s
+        turned = matrix_from_rotation_vector(tw.angular_rad_s * tw.duration_s) @ turned
+    expected_move = scale * (amt.R_bc @ [0.0, -0.2, 0.0])
+    expected_turn = scale * (amt.R_bc @ [0.0, 0.0, 0.5])
+    tolerance_m, tolerance_rad = (1e-3, np.radians(1.0)) if dead_band else (1e-9, 1e-9)
+    assert np.linalg.norm(moved - expected_move) <= tolerance_m
+    assert np.linalg.norm(rotation_vector(turned) - expected_turn) <= tolerance_rad
 
 
 def test_scale_follows_distance():
@@ -109,7 +148,8 @@ def test_reset_gap_and_out_of_order_give_zero_twist():
     assert np.all(gap.linear_m_s == 0)
     # duplicate / older capture time: ignored, reference kept
     assert amt.update(hand_sample(3, 10.0 + DT + 0.5, (0.9, 0, 1)), None).duration_s == 0.0
-    after = amt.update(hand_sample(4, 10.0 + 2 * DT + 0.5, (0.3 + 0.002, 0, 1)), None)
+    for k in range(1, c.velocity_window + 1):  # then 2 mm a frame: the motion after the gap only
+        after = amt.update(hand_sample(3 + k, 10.0 + (1 + k) * DT + 0.5, (0.3 + 0.002 * k, 0, 1)), None)
     np.testing.assert_allclose(after.linear_m_s, [0, -0.002 / DT, 0], atol=1e-9)  # console +x → base −y
     assert after.duration_s == pytest.approx(DT)
 

@@ -24,7 +24,7 @@ def test_position_mapping_moves_the_tcp_1_to_1_with_no_dead_band():
     # 0.3 mm in 1 s: a velocity mapping's dead band (10 mm/s) would drop all of it
     rig.run(2.0, _ramp([0.0003, 0.0, 0.0], 1.0))
     np.testing.assert_allclose(rig.ee()[:3, 3] - start[:3, 3], rig.R_bc @ [0.0003, 0, 0], atol=2e-5)
-    # 0.25 m in 0.3 s: the virtual pose is held within max_lag of the arm, yet the whole
+    # 0.25 m in 0.3 s: the arm trails the virtual pose, yet the whole
     # displacement arrives (the target is absolute, not integrated)
     delta = np.array([0.15, -0.1, -0.15])
     rig.run(3.0, lambda t: P0 + [0.0003, 0, 0] + delta * min(t / 0.3, 1.0))
