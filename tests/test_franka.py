@@ -3,6 +3,7 @@ libfranka's own network protocol (no mock of the robot's protocol)."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -39,7 +40,13 @@ def fresh_sim(tmp_path):
 def test_fr3_model_agrees_with_libfranka_model_at_100_random_postures(sim):
     """The site's FK (Franka's DH table + the hand's TCP) against libfranka's own model."""
     model = load_robot("fr3")
-    robot = franky.Robot(sim.host, realtime_config=franky.RealtimeConfig.Ignore)
+    # libfranka puts the calling thread under SCHED_FIFO even with RealtimeConfig.Ignore (as root):
+    # this is the test process's main thread, which must get the normal scheduler back
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        robot = franky.Robot(sim.host, realtime_config=franky.RealtimeConfig.Ignore)
+    finally:
+        os.sched_setscheduler(0, policy, param)
     libfranka = robot.model
     state = robot.state
     F_T_EE, EE_T_K = state.F_T_EE, state.EE_T_K
