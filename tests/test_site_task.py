@@ -15,6 +15,12 @@ from shared.geometry import matrix_from_rotation_vector, quat_from_matrix
 P0 = np.array([0.0, 0.0, 0.8])
 
 
+#: within this distance of a goal (m) the scripted operator waits for the arm to be still (joint
+#: speeds under STILL_RAD_S, rad/s) before its next correction
+SETTLE_WITHIN_M = 0.005
+STILL_RAD_S = 0.005
+
+
 class ScriptedOperator:
     """Looks at the TCP, moves the hand toward the next TCP goal at 30 Hz (never slower than
     1.5·v_min, so each motion registers), turns it about 'up' to align the claws."""
@@ -48,6 +54,12 @@ class ScriptedOperator:
             dist = np.linalg.norm(e)
             if dist < tol_m and abs(e_yaw) < tol_rad:
                 return True
+            if dist < SETTLE_WITHIN_M and np.abs(self.rig.controller.out.dq).max() > STILL_RAD_S:
+                # close to the goal, as a person does: let the arm finish the last correction
+                # before the next (the mapping keeps every movement, so a correction made while
+                # the arm still moves is added to the one it is finishing)
+                self._frame(np.zeros(3), 0.0)
+                continue
             # slowest speed that passes the dead band in this direction (an ellipsoid in the console frame)
             u_console = self.rig.R_bc.T @ e / max(dist, 1e-12)
             v_pass = 1.0 / np.linalg.norm(u_console / [amt.v_min_m_s, amt.v_min_m_s, amt.v_min_depth_m_s])
