@@ -275,12 +275,16 @@ class Fuzzer:
         self.sent = collections.Counter()      # (key, category) → payloads sent
         self.expected = collections.Counter()  # verdict → payloads sent
         self.skipped = collections.Counter()   # category → drawn but admissible or undecidable
+        #: each key's first payloads go through every category once, so that a campaign covers the
+        #: rare ones (``huge`` is 0.5 % of the draws) whatever its length
+        self._first_pass: dict[str, collections.deque] = {}
 
     def draw(self, key: str, body: dict, recent: list[bytes], now: float) -> tuple[str, bytes, str]:
         """(category, payload, expected rejection reason) of one payload for ``key``."""
         ctx = Context(key, body, recent, now, self.rng)
+        first = self._first_pass.setdefault(key, collections.deque(self._names))
         while True:
-            name = self.rng.choices(self._names, self._weights)[0]
+            name = first.popleft() if first else self.rng.choices(self._names, self._weights)[0]
             payload = self._generators[name](ctx)
             verdict = None if payload is None else self.verdicts.of(key, payload, now)
             if verdict not in (None, ACCEPTED):
