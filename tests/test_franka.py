@@ -121,6 +121,23 @@ def test_the_site_drives_the_simulated_fr3_along_the_hand_circle_and_grips(sim):
         site.close()
 
 
+def assert_at_rest(entries) -> None:
+    """The last 0.5 s of ``entries`` (site log rows): libfranka's command at rest, and the arm
+    (measured) within 2 mrad."""
+    last = [entry for entry in entries if entry[0] >= entries[-1][0] - 0.5]
+    assert np.abs(last[-1][5] - last[0][5]).max() < 1e-6
+    assert np.abs(last[-1][4] - last[0][4]).max() < 2e-3
+
+
+def assert_no_jump(site, since: int) -> None:
+    """Every command sent from log row ``since`` on moved each joint at most one cycle's travel at
+    its velocity limit, and the driver neither faulted nor violated a limit."""
+    commands = np.array([entry[3] for entry in site.log[since:] if entry[2]])
+    step = np.abs(np.diff(commands, axis=0)).max(axis=0)
+    assert np.all(step <= site.model.dq_max / 500.0 * (1 + 1e-6))
+    assert site.driver.fault() is None and site.driver.violations == 0
+
+
 def test_link_cut_holds_the_arm_at_rest_and_it_resumes_without_a_jump(sim):
     site = RealTimeSite(sim, state_timeout_s=PAUSE_S)
     try:
@@ -130,16 +147,11 @@ def test_link_cut_holds_the_arm_at_rest_and_it_resumes_without_a_jump(sim):
         site.run(2.0, None, station_alive=False)  # the station is gone: no samples, no liveliness
         held = site.log[cut:]
         assert held[-1][1] == Mode.HOLD
-        last = [entry for entry in held if entry[0] >= held[-1][0] - 0.5]  # its last 0.5 s
-        assert np.abs(last[-1][5] - last[0][5]).max() < 1e-6  # libfranka's command at rest
-        assert np.abs(last[-1][4] - last[0][4]).max() < 2e-3  # and the arm (measured), within 2 mrad
+        assert_at_rest(held)
         resume = len(site.log)
         site.run(2.0, path)
         assert any(entry[1] == Mode.TRACK for entry in site.log[resume:])
-        commands = np.array([entry[3] for entry in site.log[cut - 1:] if entry[2]])
-        step = np.abs(np.diff(commands, axis=0)).max(axis=0)
-        assert np.all(step <= site.model.dq_max / 500.0 * (1 + 1e-6))  # no jump: within one cycle's travel
-        assert site.driver.fault() is None and site.driver.violations == 0
+        assert_no_jump(site, cut - 1)
     finally:
         site.close()
 
@@ -154,15 +166,11 @@ def test_an_estop_brakes_the_arm_to_rest_and_after_the_release_it_resumes_withou
         site.run(2.0, path, estop=EStop(seq=1, t=time.time(), engage=True, source="test", reason="drill"))
         stopped = site.log[engaged:]
         assert all(entry[1] == Mode.ESTOP for entry in stopped)  # latched while the station streams on
-        last = [entry for entry in stopped if entry[0] >= stopped[-1][0] - 0.5]
-        assert np.abs(last[-1][5] - last[0][5]).max() < 1e-6  # libfranka's command at rest
-        assert np.abs(last[-1][4] - last[0][4]).max() < 2e-3  # and the arm (measured), within 2 mrad
+        assert_at_rest(stopped)
         released = len(site.log)
         site.run(2.0, path, estop=EStop(seq=2, t=time.time(), engage=False, source="test"))
         assert any(entry[1] == Mode.TRACK for entry in site.log[released:])
-        commands = np.array([entry[3] for entry in site.log[engaged - 1:] if entry[2]])
-        assert np.all(np.abs(np.diff(commands, axis=0)).max(axis=0) <= site.model.dq_max / 500.0 * (1 + 1e-6))
-        assert site.driver.fault() is None and site.driver.violations == 0
+        assert_no_jump(site, engaged - 1)
     finally:
         site.close()
 
