@@ -32,6 +32,8 @@ MAPPINGS = ("amt", "direct", "position")
 ROTATION_AXES = ("all", "vertical")
 #: ``camera.source``: rendered from the simulated world, or ``cv2.VideoCapture(device)``
 CAMERA_SOURCES = ("sim", "video")
+#: ``safety.obstacle.shape``: the fixed obstacles a cell may list
+OBSTACLE_SHAPES = ("box", "cylinder")
 #: the highest ``stream.max_fps`` (frames/s)
 MAX_STREAM_FPS = 15.0
 
@@ -307,6 +309,99 @@ class StreamConfig:
 
 
 @dataclass
+class ObstacleConfig:
+    """A fixed obstacle of the cell (``[[safety.obstacle]]``), in the robot base frame: a ``box``
+    of full edge lengths ``size_m`` or a ``cylinder`` of ``radius_m`` and ``length_m`` along its
+    own z, centred at ``xyz_m`` and turned by fixed-axis roll-pitch-yaw ``rpy_deg``."""
+
+    name: str = "obstacle"
+    shape: str = "box"
+    size_m: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    radius_m: float = 0.05
+    length_m: float = 0.1
+    xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def validate(self) -> None:
+        if self.shape not in OBSTACLE_SHAPES:
+            raise ValueError(f"obstacle '{self.name}': shape expected one of {', '.join(OBSTACLE_SHAPES)}, "
+                             f"got {self.shape!r}")
+        if len(self.size_m) != 3 or not all(s > 0 for s in self.size_m):
+            raise ValueError(f"obstacle '{self.name}': size_m expected [x, y, z] > 0 in metres")
+        require_positive(self, "radius_m", "length_m")
+        for key in ("xyz_m", "rpy_deg"):
+            if len(getattr(self, key)) != 3 or not np.all(np.isfinite(getattr(self, key))):
+                raise ValueError(f"obstacle '{self.name}': {key} expected three finite numbers")
+
+
+@dataclass
+class SafetyConfig:
+    """What keeps a real arm off itself and its cell (``[safety]``; :mod:`robot_site.collision`,
+    :mod:`robot_site.safety`). Margins in the manner of MoveIt Servo's safety parameters.
+
+    Collision avoidance, a velocity damper (Faverjon & Tournassoud 1987): within
+    ``slowdown_margin_m`` beyond a pair's stop margin, the speed at which the pair closes is
+    limited so that it reaches zero at the stop margin; motion along or away stays free."""
+
+    #: check and avoid collisions (off: the benchmark's comparison; never on a real arm)
+    collision: bool = True
+    #: link against link of the arm: stop this far apart (m; MoveIt Servo's
+    #: self_collision_proximity_threshold, 1 cm)
+    self_stop_margin_m: float = 0.01
+    #: the arm against the table and the obstacles (m; MoveIt Servo's scene_collision_proximity_threshold, 2 cm)
+    scene_stop_margin_m: float = 0.02
+    #: the tool (gripper, held object) against the table (m): the tool must reach what lies on the
+    #: table, and a held object is set down on it, so only the fingers' own clearance is kept
+    tool_table_stop_margin_m: float = 0.003
+    #: the damper acts this far beyond a pair's stop margin (m): room to brake from the arm's speed
+    slowdown_margin_m: float = 0.10
+    #: radius of the capsules round a DH arm's links (m; a URDF has its own collision geometry)
+    link_radius_m: float = 0.05
+    #: the tool's bounding box on the TCP frame (m): full edge lengths, and its centre's offset
+    #: (the simulated gripper: palm 55–75 mm behind the TCP, open fingers 130 mm apart, tips 5 mm past it)
+    tool_box_m: tuple[float, float, float] = (0.04, 0.15, 0.08)
+    tool_box_offset_m: tuple[float, float, float] = (0.0, 0.0, -0.035)
+    #: a held object's bounding box on the TCP frame while the gripper is closed (m; the simulated
+    #: world's 180 × 90 × 50 mm block, grasped across its 90 mm)
+    held_box_m: tuple[float, float, float] = (0.18, 0.09, 0.05)
+    #: fixed obstacles of the cell besides the table
+    obstacle: list[ObstacleConfig] = field(default_factory=list)
+    #: singularity slow-down by the Jacobian's condition number: moving toward a singularity, the
+    #: speed falls linearly from 1 at ``singularity_slowdown_condition`` to 0 at
+    #: ``singularity_stop_condition`` (MoveIt Servo's lower_singularity_threshold 17 and
+    #: hard_stop_singularity_threshold 30)
+    singularity_slowdown_condition: float = 17.0
+    singularity_stop_condition: float = 30.0
+    #: the TCP's box in the base frame, [low, high] (m), applied to the desired pose; [] = the
+    #: cell's region widened by ``WORKSPACE_MARGIN_M`` (x, y) and from the floor clearance to
+    #: ``WORKSPACE_HEIGHT_M`` above the table (z)
+    workspace_x_m: tuple[float, ...] = ()
+    workspace_y_m: tuple[float, ...] = ()
+    workspace_z_m: tuple[float, ...] = ()
+
+    def validate(self) -> None:
+        require_positive(self, "self_stop_margin_m", "scene_stop_margin_m", "tool_table_stop_margin_m",
+                         "slowdown_margin_m", "link_radius_m")
+        for key in ("tool_box_m", "held_box_m"):
+            if len(getattr(self, key)) != 3 or not all(s > 0 for s in getattr(self, key)):
+                raise ValueError(f"{key}: expected [x, y, z] > 0 in metres")
+        if len(self.tool_box_offset_m) != 3:
+            raise ValueError("tool_box_offset_m: expected [x, y, z] in metres")
+        if not 1.0 < self.singularity_slowdown_condition < self.singularity_stop_condition:
+            raise ValueError("singularity_slowdown_condition, singularity_stop_condition: expected "
+                             "1 < slowdown < stop")
+        for key in ("workspace_x_m", "workspace_y_m", "workspace_z_m"):
+            box = getattr(self, key)
+            if box and (len(box) != 2 or not box[0] < box[1]):
+                raise ValueError(f"{key}: expected [low, high] with low < high (m), or [] for the default")
+        names = [o.name for o in self.obstacle]
+        if len(set(names)) != len(names):
+            raise ValueError("obstacle: names must be unique")
+        for obstacle in self.obstacle:
+            obstacle.validate()
+
+
+@dataclass
 class SiteConfig:
     """Everything the robot site reads from ``site.toml`` (see ``deploy/site.toml``)."""
 
@@ -319,3 +414,4 @@ class SiteConfig:
     camera: EECameraConfig = field(default_factory=EECameraConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
