@@ -16,9 +16,11 @@ the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
    ``p_v += v h``, ``R_v ← exp(ω h) R_v``. What the arm has not followed yet is kept: the
    virtual pose may lead the commanded TCP by what the arm closes in ``catch_up_s`` at its limits
    (:mod:`robot_site.lead`; a longer lead means the arm is held back, at a limit or the edge of
-   its reach, and the excess is dropped: no wind-up), and stays ``floor_clearance_m`` above the
-   table.
-4. :class:`~robot_site.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist.
+   its reach, and the excess is dropped: no wind-up), and stays inside the workspace box, whose
+   floor is ``floor_clearance_m`` above the table (:func:`robot_site.safety.workspace_box`).
+4. :class:`~robot_site.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist;
+   :class:`~robot_site.safety.MotionSafety` slows it near singularities and limits the speed at
+   which the arm closes on itself, the table and the cell's obstacles (a velocity damper).
 5. :class:`~robot_site.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
    jerk-limited command and brakes before position limits; :class:`CommandGuard` checks it.
 6. ``driver.command(q, q̇, gripper_closed)``; the gripper follows the newest sample's
@@ -46,11 +48,12 @@ from robot_site.lead import lead_bound
 from robot_site.loader import load_robot
 from robot_site.model import RobotModel
 from robot_site.position_mapping import PositionMapping
+from robot_site.safety import MotionSafety
 from robot_site.trajectory import CommandGuard, VelocityTrajectory
 from robot_site.watchdog import HoldOnDropout
 from robot_site.worlds.base import World
 from shared.geometry import quat_from_matrix
-from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState
+from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState, SlowDown
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +69,10 @@ class CycleOutput:
         self.gripper_closed = False
         self.commanded = False
         self.distance_m: float | None = None
+        #: the safety stage's report (:class:`~robot_site.safety.MotionSafety`)
+        self.slowed: tuple[SlowDown, ...] = ()
+        self.min_distance_m: float | None = None
+        self.closest_pair = ""
 
 
 class SiteController:
@@ -83,7 +90,7 @@ class SiteController:
         self.trajectory = VelocityTrajectory(model, self.dt_s)
         self.guard = CommandGuard(model, self.dt_s)
         self._camera_every = max(1, round(c.rate_hz / config.camera.rate_hz))
-        self._floor_z = model.cell.table_z_m + c.floor_clearance_m
+        self.safety = MotionSafety(model, config.safety, c, config.ik)
         self.lead = lead_bound(model, c.catch_up_s)
         log.info("the virtual pose leads the arm by at most %.3f m, %.3f rad (what it closes in %g s at its limits)",
                  self.lead.linear_m, self.lead.angular_rad, c.catch_up_s)
@@ -145,12 +152,15 @@ class SiteController:
                 self.gripper_closed = sample.grip_closed
                 self.hand_seq, self.hand_latency_s = sample.seq, max(0.0, now_s - sample.t_capture)
             twist_ff = self._integrate(pose)
-            dq_target = self.ik.solve(self._q_cmd, pose_error(pose, self._virtual), twist_ff)
+            ik = self.ik
+            dq_target = ik.solve(self._q_cmd, pose_error(pose, self._virtual), twist_ff)
+            dq_target = self.safety.filter(self._q_cmd, ik.jacobian, dq_target, self.gripper_closed, ik.at_joint_limit)
         else:
             if was_tracking:
                 self.amt.reset()
                 self._twist, self._twist_left_s = None, 0.0
             self._virtual[:] = pose
+            self.safety.observe(self._q_cmd, self.gripper_closed)
             dq_target = self._zero_n
         return self._command(dq_target)
 
@@ -179,7 +189,7 @@ class SiteController:
         dist = float(np.linalg.norm(lead))
         if dist > bound.linear_m:
             v[:3, 3] = pose[:3, 3] + lead * (bound.linear_m / dist)
-        v[2, 3] = max(v[2, 3], self._floor_z)
+        self.safety.clamp_target(v[:3, 3])
         rot = pin.log3(v[:3, :3] @ pose[:3, :3].T)
         angle = float(np.linalg.norm(rot))
         if angle > bound.angular_rad:
@@ -198,6 +208,8 @@ class SiteController:
         out.q[:] = traj.position
         out.dq[:] = traj.velocity
         out.gripper_closed, out.commanded, out.distance_m = self.gripper_closed, True, self.distance_m
+        safety = self.safety
+        out.slowed, out.min_distance_m, out.closest_pair = safety.slowed, safety.min_distance_m, safety.closest_pair
         return out
 
     # -- telemetry --------------------------------------------------------------------------
@@ -224,6 +236,9 @@ class SiteController:
             violations=self.driver.violations,
             hand_seq=self.hand_seq,
             hand_latency_s=self.hand_latency_s,
+            min_distance_m=self.safety.min_distance_m,
+            closest_pair=self.safety.closest_pair[:MAX_TEXT],
+            slowed=self.safety.slowed,
         )
 
     @property

@@ -66,9 +66,12 @@ class DampedLeastSquaresIK:
         self._eye = np.eye(6)
         self._rhs = np.zeros((6, 2))
         self._approach_decel = APPROACH_DECEL * model.ddq_max
-        #: damping λ and manipulability w of the last solve (telemetry, tests)
+        #: damping λ, manipulability w and TCP Jacobian of the last solve (telemetry, the safety stage)
         self.damping = 0.0
         self.manipulability = 0.0
+        self.jacobian = np.zeros((6, model.n))
+        #: the last solve slowed a joint inside its limit margin, or clipped its approach to the limit
+        self.at_joint_limit = False
 
     def damping_for(self, manipulability: float) -> float:
         """λ(w) = λ_max (1 − w/w₀) below the threshold w₀, else 0."""
@@ -77,7 +80,7 @@ class DampedLeastSquaresIK:
 
     def solve(self, q: np.ndarray, pose_error: np.ndarray, twist_ff: np.ndarray | None = None) -> np.ndarray:
         """Joint velocity target (rad/s) closing ``pose_error`` (m, rad) on top of ``twist_ff``."""
-        J = self.model.jacobian(q)
+        self.jacobian = J = self.model.jacobian(q)
         rhs = self._rhs
         rhs[:, 0] = pose_error
         c = self.config
@@ -99,7 +102,9 @@ class DampedLeastSquaresIK:
             steps = JW.T @ np.linalg.solve(JW @ J.T + (lam * lam) * self._eye, rhs)
             dq = self._approach(steps[:, 0], steps[:, 1])
         k = self.config.gain_1_s
-        return np.clip(dq, -k * (q - self.model.q_min), k * (self.model.q_max - q))
+        clipped = np.clip(dq, -k * (q - self.model.q_min), k * (self.model.q_max - q))
+        self.at_joint_limit = weights is not None or bool(np.any(clipped != dq))
+        return clipped
 
     def _approach(self, dq_error: np.ndarray, dq_ff: np.ndarray) -> np.ndarray:
         """``dq_ff + k_p · δq``, scaled down (keeping its direction) onto the braking curve

@@ -68,6 +68,16 @@ class Rejection(enum.StrEnum):
     REPLAYED = "replayed or out of order"  #: ``seq`` not rising within ``link.restart_after_s``
 
 
+class SlowDown(enum.StrEnum):
+    """Why the site slowed the arm below what the operator asked (``RobotState.slowed``;
+    :mod:`robot_site.safety`)."""
+
+    COLLISION = "collision"  #: a pair within its slow-down margin: the closing speed is limited
+    SINGULARITY = "singularity"  #: moving toward a singularity: the Jacobian's condition number is high
+    JOINT_LIMIT = "joint_limit"  #: a joint inside its limit margin moves toward the limit
+    WORKSPACE = "workspace"  #: the desired TCP is held on the face of the workspace box
+
+
 class ProtocolError(ValueError):
     """A payload that does not decode or validate as a message."""
 
@@ -160,6 +170,12 @@ class RobotState(Message, tag="state"):
     hand_seq: Seq | None = None
     hand_latency_s: Real(0.0, 1e9) | None = None
     violations: Count | None = None
+    #: the distance (m; negative: in contact) of the collision model's pair nearest its stop margin,
+    #: and that pair ("link_a–link_b"); None and "": collision checking off
+    min_distance_m: Real(-1e3, 1e3) | None = None
+    closest_pair: Text = ""
+    #: why the arm is slowed this cycle (:class:`SlowDown` values), empty when it is not
+    slowed: Annotated[tuple[SlowDown, ...], Meta(max_length=len(SlowDown))] = ()
 
 
 class SceneState(Message, tag="scene"):

@@ -2,30 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.metadata
 import threading
 import time
-from pathlib import Path
-
 import numpy as np
 
+from experiment.arms import EXAMPLE_URDFS, example_urdf  # noqa: F401 (the tests import them from here)
 from robot_site.config import SiteConfig
 from robot_site.control import build_site
 from shared import keys, messages
 from shared.messages import HandSample
 
 T0 = 1_700_000_000.0  # simulated wall-clock start (UNIX s)
-
-#: URDFs of the ``example-robot-data`` package (a test dependency): file name -> robot
-EXAMPLE_URDFS = {"ur5_robot.urdf": "ur5", "panda.urdf": "panda"}
-
-
-def example_urdf(name: str) -> Path:
-    """Path of a URDF shipped by ``example-robot-data`` (e.g. ``ur5_robot.urdf``)."""
-    files = [f for f in importlib.metadata.files("example-robot-data") if f.name == name]
-    assert files, f"example-robot-data ships no {name}"
-    return Path(files[0].locate())
-
 
 def hand_sample(seq: int, t: float, position=(0.0, 0.0, 0.8), orientation=(1.0, 0.0, 0.0, 0.0),
                 tracking: bool = True, grip_closed: bool = False) -> HandSample:

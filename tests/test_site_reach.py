@@ -82,8 +82,10 @@ def publish(argv: list[str]) -> int:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mapping, scale, peak_m_s, direction", [
-    ("direct", 1.0, 0.45, (0.0, -1.0, 0.0)),  # image-up: base +x, away from the base
-    ("direct", 1.0, 1.0, (0.0, -1.0, 0.0)),
+    # image-down: base -x, toward the base (0.2 m away from it the GRB3016's tool-down wrist is
+    # singular, condition number 32 > 30: the singularity slow-down stops the arm short of it)
+    ("direct", 1.0, 0.45, (0.0, 1.0, 0.0)),
+    ("direct", 1.0, 1.0, (0.0, 1.0, 0.0)),
     ("amt", 1.5, 1.0, (-1.0, 0.0, 0.0)),      # image-left: base +y, K = 1.5 throughout
 ])
 def test_a_brisk_reach_arrives_whole(router_endpoint, tmp_path, mapping, scale, peak_m_s, direction):

@@ -160,7 +160,9 @@ def _state(mode: str, seq: int, x_m: float) -> messages.RobotState:
     return messages.RobotState(seq=seq, t=time.time(), mode=mode, reason="test", q_rad=(0.0,) * 6,
                                dq_rad_s=(0.0,) * 6, ee_position_m=(x_m, 0.0, 0.5),
                                ee_orientation_wxyz=(1.0, 0.0, 0.0, 0.0), distance_m=0.3, amt_scale=0.8,
-                               gripper_closed=True, hand_age_s=0.02, overruns=0, rejected=0)
+                               gripper_closed=True, hand_age_s=0.02, overruns=0, rejected=0,
+                               min_distance_m=0.034, closest_pair="link_2–table",
+                               slowed=(messages.SlowDown.COLLISION, messages.SlowDown.JOINT_LIMIT))
 
 
 def test_telemetry_bad_payloads_dropped_and_link_timeout(router_endpoint):
@@ -182,6 +184,8 @@ def test_telemetry_bad_payloads_dropped_and_link_timeout(router_endpoint):
         assert status["states_rejected"] == 2 and status["states_received"] == 6
         assert status["link"] == "up" and status["robot"]["mode"] == "TRACK"
         assert status["robot"]["amt_scale"] == 0.8 and status["robot"]["gripper_closed"] is True
+        assert status["robot"]["min_distance_m"] == 0.034 and status["robot"]["closest_pair"] == "link_2–table"
+        assert status["robot"]["slowed"] == ["collision", "joint_limit"]
         assert 0.2 < status["robot"]["ee_speed_m_s"] < 0.8  # 1 cm per ~20-25 ms
         time.sleep(0.4)
         assert view.status()["link"] == "down"
@@ -349,6 +353,10 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             _until(lambda: text("mode") == watcher.mode, PAGE_WAIT_S, "the page showing the site's mode")
             assert text("link") == "LINK UP" and text("tracking") == "TRACKING"
             assert float(text("amt-scale")) > 0
+            # the collision model's nearest pair and why the arm is slowed, from the site's telemetry
+            _until(lambda: re.fullmatch(r"-?\d+ mm \S+–\S+", text("clearance")), PAGE_WAIT_S,
+                   f"the nearest pair on the page (shown: {text('clearance')!r})")
+            assert text("slowed") in ("no", "collision", "singularity", "joint limit", "workspace") or "," in text("slowed")
 
             # the 3D view: the arm from the site's description, moving with its joint positions
             _until(lambda: script("return window.hmi3d.model") == "grb3016", PAGE_WAIT_S, "the 3D view built from hmi/arm0/model")

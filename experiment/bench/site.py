@@ -13,7 +13,11 @@
    (:func:`experiment.bench.site_loop.deadline_misses`). A miss is a cycle that ends after the
    next cycle's release.
 
-Targets: median ≤ 100 µs; misses ≤ 0.1 % at 500 Hz and ≤ 1 % at 1 kHz.
+3. Collision checking (:mod:`experiment.bench.site_collision`): per arm of ``--arms``, the step
+   with ``safety.collision`` on and off in the same run, and the collision model alone.
+
+Targets: median ≤ 100 µs; misses ≤ 0.1 % at 500 Hz and ≤ 1 % at 1 kHz; the collision check
+≤ 100 µs per cycle.
 
 ``--driver franka`` runs the site on the Franka driver against franky-sim instead, beside the
 kinematic sim driver on the same FR3 model (:mod:`experiment.bench.site_franka`).
@@ -27,8 +31,9 @@ import time
 
 import numpy as np
 
-from experiment.bench.samples import hand_on_circle
-from experiment.bench.site_loop import SimulatedSite, deadline_misses, simulated_site
+from experiment.arms import ARMS
+from experiment.bench import site_collision
+from experiment.bench.site_loop import SimulatedSite, deadline_misses, simulated_site, timed_steps
 from experiment.bench.stats import stats_us
 
 log = logging.getLogger("hmi.bench.site")
@@ -42,6 +47,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mapping", default="amt", choices=["amt", "direct"], help="hand mapping (default amt)")
     parser.add_argument("--world", default="kinematic", choices=["kinematic", "mujoco"],
                         help="simulated world the driver moves (default kinematic)")
+    parser.add_argument("--arms", default=",".join(ARMS), metavar="A,B,...",
+                        help=f"arms of the collision on/off comparison (default {','.join(ARMS)}; '' skips it)")
     parser.add_argument("--driver", default="sim", choices=["sim", "franka"],
                         help="sim (default) or franka: the FR3 driver on franky-sim (model fr3, --seconds, "
                         "--mapping) against the kinematic sim driver in the same run")
@@ -53,19 +60,8 @@ def _site(args: argparse.Namespace) -> SimulatedSite:
 
 def _compute_time(args) -> dict:
     controller, _ = simulated_site(_site(args), 500.0)
-    dt, t0 = controller.dt_s, 1.7e9
     every = max(1, round(500.0 / controller.config.camera.rate_hz))
-    times = np.empty(args.cycles)
-    seq = 0
-    for k in range(args.cycles):
-        now = t0 + k * dt
-        sample = None
-        if k % 17 == 0:  # ≈ 30 Hz at 500 Hz
-            seq += 1
-            sample = hand_on_circle(seq, now)
-        start = time.perf_counter()
-        controller.step(now, sample)
-        times[k] = time.perf_counter() - start
+    times = timed_steps(controller, args.cycles)
     camera = np.arange(args.cycles) % every == 0
     warm = np.arange(args.cycles) >= 100
     ik, traj, model = controller.ik, controller.trajectory, controller.model
@@ -93,6 +89,10 @@ def _compute_time(args) -> dict:
 def run(args: argparse.Namespace) -> dict:
     if args.seconds <= 0 or args.cycles < 1000:
         raise SystemExit("hmi-bench site: --seconds must be > 0 and --cycles >= 1000")
+    arms = [a for a in args.arms.split(",") if a]
+    unknown = sorted(set(arms) - set(ARMS))
+    if unknown:
+        raise SystemExit(f"hmi-bench site: --arms: unknown {', '.join(unknown)} (known: {', '.join(ARMS)})")
     if args.driver == "franka":
         from experiment.bench import site_franka  # starts franky-sim: only when asked for
 
@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> dict:
     for rate in (500.0, 1000.0):
         log.info("real-time loop at %.0f Hz for %.0f s", rate, args.seconds)
         misses.append(deadline_misses(_site(args), rate, args.seconds))
+    collision = site_collision.compare(arms, args.cycles) if arms else None
     return {
         "benchmark": "site",
         "model": args.model,
@@ -110,10 +111,13 @@ def run(args: argparse.Namespace) -> dict:
         "mapping": args.mapping,
         "compute": compute,
         "deadline": misses,
+        "collision": collision,
         "targets": {"median_us": 100.0, "miss_pct_500hz": 0.1, "miss_pct_1khz": 1.0},
         "met": {
             "median": compute["step"]["median_us"] <= 100.0,
             "misses_500hz": misses[0]["miss_pct"] <= 0.1,
             "misses_1khz": misses[1]["miss_pct"] <= 1.0,
+            "collision_check_fits_500hz": None if collision is None else
+            all(a["check_fits_500hz"] for a in collision["arms"].values()),
         },
     }

@@ -8,6 +8,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from experiment.bench.samples import hand_on_circle
 from experiment.bench.stats import stats_us
 
@@ -20,6 +22,8 @@ class SimulatedSite:
     model: str = "grb3016"
     mapping: str = "amt"
     world: str = "kinematic"
+    #: collision checking and avoidance (``safety.collision``)
+    collision: bool = True
 
 
 def simulated_site(site: SimulatedSite, rate_hz: float):
@@ -32,7 +36,27 @@ def simulated_site(site: SimulatedSite, rate_hz: float):
     config.amt.mapping = site.mapping
     config.world.kind = site.world
     config.control.rate_hz = rate_hz
+    config.safety.collision = site.collision
     return build_site(config)
+
+
+def timed_steps(controller, cycles: int) -> np.ndarray:
+    """Seconds of each of ``cycles`` :meth:`SiteController.step` calls in simulated time at the
+    controller's rate, a hand on the 5 cm circle arriving at ≈ 30 Hz."""
+    dt, t0 = controller.dt_s, 1.7e9
+    every = max(1, round(1.0 / (30.0 * dt)))
+    times = np.empty(cycles)
+    seq = 0
+    for k in range(cycles):
+        now = t0 + k * dt
+        sample = None
+        if k % every == 0:
+            seq += 1
+            sample = hand_on_circle(seq, now)
+        start = time.perf_counter()
+        controller.step(now, sample)
+        times[k] = time.perf_counter() - start
+    return times
 
 
 def deadline_misses(site: SimulatedSite, rate_hz: float, seconds: float, on_telemetry=None) -> dict:

@@ -288,7 +288,9 @@ class OperatorView:
             robot = {"mode": state.mode, "reason": state.reason, "amt_scale": _num(state.amt_scale),
                      "distance_m": _num(state.distance_m), "gripper_closed": state.gripper_closed,
                      "hand_age_s": _num(state.hand_age_s), "ee_speed_m_s": _num(ee_speed),
-                     "ee_position_m": [_num(x) for x in state.ee_position_m]}
+                     "ee_position_m": [_num(x) for x in state.ee_position_m],
+                     "min_distance_m": _num(state.min_distance_m), "closest_pair": state.closest_pair,
+                     "slowed": [str(reason) for reason in state.slowed]}
         point = {"t": round(now, 3), "hand_m_s": hand.get("speed_m_s"),
                  "ee_m_s": robot["ee_speed_m_s"] if link_up else None,
                  "K": robot["amt_scale"] if link_up else None, "d_m": robot["distance_m"] if link_up else None}

@@ -78,6 +78,9 @@ function showStatus(s) {
   $("amt-scale").textContent = r ? fmt(r.amt_scale, 3) : "—";
   $("distance").textContent = r ? fmt(r.distance_m, 3, "m") : "—";
   $("gripper").textContent = r ? (r.gripper_closed ? "closed" : "open") : "—";
+  $("clearance").textContent = !r ? "—" : (r.min_distance_m === null ? "not checked" :
+    fmt(r.min_distance_m * 1000, 0, "mm") + " " + r.closest_pair);
+  $("slowed").textContent = !r ? "—" : (r.slowed.length ? r.slowed.join(", ").replace("_", " ") : "no");
   $("hand-age").textContent = r ? fmt(r.hand_age_s === null ? null : r.hand_age_s * 1000, 0, "ms") : "—";
   $("ee-speed").textContent = r ? fmt(r.ee_speed_m_s, 3, "m/s") : "—";
   $("telemetry-age").textContent = s.telemetry_age_s === null ? "none yet" :

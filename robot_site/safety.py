@@ -1,0 +1,215 @@
+"""Safety in the motion itself: collision avoidance, singularity slow-down and the workspace box.
+
+:class:`MotionSafety` is the stage between the IK and Ruckig. Once per cycle,
+:meth:`MotionSafety.filter` takes the IK's joint velocity target ``q̇_d`` and returns the target
+the arm may follow; :meth:`MotionSafety.clamp_target` keeps the desired TCP inside the cell's
+box. The margins and thresholds are :class:`~robot_site.config.SafetyConfig`, in the manner of
+MoveIt Servo's safety parameters. Ruckig's velocity, acceleration and jerk limits and the limit
+check stay downstream (:mod:`robot_site.trajectory`).
+
+**Singularity slow-down** (MoveIt Servo's ``velocityScalingFactorForSingularity``). With the
+Jacobian's singular values σ₁ ≥ … ≥ σ₆ and condition number κ = σ₁/σ₆ (metres and radians
+mixed, as MoveIt Servo does), the direction toward the singularity is the last left singular
+vector u₆, signed by a small look-ahead step ``J⁺ u₆ / 100`` so that κ grows along it. A
+commanded twist ``J q̇_d`` with a positive component along u₆ is scaled by
+
+    s = 1 − (κ − κ_slow) / (κ_stop − κ_slow)    for κ_slow < κ < κ_stop,   0 at κ ≥ κ_stop,
+
+(κ_slow = 17, κ_stop = 30: MoveIt Servo's ``lower_singularity_threshold`` and
+``hard_stop_singularity_threshold``); motion away from the singularity is not slowed. The
+damped least squares of :mod:`robot_site.ik` stay underneath.
+
+**Velocity damper** (Faverjon & Tournassoud 1987; Kanoun, Lamiraux & Wieber 2011 give the QP form).
+For every pair of :mod:`robot_site.collision` whose clearance ``c = d − d_s`` (distance beyond the
+pair's stop margin ``d_s``) is below ``slowdown_margin_m``, the distance's rate ``ḋ = J_d q̇`` is
+bounded from below:
+
+    J_d q̇ ≥ −v(c),     v(c) = min(k_p c,  √(2 A c))   (c ≥ 0),     v(c) = k_p c   (c < 0)
+
+``k_p`` is the IK's gain (``ik.gain_1_s``): the pair closes its clearance exponentially with the
+IK's own time constant, as a joint approaches its limit (:mod:`robot_site.ik`). ``√(2 A c)`` is
+the braking curve: ``A = ‖J_d‖ · min_i ½ q̈_max,i / |ĵ_i|`` (ĵ = J_dᵀ/‖J_d‖) is the rate at which
+the joints, at half their deceleration limits, can stop the pair closing, so the closing speed
+is always one the arm can brake to zero before the stop margin (the other half is the jerk-
+limited ramp's margin, as the IK's approach braking). Inside the stop margin (c < 0) the bound
+is positive: the pair must open. When ``q̇_d`` meets every bound it passes unchanged; otherwise
+the quadratic programme
+
+    min ½ (q̇ − q̇_d)ᵀ (JᵀJ + ε I) (q̇ − q̇_d)    subject to the bounds
+
+(quadprog, Goldfarb & Idnani's dual active set) keeps the TCP motion closest to the one asked:
+motion along the obstacle or away from it stays free, so the operator can slide along the
+table and back off. Bounds that contradict each other (pinched between two obstacles) give
+``q̇ = 0``, which meets every bound of a pair outside its stop margin.
+
+**Workspace box**: the desired TCP position is clipped to ``safety.workspace_*`` (default: the
+cell's region widened by :data:`WORKSPACE_MARGIN_M`, from ``control.floor_clearance_m`` above
+the table to :data:`WORKSPACE_HEIGHT_M`), applied to the target as the floor clearance was:
+HOLD's rules are unchanged.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import quadprog
+
+from robot_site.collision import CollisionModel
+from robot_site.config import ControlConfig, IKConfig, SafetyConfig
+from robot_site.model import RobotModel
+from shared.messages import SlowDown
+
+log = logging.getLogger(__name__)
+
+#: the default workspace box: the cell's region widened by this on each side (m) ...
+WORKSPACE_MARGIN_M = 0.4
+#: ... and up to this height above the table (m)
+WORKSPACE_HEIGHT_M = 0.8
+#: the joint-space weight ε of the damper's QP (m²/rad², against the task-space term JᵀJ): keeps
+#: the programme strictly convex at a singularity and a redundant arm's null space still
+QP_JOINT_WEIGHT = 1e-3
+#: the singularity look-ahead step: a hundredth of the direction toward the singularity (MoveIt Servo)
+LOOK_AHEAD_SCALE = 0.01
+
+
+def workspace_box(model: RobotModel, safety: SafetyConfig, control: ControlConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) corners (m, base frame) of the TCP's box (module docstring)."""
+    cell = model.cell
+    floor_z = cell.table_z_m + control.floor_clearance_m
+    default = (
+        (cell.region_x_m[0] - WORKSPACE_MARGIN_M, cell.region_x_m[1] + WORKSPACE_MARGIN_M),
+        (cell.region_y_m[0] - WORKSPACE_MARGIN_M, cell.region_y_m[1] + WORKSPACE_MARGIN_M),
+        (floor_z, cell.table_z_m + WORKSPACE_HEIGHT_M),
+    )
+    given = (safety.workspace_x_m, safety.workspace_y_m, safety.workspace_z_m)
+    low, high = np.array([g[0] if g else d[0] for g, d in zip(given, default)]), \
+        np.array([g[1] if g else d[1] for g, d in zip(given, default)])
+    low[2] = max(low[2], floor_z)  # the floor clearance holds whatever the box says
+    if not np.all(low < high):
+        raise ValueError(f"safety.workspace: the box {low.round(3).tolist()}–{high.round(3).tolist()} m is empty "
+                         f"(its floor is {control.floor_clearance_m} m above the table)")
+    return low, high
+
+
+class SingularitySlowDown:
+    """``scale(q, J, dq) -> s ∈ [0, 1]``: MoveIt Servo's slow-down toward a singularity (module docstring)."""
+
+    def __init__(self, model: RobotModel, config: SafetyConfig):
+        self.model = model
+        self.slow, self.stop = config.singularity_slowdown_condition, config.singularity_stop_condition
+        #: κ of the last call
+        self.condition = 1.0
+
+    def scale(self, q: np.ndarray, J: np.ndarray, dq: np.ndarray) -> float:
+        U, sigma, _ = np.linalg.svd(J)
+        self.condition = kappa = float(sigma[0] / sigma[-1]) if sigma[-1] > 0 else np.inf
+        if kappa <= self.slow:
+            return 1.0
+        toward = U[:, -1]
+        ahead = self.model.jacobian(q + np.linalg.pinv(J) @ (toward * LOOK_AHEAD_SCALE))
+        s_ahead = np.linalg.svd(ahead, compute_uv=False)
+        if s_ahead[0] / s_ahead[-1] <= kappa:
+            toward = -toward
+        if float(toward @ (J @ dq)) <= 0.0:  # moving away from the singularity (or across it)
+            return 1.0
+        return float(np.clip(1.0 - (kappa - self.slow) / (self.stop - self.slow), 0.0, 1.0))
+
+
+class VelocityDamper:
+    """``limit(J, dq_d, clearance_m, rate_rows) -> dq``: the velocity damper's QP (module docstring)."""
+
+    def __init__(self, model: RobotModel, ik: IKConfig):
+        self.gain_1_s = ik.gain_1_s
+        self._half_decel = 0.5 * model.ddq_max
+        self._eye = QP_JOINT_WEIGHT * np.eye(model.n)
+        self._zero = np.zeros(model.n)
+        #: the last call's outcome: the QP changed q̇, or the bounds contradicted each other
+        self.active = False
+        self.infeasible = False
+
+    def closing_speed_bound(self, clearance_m: np.ndarray, rate_rows: np.ndarray) -> np.ndarray:
+        """v(c) (m/s) per pair: the fastest it may close (negative: it must open)."""
+        norm = np.linalg.norm(rate_rows, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            unit = np.abs(rate_rows) / norm[:, None]
+            decel = norm * np.min(self._half_decel / unit, axis=1)  # m/s²
+        braking = np.sqrt(2.0 * np.nan_to_num(decel, nan=0.0, posinf=0.0) * np.maximum(clearance_m, 0.0))
+        linear = self.gain_1_s * clearance_m
+        return np.where(clearance_m >= 0.0, np.minimum(linear, braking), linear)
+
+    def limit(self, J: np.ndarray, dq_d: np.ndarray, clearance_m: np.ndarray, rate_rows: np.ndarray) -> np.ndarray:
+        self.active = self.infeasible = False
+        if not len(clearance_m):
+            return dq_d
+        lower = -self.closing_speed_bound(clearance_m, rate_rows)
+        if np.all(rate_rows @ dq_d >= lower):
+            return dq_d
+        self.active = True
+        H = J.T @ J + self._eye
+        try:
+            return quadprog.solve_qp(H, H @ dq_d, rate_rows.T, lower, 0)[0]
+        except ValueError:  # "constraints are inconsistent, no solution"
+            self.infeasible = True
+            return self._zero
+
+
+class MotionSafety:
+    """The safety stage between IK and Ruckig: ``filter`` once per cycle, ``clamp_target`` on the
+    desired pose (module docstring). After a ``filter``: ``slowed`` (the :class:`SlowDown`
+    reasons of this cycle), ``min_distance_m`` and ``closest_pair`` (None, "" with collision
+    checking off)."""
+
+    def __init__(self, model: RobotModel, config: SafetyConfig, control: ControlConfig, ik: IKConfig):
+        self.config = config
+        self.collision = CollisionModel(model, config) if config.collision else None
+        self.singularity = SingularitySlowDown(model, config)
+        self.damper = VelocityDamper(model, ik)
+        self.box_low, self.box_high = workspace_box(model, config, control)
+        self.slowed: tuple[SlowDown, ...] = ()
+        self.min_distance_m: float | None = None
+        self.closest_pair = ""
+        self._clamped = False
+        self._warned_infeasible = False
+
+    def clamp_target(self, position_m: np.ndarray) -> None:
+        """Clip the desired TCP position (m, base frame; in place) to the workspace box."""
+        clipped = np.clip(position_m, self.box_low, self.box_high)
+        self._clamped = bool(np.any(clipped != position_m))
+        position_m[:] = clipped
+
+    def observe(self, q: np.ndarray, holding: bool) -> None:
+        """Update the collision model's distances at ``q`` without filtering (HOLD, ESTOP)."""
+        self._clamped = False
+        self.slowed = ()
+        if self.collision is not None:
+            self._distances(q, holding)
+
+    def filter(self, q: np.ndarray, J: np.ndarray, dq_d: np.ndarray, holding: bool,
+               at_joint_limit: bool = False) -> np.ndarray:
+        """The joint velocity target (rad/s) the arm may follow at ``q`` toward the IK's ``dq_d``
+        (``J``: the TCP Jacobian at ``q``; ``holding``: the gripper is closed)."""
+        slowed = []
+        s = self.singularity.scale(q, J, dq_d)
+        if s < 1.0:
+            dq_d = dq_d * s
+            slowed.append(SlowDown.SINGULARITY)
+        if self.collision is not None:
+            near = self._distances(q, holding)
+            dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows)
+            if self.damper.active:
+                slowed.append(SlowDown.COLLISION)
+            if self.damper.infeasible and not self._warned_infeasible:
+                self._warned_infeasible = True
+                log.warning("the collision bounds contradict each other near %s: the arm stops", self.closest_pair)
+        if at_joint_limit:
+            slowed.append(SlowDown.JOINT_LIMIT)
+        if self._clamped:
+            slowed.append(SlowDown.WORKSPACE)
+        self.slowed = tuple(slowed)
+        return dq_d
+
+    def _distances(self, q: np.ndarray, holding: bool):
+        near = self.collision.update(q, holding, self.config.slowdown_margin_m)
+        self.min_distance_m, self.closest_pair = near.min_distance_m, near.closest_pair
+        return near
