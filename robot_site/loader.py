@@ -18,6 +18,9 @@ file (``.toml``, :mod:`robot_site.model`) or a URDF (``.urdf``). A URDF needs no
   datasheet's acceleration (7.5–20 rad/s²) and jerk (3750–10000 rad/s³) limits.
 * **Home and cell**: :func:`robot_site.workspace.place_cell` (the tool pointing down above the
   middle of a cell placed within reach).
+* **Collision geometry** (:func:`collision_geometry`, for :mod:`robot_site.collision`): the
+  URDF's ``<collision>`` elements, reduced with the same locked joints; ``package://`` meshes are
+  looked up in the URDF's parent directories.
 
 A robot file without DH columns (``limits``, ``--limits``) overrides any of it: top-level keys
 (``home_q_deg``, ``flange_frame``, ``[tool]``, ``[cell]``, ``name``, ...) replace the
@@ -101,6 +104,7 @@ def load_urdf(path: Path, limits_toml: str | Path | None = None, tcp_frame: str 
     spec = cfg.from_dict(RobotFile, data, origin)
     try:
         robot = RobotModel.from_urdf(spec, model)
+        robot.urdf_path = path
         if place_cell:
             placed = workspace.place_cell(robot)
             robot.place(robot.q_home if not place_home else placed.q_home, placed.cell)
@@ -178,13 +182,31 @@ def _chain(tree: dict, tcp_link: str, path: Path) -> list[str]:
     return arm[::-1]
 
 
-def _lock_all_but(model: pin.Model, arm: list[str]) -> pin.Model:
-    """``model`` with every joint not in ``arm`` locked at its neutral position, clipped to its limits."""
+def collision_geometry(robot: RobotModel) -> pin.GeometryModel:
+    """The ``<collision>`` geometry of a URDF arm on ``robot.model`` (meshes as loaded, locked
+    joints removed as in :func:`load_urdf`). Raises ``ConfigError`` when a mesh is missing."""
+    path = robot.urdf_path
+    full = pin.buildModelFromUrdf(str(path))
+    try:
+        geometry = pin.buildGeomFromUrdf(full, str(path), pin.COLLISION,
+                                         package_dirs=[str(p) for p in path.resolve().parents])
+    except (RuntimeError, ValueError) as exc:
+        raise cfg.ConfigError(f"{path}: collision geometry not loaded: {exc}") from None
+    model, geometry = _lock_all_but(full, robot.joint_names, geometry)
+    assert list(model.names) == list(robot.model.names), "the reduced models differ"
+    return geometry
+
+
+def _lock_all_but(model: pin.Model, arm: list[str], geometry: pin.GeometryModel | None = None):
+    """``model`` with every joint not in ``arm`` locked at its neutral position, clipped to its
+    limits; with ``geometry``, the pair (model, geometry) reduced alike."""
     lock = [i for i in range(1, model.njoints) if model.names[i] not in arm]
     if not lock:
-        return model
+        return model if geometry is None else (model, geometry)
     q_ref = np.clip(pin.neutral(model), model.lowerPositionLimit, model.upperPositionLimit)
-    return pin.buildReducedModel(model, lock, q_ref)
+    if geometry is None:
+        return pin.buildReducedModel(model, lock, q_ref)
+    return pin.buildReducedModel(model, geometry, lock, q_ref)
 
 
 def _defaults(path: Path, model: pin.Model, arm: list[str], tcp_link: str) -> dict:

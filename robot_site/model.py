@@ -20,6 +20,7 @@ limits come from the URDF, and a robot file without the DH columns overrides any
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -119,6 +120,7 @@ class RobotModel:
 
     Arrays (radians, seconds): ``q_min, q_max, dq_max, ddq_max, dddq_max, q_home``.
     ``nominal_estimate`` is True when the parameters are an estimate, not a datasheet.
+    ``urdf_path`` is the URDF a model was built from (None for a DH table).
     """
 
     def __init__(self, spec: RobotFile, model: pin.Model, flange_frame_id: int, q_index: np.ndarray):
@@ -150,6 +152,7 @@ class RobotModel:
         self.model = model
         self.data = model.createData()
         self._q = pin.neutral(model)
+        self.urdf_path: Path | None = None
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
