@@ -20,7 +20,10 @@ the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
    floor is ``floor_clearance_m`` above the table (:func:`robot_site.safety.workspace_box`).
 4. :class:`~robot_site.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist;
    :class:`~robot_site.safety.MotionSafety` slows it near singularities and limits the speed at
-   which the arm closes on itself, the table and the cell's obstacles (a velocity damper).
+   which the arm closes on itself, the table and the cell's obstacles (a velocity damper). Motion
+   the damper holds back is dropped, not kept as lead: the virtual pose restarts at the arm's,
+   so the arm leaves an obstacle as soon as the hand turns away (the feed-forward twist still
+   carries the motion along the obstacle).
 5. :class:`~robot_site.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
    jerk-limited command and brakes before position limits; :class:`CommandGuard` checks it.
 6. ``driver.command(q, q̇, gripper_closed)``; the gripper follows the newest sample's
@@ -155,6 +158,8 @@ class SiteController:
             ik = self.ik
             dq_target = ik.solve(self._q_cmd, pose_error(pose, self._virtual), twist_ff)
             dq_target = self.safety.filter(self._q_cmd, ik.jacobian, dq_target, self.gripper_closed, ik.at_joint_limit)
+            if self.safety.holds_back:  # what the safety stage held back is dropped: no wind-up against it
+                self._virtual[:] = pose
         else:
             if was_tracking:
                 self.amt.reset()

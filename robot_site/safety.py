@@ -32,7 +32,8 @@ the braking curve: ``A = ‖J_d‖ · min_i ½ q̈_max,i / |ĵ_i|`` (ĵ = J_dᵀ
 the joints, at half their deceleration limits, can stop the pair closing, so the closing speed
 is always one the arm can brake to zero before the stop margin (the other half is the jerk-
 limited ramp's margin, as the IK's approach braking). Inside the stop margin (c < 0) the bound
-is positive: the pair must open. When ``q̇_d`` meets every bound it passes unchanged; otherwise
+is positive: the pair must open. The bound acts on ``c`` less :data:`BRAKING_ALLOWANCE_M`, so
+that what Ruckig lags it by stays outside the stop margin. When ``q̇_d`` meets every bound it passes unchanged; otherwise
 the quadratic programme
 
     min ½ (q̇ − q̇_d)ᵀ (JᵀJ + ε I) (q̇ − q̇_d)    subject to the bounds
@@ -69,6 +70,10 @@ WORKSPACE_HEIGHT_M = 0.8
 #: the joint-space weight ε of the damper's QP (m²/rad², against the task-space term JᵀJ): keeps
 #: the programme strictly convex at a singularity and a redundant arm's null space still
 QP_JOINT_WEIGHT = 1e-3
+#: the damper's bound reaches zero this far beyond the stop margin (m): what the jerk-limited
+#: ramp and the linearisation of the distance lag the bound by (≤ 0.5 mm on the shipped arms and
+#: example-robot-data's UR5 and Panda driven straight at the table and their base)
+BRAKING_ALLOWANCE_M = 0.001
 #: the singularity look-ahead step: a hundredth of the direction toward the singularity (MoveIt Servo)
 LOOK_AHEAD_SCALE = 0.01
 
@@ -142,7 +147,7 @@ class VelocityDamper:
         self.active = self.infeasible = False
         if not len(clearance_m):
             return dq_d
-        lower = -self.closing_speed_bound(clearance_m, rate_rows)
+        lower = -self.closing_speed_bound(clearance_m - BRAKING_ALLOWANCE_M, rate_rows)
         if np.all(rate_rows @ dq_d >= lower):
             return dq_d
         self.active = True
@@ -171,6 +176,11 @@ class MotionSafety:
         self.closest_pair = ""
         self._clamped = False
         self._warned_infeasible = False
+
+    @property
+    def holds_back(self) -> bool:
+        """The last ``filter``'s velocity damper held the motion asked for back."""
+        return SlowDown.COLLISION in self.slowed
 
     def clamp_target(self, position_m: np.ndarray) -> None:
         """Clip the desired TCP position (m, base frame; in place) to the workspace box."""
