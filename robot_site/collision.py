@@ -196,6 +196,19 @@ def _urdf_geometry(robot: RobotModel) -> pin.GeometryModel:
     return geometry
 
 
+def arm_geometry(robot: RobotModel, link_radius_m: float) -> tuple[pin.GeometryModel, list[str]]:
+    """The arm's own geometry (module docstring): a URDF arm's hulls, or a DH arm's capsules of
+    ``link_radius_m`` (m) and its pedestal; each object placed on its Pinocchio joint
+    (``parentJoint``, ``placement``: m, the joint's frame). With each object's name in the pairs:
+    a DH link's joint name or ``PEDESTAL``, a URDF link's name, or its geometry's when it has several."""
+    if robot.urdf_path is None:
+        geometry = _dh_geometry(robot, link_radius_m)
+        return geometry, [o.name for o in geometry.geometryObjects]
+    geometry = _urdf_geometry(robot)
+    links = [robot.model.frames[o.parentFrame].name for o in geometry.geometryObjects]
+    return geometry, [link if links.count(link) == 1 else o.name for link, o in zip(links, geometry.geometryObjects)]
+
+
 def find_srdf(urdf: Path) -> Path | None:
     """The SRDF beside a URDF (module docstring), or None."""
     names = [urdf.stem, ET.parse(urdf).getroot().get("name", "")]
@@ -289,13 +302,7 @@ class CollisionModel:
         """The geometry (module docstring), each object's name and role: link, tool, held, table
         or obstacle."""
         model = robot.model
-        if robot.urdf_path is None:
-            geometry = _dh_geometry(robot, config.link_radius_m)
-            names = [o.name for o in geometry.geometryObjects]
-        else:  # a link's name, or its geometry's when it has several
-            geometry = _urdf_geometry(robot)
-            links = [model.frames[o.parentFrame].name for o in geometry.geometryObjects]
-            names = [link if links.count(link) == 1 else o.name for link, o in zip(links, geometry.geometryObjects)]
+        geometry, names = arm_geometry(robot, config.link_radius_m)
         roles = ["link"] * len(names)
 
         def add(name: str, role: str, joint: int, frame: int, placement: pin.SE3, shape) -> None:

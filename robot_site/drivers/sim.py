@@ -151,6 +151,6 @@ def open_simulated(config: SiteConfig, model: RobotModel) -> Backend:
     except (ImportError, RuntimeError) as exc:  # not installed, or a bad MUJOCO_GL
         raise ValueError(f"world kind 'mujoco': cannot load MuJoCo: {exc}") from None
 
-    world = mujoco_world.MujocoWorld(model, seed=w.seed, rate_hz=rate_hz, camera=camera)
+    world = mujoco_world.MujocoWorld(model, seed=w.seed, rate_hz=rate_hz, camera=camera, safety=config.safety)
     driver = MujocoDriver(model, world, rate_hz, fault_after_s=fault_after_s)
     return Backend(driver, world, mujoco_world.open_camera(world, camera) or SimulatedEECamera(world, camera))

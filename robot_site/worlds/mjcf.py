@@ -3,10 +3,14 @@
 The arm comes from the same Pinocchio model the site controls (a DH table or a URDF, locked
 joints removed): one body per joint at Pinocchio's joint placement, a hinge about the joint's
 axis within its position limits, the link's inertia (a DH table has none: ``NOMINAL_LINK_MASS_KG``
-and a small inertia), and a capsule to the next joint for the eye. Arm and gripper are
-gravity-compensated (``gravcomp``, as an arm controller does) and do not collide with anything
-but the block and the table: the gripper does, the links do not (their contacts with the table
-are not part of the task).
+and a small inertia). The links' geoms are the site's collision model's own
+(:func:`robot_site.collision.arm_geometry`), so that MuJoCo's distance query checks the bodies
+the site keeps apart: a DH arm's capsules of ``safety.link_radius_m`` and its pedestal, a URDF
+arm's convex hull of each link as a mesh (MuJoCo collides a mesh as its convex hull), each named
+:func:`link_geom` of its name in the collision pairs. Arm and gripper are gravity-compensated
+(``gravcomp``, as an arm controller does) and do not collide with anything but the block and
+the table: the gripper does, the links do not (contype and conaffinity 0: their contacts with
+the table are not part of the task; :func:`mujoco.mj_geomDistance` measures them all the same).
 
 Joint servo, per joint: ``τ = k_p (q_c − q) + k_v (q̇_c − q̇)`` (a position and a velocity
 actuator) on a reflected rotor inertia ``ARMATURE_KG_M2`` = 1 kg·m² (a 10⁻⁴ kg·m² rotor through a
@@ -42,10 +46,12 @@ from __future__ import annotations
 
 import math
 
+import coal
 import numpy as np
 import pinocchio as pin
 
-from robot_site.config import EECameraConfig
+from robot_site.collision import arm_geometry
+from robot_site.config import EECameraConfig, SafetyConfig
 from robot_site.ee_camera import mount_transform
 from robot_site.model import RobotModel
 from robot_site.worlds import base
@@ -98,6 +104,38 @@ def _inertial(inertia) -> str:
     return f'<inertial pos="{_v(inertia.lever)}" mass="{inertia.mass:.9g}" fullinertia="{_v(full)}"/>'
 
 
+def link_geom(name: str) -> str:
+    """The MuJoCo geom of the collision model's link object ``name``."""
+    return f"link:{name}"
+
+
+def _link_geoms(model: RobotModel, safety: SafetyConfig) -> tuple[dict[int, str], str]:
+    """The collision model's link geometry as MuJoCo geoms, per Pinocchio joint (0: the world),
+    and the mesh assets of the hulls."""
+    geometry, names = arm_geometry(model, safety.link_radius_m)
+    geoms: dict[int, str] = {}
+    assets = ""
+    for obj, name in zip(geometry.geometryObjects, names):
+        shape, M = obj.geometry, obj.placement
+        if isinstance(shape, coal.ConvexBase):
+            assets += f'<mesh name="{link_geom(name)}" vertex="{_v(np.asarray(shape.points()))}"/>'
+            kind = f'type="mesh" mesh="{link_geom(name)}"'
+        elif isinstance(shape, coal.Capsule):
+            kind = f'type="capsule" size="{shape.radius:.9g} {shape.halfLength:.9g}"'
+        elif isinstance(shape, coal.Cylinder):
+            kind = f'type="cylinder" size="{shape.radius:.9g} {shape.halfLength:.9g}"'
+        elif isinstance(shape, coal.Box):
+            kind = f'type="box" size="{_v(shape.halfSide)}"'
+        elif isinstance(shape, coal.Sphere):
+            kind = f'type="sphere" size="{shape.radius:.9g}"'
+        else:
+            raise ValueError(f"MuJoCo world: collision shape {type(shape).__name__} of {name} is not supported")
+        geoms[obj.parentJoint] = geoms.get(obj.parentJoint, "") + (
+            f'<geom name="{link_geom(name)}" {kind} {_pose_attrs(M.rotation, M.translation)} contype="0" '
+            f'conaffinity="0" group="{GROUP_ROBOT}" rgba="0.9 0.5 0.1 1" mass="0"/>')
+    return geoms, assets
+
+
 def _gripper(T_tcp: pin.SE3, camera: EECameraConfig) -> str:
     """The gripper body on the TCP frame (module docstring), with the TCP site and the EE camera."""
     T_cam = mount_transform(camera)
@@ -120,20 +158,15 @@ def _gripper(T_tcp: pin.SE3, camera: EECameraConfig) -> str:
 </body>"""
 
 
-def _arm(model: RobotModel, camera: EECameraConfig) -> tuple[str, list[str]]:
-    """Nested bodies of the arm (module docstring) and the actuated joints' names in order."""
+def _arm(model: RobotModel, camera: EECameraConfig, links: dict[int, str]) -> tuple[str, list[str]]:
+    """Nested bodies of the arm (module docstring), ``links`` the link geoms of each joint, and
+    the actuated joints' names in order."""
     pm = model.model
     tcp = pm.frames[model.tcp_frame_id]
     children = {i: [j for j in range(1, pm.njoints) if pm.parents[j] == i] for i in range(pm.njoints)}
 
     def body(i: int) -> str:
         M = pm.jointPlacements[i]
-        ends = [pm.jointPlacements[c].translation for c in children[i]]
-        if i == tcp.parentJoint:
-            ends.append(tcp.placement.translation)
-        links = "".join(f'<geom type="capsule" fromto="0 0 0 {_v(e)}" size="0.03" contype="0" conaffinity="0" '
-                        f'group="{GROUP_ROBOT}" rgba="0.9 0.5 0.1 1" mass="0"/>'
-                        for e in ends if np.linalg.norm(e) > 1e-6)
         k = model.joint_names.index(pm.names[i])
         lo, hi = model.q_min[k], model.q_max[k]
         inner = "".join(body(c) for c in children[i])
@@ -141,9 +174,9 @@ def _arm(model: RobotModel, camera: EECameraConfig) -> tuple[str, list[str]]:
             inner += _gripper(tcp.placement, camera)
         return (f'<body name="link_{pm.names[i]}" {_pose_attrs(M.rotation, M.translation)} gravcomp="1">'
                 f'{_inertial(pm.inertias[i])}<joint name="{pm.names[i]}" axis="{_v(_axis(pm.joints[i]))}" '
-                f'range="{lo:.9g} {hi:.9g}" armature="{ARMATURE_KG_M2}"/>{links}{inner}</body>')
+                f'range="{lo:.9g} {hi:.9g}" armature="{ARMATURE_KG_M2}"/>{links.get(i, "")}{inner}</body>')
 
-    return "".join(body(c) for c in children[0]), [pm.names[i] for i in range(1, pm.njoints)]
+    return links.get(0, "") + "".join(body(c) for c in children[0]), [pm.names[i] for i in range(1, pm.njoints)]
 
 
 def _target(target_pose: np.ndarray) -> str:
@@ -159,10 +192,12 @@ def _target(target_pose: np.ndarray) -> str:
     return f'<body name="target" {_pose_attrs(target_pose[:3, :3], target_pose[:3, 3])}>{geoms}</body>'
 
 
-def build(model: RobotModel, block_pose: np.ndarray, target_pose: np.ndarray,
-          camera: EECameraConfig) -> tuple[str, list[str]]:
-    """The MJCF text of the cell and the names of the arm's MuJoCo joints (Pinocchio order)."""
-    arm, joints = _arm(model, camera)
+def build(model: RobotModel, block_pose: np.ndarray, target_pose: np.ndarray, camera: EECameraConfig,
+          safety: SafetyConfig) -> tuple[str, list[str]]:
+    """The MJCF text of the cell, its links the collision model of ``safety``, and the names of
+    the arm's MuJoCo joints (Pinocchio order)."""
+    links, meshes = _link_geoms(model, safety)
+    arm, joints = _arm(model, camera, links)
     sx, sy, sz = (s / 2 for s in base.BLOCK_SIZE_M)
     block_mass = BLOCK_DENSITY_KG_M3 * np.prod(base.BLOCK_SIZE_M)
     half = MARKER_SIZE_M / 2
@@ -174,6 +209,7 @@ def build(model: RobotModel, block_pose: np.ndarray, target_pose: np.ndarray,
     return f"""<mujoco model="hmi-cell">
 <compiler angle="radian"/>
 <option timestep="{TIMESTEP_S}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+<asset>{meshes}</asset>
 <visual><quality shadowsize="0" offsamples="4"/><global offwidth="{w}" offheight="{h}"/>
   <headlight ambient="0.7 0.7 0.7" diffuse="0.2 0.2 0.2" specular="0 0 0"/></visual>
 <worldbody>

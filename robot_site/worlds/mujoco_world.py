@@ -28,7 +28,7 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from robot_site.config import EECameraConfig  # noqa: E402
+from robot_site.config import EECameraConfig, SafetyConfig  # noqa: E402
 from robot_site.ee_camera import TargetDistanceDetector  # noqa: E402
 from robot_site.model import RobotModel  # noqa: E402
 from robot_site.worlds import base, mjcf  # noqa: E402
@@ -39,14 +39,15 @@ log = logging.getLogger(__name__)
 
 
 class MujocoWorld:
-    """The cell in MuJoCo (module docstring). ``drive`` once per command."""
+    """The cell in MuJoCo (module docstring). ``drive`` once per command; the links' geoms are
+    the collision model of ``safety`` (:mod:`.mjcf`)."""
 
     def __init__(self, model: RobotModel, seed: int = 0, rate_hz: float = 500.0,
-                 camera: EECameraConfig | None = None):
+                 camera: EECameraConfig | None = None, safety: SafetyConfig | None = None):
         self.cell = model.cell
         self.camera_config = camera or EECameraConfig()
         block, self.target_pose = base.place_block_and_target(self.cell, seed)
-        xml, joints = mjcf.build(model, block, self.target_pose, self.camera_config)
+        xml, joints = mjcf.build(model, block, self.target_pose, self.camera_config, safety or SafetyConfig())
         self.mj = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.mj)
         self.substeps = max(1, round(1.0 / rate_hz / self.mj.opt.timestep))
