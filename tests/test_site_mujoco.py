@@ -1,5 +1,6 @@
 """The MuJoCo world: the arm built from the site's model, gravity, grasp by contact and friction,
-release, the offscreen EE camera, the driver's limit checks, and lock-step trials."""
+release, the offscreen EE camera, the driver's limit checks, lock-step trials, and the site's
+collision avoidance measured by MuJoCo's own distance query."""
 
 from __future__ import annotations
 
@@ -12,14 +13,17 @@ import numpy as np
 import pytest
 
 from experiment import lockstep
-from robot_site.config import EECameraConfig
+from robot_site.collision import HELD, TABLE, TOOL, CollisionModel
+from robot_site.config import EECameraConfig, SiteConfig
 from robot_site.drivers.sim import MujocoDriver
 from robot_site.loader import load_robot
 from robot_site.worlds.base import BLOCK_SIZE_M, flat_pose
+from robot_site.worlds.mjcf import link_geom
 from robot_site.worlds.mujoco_world import MujocoWorld, open_camera
 from robot_site.workspace import solve_pose, tool_down
 from shared.geometry import rpy_matrix
-from site_support import example_urdf
+from shared.messages import SlowDown
+from site_support import Rig, example_urdf
 
 DT = 0.002
 HALF_HEIGHT = BLOCK_SIZE_M[2] / 2
@@ -192,3 +196,94 @@ def test_without_gl_the_site_says_so(router_endpoint, gl, says):
     proc = subprocess.run(argv, env={**os.environ, "MUJOCO_GL": gl}, capture_output=True, text=True, timeout=120)
     assert says in proc.stderr, proc.stderr[-2000:]
     assert proc.returncode == (0 if gl == "osmesa" else 2), proc.stderr[-2000:]
+
+
+#: MuJoCo's geoms of the collision model's objects that are not links (the tool: the gripper's)
+MJ_GEOMS = {TABLE: ("table",), TOOL: ("palm", "pad_l", "pad_r")}
+#: the scripted hand's speed (m/s, base frame) and how often MuJoCo's distances are measured (cycles)
+HAND_SPEED_M_S = 0.25
+MEASURE_EVERY = 4
+
+
+class MujocoDistances:
+    """MuJoCo's signed distance (``mj_geomDistance``, m) of every pair the site's collision model
+    checks, with the held object's left out (nothing is held), the gripper's geoms for the tool."""
+
+    def __init__(self, rig: Rig):
+        self.world = rig.world
+        mj = self.world.mj
+
+        def geoms(name: str) -> list[int]:
+            return [mj.geom(g).id for g in MJ_GEOMS.get(name, (link_geom(name),))]
+
+        pairs = [p for p in CollisionModel(rig.model, rig.config.safety).pairs if HELD not in (p.a, p.b)]
+        self.names = [p.name for p in pairs]
+        self.ids = [[(a, b) for a in geoms(p.a) for b in geoms(p.b)] for p in pairs]
+
+    def smallest(self, distmax_m: float = 0.2) -> tuple[float, str]:
+        """The smallest distance now (m; ``distmax_m`` if none is nearer) and its pair."""
+        world = self.world
+        best = [min(world.geom_distance_m(a, b, distmax_m) for a, b in ids) for ids in self.ids]
+        k = int(np.argmin(best))
+        return best[k], self.names[k]
+
+
+def _drive_at_the_table_and_the_base(robot: str, collision: bool, speed_m_s: float) -> dict:
+    """From home, the hand (direct mapping) drives the TCP straight down to 5 cm below the table
+    top, then level toward the base's axis, then back the same way, at ``speed_m_s`` (m/s). The
+    workspace box is the whole reach and the floor clearance 5 cm below the table, so only the
+    collision avoidance keeps the arm off. Returns MuJoCo's smallest distance (m) and its pair,
+    the measurements with a contact (distance < 0), whether the damper acted and the site's
+    smallest distance (m)."""
+    config = SiteConfig()
+    config.world.kind = "mujoco"
+    config.control.floor_clearance_m = -0.05
+    config.safety.collision = collision
+    config.safety.workspace_x_m = config.safety.workspace_y_m = (-2.0, 2.0)
+    config.safety.workspace_z_m = (-2.0, 2.0)
+    rig = Rig(robot, "direct", config=config, camera=False)
+    distances = MujocoDistances(rig)
+    p0 = rig.ee()[:3, 3].copy()
+    legs = [np.array([0.0, 0.0, rig.model.cell.table_z_m - 0.05 - p0[2]]), np.array([-p0[0], -p0[1], 0.0])]
+    legs += [-legs[1], -legs[0]]
+    ends = np.cumsum([0.0, *(np.linalg.norm(leg) / speed_m_s for leg in legs)])
+    start = np.cumsum([np.zeros(3), *legs], axis=0)
+    hand0 = np.array([0.0, 0.0, 0.8])
+
+    def hand(t: float) -> np.ndarray:
+        k = min(int(np.searchsorted(ends, t, side="right")) - 1, len(legs) - 1)
+        u = min((t - ends[k]) / (ends[k + 1] - ends[k]), 1.0)
+        return hand0 + rig.R_bc.T @ (start[k] + u * legs[k])
+
+    out = {"smallest_m": np.inf, "pair": "", "contacts": 0, "slowed": False, "site_smallest_m": np.inf}
+    rig.run(0.2, lambda t: hand0)
+    cycles = round((ends[-1] + 0.5) / rig.dt)
+    first = rig.now + rig.dt
+    for _ in range(0, cycles, MEASURE_EVERY):
+        rig.run(MEASURE_EVERY * rig.dt, lambda t, t0=rig.now + rig.dt - first: hand(t0 + t))
+        d, pair = distances.smallest()
+        out["contacts"] += d < 0.0
+        if d < out["smallest_m"]:
+            out["smallest_m"], out["pair"] = d, pair
+        out["slowed"] |= SlowDown.COLLISION in rig.controller.out.slowed
+        if rig.controller.out.min_distance_m is not None:
+            out["site_smallest_m"] = min(out["site_smallest_m"], rig.controller.out.min_distance_m)
+    assert rig.controller.watchdog.mode != "ESTOP" and rig.driver.violations == 0
+    return out
+
+
+@pytest.mark.parametrize("robot, speed_m_s", [
+    ("grb3016", HAND_SPEED_M_S), ("puma560", HAND_SPEED_M_S), (example_urdf("ur5_robot.urdf"), HAND_SPEED_M_S),
+    (example_urdf("panda.urdf"), HAND_SPEED_M_S),
+    pytest.param("grb3016", 0.15, marks=pytest.mark.xfail(strict=True, reason=(
+        "at 0.15 m/s, where the hand reverses out of the inner-reach singularity with the tool on the table, "
+        "the tool box comes 3.2 mm inside its 3 mm stop margin (the site's own tool–table distance −0.2 mm, "
+        "MuJoCo's gripper −0.5 mm)")))], ids=["grb3016", "puma560", "ur5", "panda", "grb3016-slow"])
+def test_collision_avoidance_keeps_the_arm_off_the_table_and_itself_in_mujoco(robot, speed_m_s):
+    """MuJoCo finds no contact in any pair the site checks while the hand pushes the TCP into the
+    table and the base, though the drive comes within 5 cm; with the check off it finds some."""
+    on = _drive_at_the_table_and_the_base(robot, True, speed_m_s)
+    assert on["contacts"] == 0, on
+    assert on["slowed"] and on["smallest_m"] < 0.05, on  # the drive came near
+    off = _drive_at_the_table_and_the_base(robot, False, speed_m_s)
+    assert off["contacts"] > 0, off

@@ -116,6 +116,11 @@ class MujocoWorld:
         """How far apart the finger pads' inner faces are (m): each slides ``FINGER_OPEN_M`` out."""
         return float(self.data.qpos[self._fingers].sum())
 
+    def geom_distance_m(self, geom_a: int, geom_b: int, distmax_m: float) -> float:
+        """MuJoCo's signed distance (m, negative: penetration) between two geoms now
+        (``mj_geomDistance``: convex shapes, a mesh as its hull); ``distmax_m`` if farther."""
+        return mujoco.mj_geomDistance(self.mj, self.data, geom_a, geom_b, distmax_m, None)
+
     def block_speed_m_s(self) -> float:
         dof = self.mj.jnt_dofadr[self.mj.joint("block").id]
         return float(np.linalg.norm(self.data.qvel[dof:dof + 3]))
