@@ -9,15 +9,17 @@ check stay downstream (:mod:`robot_site.trajectory`).
 
 **Singularity slow-down** (MoveIt Servo's ``velocityScalingFactorForSingularity``). With the
 Jacobian's singular values σ₁ ≥ … ≥ σ₆ and condition number κ = σ₁/σ₆ (metres and radians
-mixed, as MoveIt Servo does), the direction toward the singularity is the last left singular
-vector u₆, signed by a small look-ahead step ``J⁺ u₆ / 100`` so that κ grows along it. A
-commanded twist ``J q̇_d`` with a positive component along u₆ is scaled by
+mixed, as MoveIt Servo does), a joint velocity ``q̇_d`` that raises κ (κ at ``q + q̇_d ·``
+:data:`LOOK_AHEAD_S` against κ at ``q``) moves toward a singularity and is scaled by
 
     s = 1 − (κ − κ_slow) / (κ_stop − κ_slow)    for κ_slow < κ < κ_stop,   0 at κ ≥ κ_stop,
 
 (κ_slow = 17, κ_stop = 30: MoveIt Servo's ``lower_singularity_threshold`` and
-``hard_stop_singularity_threshold``); motion away from the singularity is not slowed. The
-damped least squares of :mod:`robot_site.ik` stay underneath.
+``hard_stop_singularity_threshold``); motion that does not raise κ is not slowed, so the arm
+can always leave. (MoveIt Servo judges the direction by a look-ahead step along the last left
+singular vector; where κ rises both ways along it, that test can hold the arm whichever way the
+operator turns, which the look-ahead on the motion asked for cannot.) The damped least squares
+of :mod:`robot_site.ik` stay underneath.
 
 **Velocity damper** (Faverjon & Tournassoud 1987; Kanoun, Lamiraux & Wieber 2011 give the QP form).
 For every pair of :mod:`robot_site.collision` whose clearance ``c = d − d_s`` (distance beyond the
@@ -74,8 +76,8 @@ QP_JOINT_WEIGHT = 1e-3
 #: ramp and the linearisation of the distance lag the bound by (≤ 0.5 mm on the shipped arms and
 #: example-robot-data's UR5 and Panda driven straight at the table and their base)
 BRAKING_ALLOWANCE_M = 0.001
-#: the singularity look-ahead step: a hundredth of the direction toward the singularity (MoveIt Servo)
-LOOK_AHEAD_SCALE = 0.01
+#: the singularity look-ahead: κ where the asked joint velocity leads in this time (s)
+LOOK_AHEAD_S = 0.02
 
 
 def workspace_box(model: RobotModel, safety: SafetyConfig, control: ControlConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -107,16 +109,12 @@ class SingularitySlowDown:
         self.condition = 1.0
 
     def scale(self, q: np.ndarray, J: np.ndarray, dq: np.ndarray) -> float:
-        U, sigma, _ = np.linalg.svd(J)
+        sigma = np.linalg.svd(J, compute_uv=False)
         self.condition = kappa = float(sigma[0] / sigma[-1]) if sigma[-1] > 0 else np.inf
         if kappa <= self.slow:
             return 1.0
-        toward = U[:, -1]
-        ahead = self.model.jacobian(q + np.linalg.pinv(J) @ (toward * LOOK_AHEAD_SCALE))
-        s_ahead = np.linalg.svd(ahead, compute_uv=False)
-        if s_ahead[0] / s_ahead[-1] <= kappa:
-            toward = -toward
-        if float(toward @ (J @ dq)) <= 0.0:  # moving away from the singularity (or across it)
+        ahead = np.linalg.svd(self.model.jacobian(q + dq * LOOK_AHEAD_S), compute_uv=False)
+        if not ahead[0] > kappa * ahead[-1]:  # the motion does not raise κ: away from the singularity
             return 1.0
         return float(np.clip(1.0 - (kappa - self.slow) / (self.stop - self.slow), 0.0, 1.0))
 

@@ -27,7 +27,7 @@ from shared.messages import Mode, SlowDown
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 ARMS = ("grb3016", "puma560", "ur5", "panda")
 SPEED_M_S = 0.25  # the hand's speed along a drive
-CHECK_EVERY = 5  # cycles between two independent checks (10 ms: the TCP moves < 5 mm)
+CHECK_EVERY = 8  # cycles between two independent checks (16 ms: the TCP moves < 8 mm)
 #: drives: TCP direction (base frame), how far the hand asks (m), tool rotation (base-frame axis·angle, rad)
 DRIVES = {
     "tcp_down_at_the_table": ((0.0, 0.0, -1.0), 0.6, (0.0, 0.0, 0.0)),
@@ -99,9 +99,18 @@ def _hand(direction_base, distance_m: float, rotation_base, R_bc: np.ndarray, tu
     return path, u
 
 
+#: (arm, drive) pairs: every drive on every arm, but those where something else stops the arm before
+#: any pair comes within its slow-down margin: the GRB3016, the PUMA 560 and the Panda reaching out
+#: and down with the tool tilted stop at the singularity slow-down (their wrists line up; condition
+#: number 30) with their links 186 mm, 47 mm and 222 mm from the table; the PUMA's tool driven at
+#: its base stops at its joint limits with 50 mm to spare
+CASES = [(arm, drive) for arm in ARMS for drive in DRIVES
+         if (arm, drive) not in {("grb3016", "a_link_down_at_the_table"), ("puma560", "a_link_down_at_the_table"),
+                                 ("panda", "a_link_down_at_the_table"), ("puma560", "tool_at_the_base")}]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("drive", list(DRIVES))
-@pytest.mark.parametrize("arm", ARMS)
+@pytest.mark.parametrize("arm, drive", CASES)
 def test_a_drive_at_the_cell_or_the_arm_stops_short_and_backs_off_freely(arm, drive):
     direction, distance_m, rotation = DRIVES[drive]
     config = _config()

@@ -274,11 +274,8 @@ def _drive_at_the_table_and_the_base(robot: str, collision: bool, speed_m_s: flo
 
 @pytest.mark.parametrize("robot, speed_m_s", [
     ("grb3016", HAND_SPEED_M_S), ("puma560", HAND_SPEED_M_S), (example_urdf("ur5_robot.urdf"), HAND_SPEED_M_S),
-    (example_urdf("panda.urdf"), HAND_SPEED_M_S),
-    pytest.param("grb3016", 0.15, marks=pytest.mark.xfail(strict=True, reason=(
-        "at 0.15 m/s, where the hand reverses out of the inner-reach singularity with the tool on the table, "
-        "the tool box comes 3.2 mm inside its 3 mm stop margin (the site's own tool–table distance −0.2 mm, "
-        "MuJoCo's gripper −0.5 mm)")))], ids=["grb3016", "puma560", "ur5", "panda", "grb3016-slow"])
+    (example_urdf("panda.urdf"), HAND_SPEED_M_S), ("grb3016", 0.15)],
+    ids=["grb3016", "puma560", "ur5", "panda", "grb3016-slow"])
 def test_collision_avoidance_keeps_the_arm_off_the_table_and_itself_in_mujoco(robot, speed_m_s):
     """MuJoCo finds no contact in any pair the site checks while the hand pushes the TCP into the
     table and the base, though the drive comes within 5 cm; with the check off it finds some."""
