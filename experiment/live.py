@@ -1,8 +1,9 @@
 """The live system under test of the hardening runs: a real ``hmi-router`` and a real
 ``hmi-site`` as subprocesses on a free loopback port, watched from this process over Zenoh.
 
-``with LiveSite(out_dir, robot, site_args) as live:`` starts both, opens this process's own
-Zenoh client session (``live.session``), records every ``RobotState`` the site publishes
+``with LiveSite(out_dir, robot, site_args) as live:`` starts both (the router with the shipped
+``deploy/router.json5``, which caps the hand stream; ``capped=False``: without the cap), opens
+this process's own Zenoh client session (``live.session``), records every ``RobotState`` the site publishes
 (:class:`Telemetry`) and gives the site's own counters (the ``counters`` object of its ``--jsonl``
 log: cycles, overruns, payloads received per key, accepted, superseded, unexamined, rejected
 per reason, driver commands and limit violations) and the resident memory of each process (``VmRSS`` of ``/proc/<pid>/status``).
@@ -20,6 +21,7 @@ from typing import Callable
 
 from experiment.processes import Process, Router, free_port
 from shared import keys, messages, session
+from shared.router import DEFAULT_CONFIG, downsampling_caps, tightest_cap_hz
 
 #: how long a site may take to publish its first telemetry (imports, Pinocchio model, session)
 SITE_START_TIMEOUT_S = 60.0
@@ -110,14 +112,16 @@ class LiveSite:
     """Router and site subprocesses plus a watching Zenoh session (module docstring)."""
 
     def __init__(self, out_dir: Path, robot: str = "hard0", site_args: list[str] | None = None,
-                 rate_hz: float = 500.0):
+                 rate_hz: float = 500.0, capped: bool = True):
         self.out_dir = Path(out_dir)
         self.rate_hz = rate_hz
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.robot = robot
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.jsonl = self.out_dir / "site.jsonl"
-        self.router = Router(listen=[self.endpoint], log_file=self.out_dir / "router.log")
+        self.router = Router(listen=[self.endpoint], log_file=self.out_dir / "router.log", capped=capped)
+        #: the router's cap on this robot's hand stream (samples a second; None: uncapped)
+        self.cap_hz = tightest_cap_hz(downsampling_caps(DEFAULT_CONFIG), keys.hand(robot)) if capped else None
         self.site = Process("hmi-site", ["--connect", self.endpoint, "--robot", robot, "--jsonl", str(self.jsonl),
                                          "--rate", str(rate_hz), *(site_args or [])], log_file=self.out_dir / "site.log")
         self.session = None

@@ -6,12 +6,14 @@ console script, started with ``python -m``-equivalent entry points of this inter
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -99,14 +101,26 @@ class Process:
 
 
 class Router(Process):
-    """``hmi-router`` listening on the given endpoints; ``start`` waits until the first TCP one accepts."""
+    """``hmi-router`` listening on the given endpoints; ``start`` waits until the first TCP one accepts.
 
-    def __init__(self, listen: list[str], log_file: Path | None = None, extra: list[str] | None = None):
+    With its default config, the shipped ``deploy/router.json5``, which caps the hand stream (50
+    samples a second from each station); ``capped=False``: the same file without its
+    ``downsampling``, for the runs that send hand samples faster than that on purpose (the fuzz,
+    the site's intake tests, the transport benchmark, ``hmi-bench flood --uncapped``)."""
+
+    def __init__(self, listen: list[str], log_file: Path | None = None, extra: list[str] | None = None,
+                 capped: bool = True):
         args = [a for e in listen for a in ("--listen", e)] + (extra or [])
         super().__init__("hmi-router", args, log_file)
         self.listen = listen
+        self.capped = capped
+        self._argv = self.argv
+        self._plain_config: Path | None = None
 
     def start(self) -> "Router":
+        if not self.capped:
+            self._plain_config = _plain_router_config()
+            self.argv = [*self._argv, "--config", str(self._plain_config)]
         super().start()
         tcp = [e for e in self.listen if e.startswith("tcp/127.0.0.1:")]
         if tcp:
@@ -116,3 +130,24 @@ class Router(Process):
                 self.stop()
                 raise
         return self
+
+    def stop(self, timeout_s: float = 5.0) -> int | None:
+        code = super().stop(timeout_s)
+        if self._plain_config is not None:
+            self._plain_config.unlink(missing_ok=True)
+            self._plain_config = None
+        return code
+
+
+def _plain_router_config() -> Path:
+    """``deploy/router.json5`` without its ``downsampling``, in a temporary file."""
+    import json5
+
+    from shared.router import DEFAULT_CONFIG
+
+    config = json5.loads(DEFAULT_CONFIG.read_text())
+    config.pop("downsampling", None)
+    fd, path = tempfile.mkstemp(prefix="hmi-router-uncapped-", suffix=".json5")
+    with os.fdopen(fd, "w") as f:
+        json.dump(config, f)
+    return Path(path)

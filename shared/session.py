@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -113,14 +114,14 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         try:
             cfg = zenoh.Config.from_file(str(path))
         except Exception as exc:  # zenoh.ZError; message says what is wrong
-            key = _refused_key(_file_keys(str(path)))
+            key = _refused_key(read_config_file(str(path)))
             where = f" (key '{key}')" if key else ""
-            raise ValueError(f"{path}: not a usable Zenoh config{where}: {exc}") from None
+            raise ValueError(f"{path}: not a usable Zenoh config{where}: {zenoh_message(exc)}") from None
     else:
         cfg = zenoh.Config()
         # No multicast scouting unless asked for: the topology is explicit (clients → router).
         cfg.insert_json5("scouting/multicast/enabled", "false")
-    explicit_file = _file_keys(settings.config_file)
+    explicit_file = read_config_file(settings.config_file)
     cfg.insert_json5("mode", json.dumps(settings.mode))
     if settings.connect:
         cfg.insert_json5("connect/endpoints", json.dumps(settings.connect))
@@ -133,8 +134,23 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     return cfg
 
 
-def _file_keys(path: str | None) -> dict:
-    """Top-level structure of a JSON5 config file, to know which keys the user set."""
+def zenoh_message(exc: Exception) -> str:
+    """What a Zenoh error says, without its Rust wrapping: ``JSON error: Message { msg: "unknown
+    field `frequency`, expected `key_expr` or `freq`", location: Some(Location { line: 2, column:
+    73 }) } at /root/.cargo/.../lib.rs:1484.`` → ``unknown field `frequency`, expected `key_expr`
+    or `freq` (line 2, column 73)``; another text as it is, less the source location."""
+    text = str(exc)
+    found = re.search(r'msg: "(.*?)", location: (?:Some\(Location \{ line: (\d+), column: (\d+) \}\)|None)', text,
+                      re.DOTALL)
+    if found is None:
+        return re.sub(r" at \S+\.rs:\d+\.?$", "", text.strip())
+    message, line, column = found.groups()
+    message = re.sub(r" at \S+\.rs:\d+\.?$", "", message)
+    return f"{message} (line {line}, column {column})" if line else message
+
+
+def read_config_file(path: str | None) -> dict:
+    """The parsed JSON5 config file ({} without one, or if it does not parse: Zenoh says why)."""
     if path is None:
         return {}
     import json5

@@ -15,7 +15,16 @@ def pytest_sessionfinish(session, exitstatus):
 
 @pytest.fixture
 def router_endpoint(tmp_path):
-    """A running ``hmi-router`` on 127.0.0.1:<free port>; yields its endpoint string."""
+    """A running ``hmi-router`` on 127.0.0.1:<free port> with the shipped ``deploy/router.json5``
+    (the hand stream capped at 50 samples a second from each station); yields its endpoint string."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Router(listen=[endpoint], log_file=tmp_path / "router.log"):
+        yield endpoint
+
+
+@pytest.fixture
+def uncapped_router_endpoint(tmp_path):
+    """:func:`router_endpoint` without the cap, for tests that send hand samples faster on purpose."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with Router(listen=[endpoint], log_file=tmp_path / "router.log", capped=False):
         yield endpoint

@@ -1,5 +1,6 @@
 """The site's intake through a real router: hand samples wait in Zenoh's native ring
-(newest kept) and are decoded newest first; e-stops have a lossless FIFO, drained every cycle."""
+(newest kept) and are decoded newest first; e-stops have a lossless FIFO, drained every cycle.
+The router has no cap on the hand stream here: the bursts are for the site's ring."""
 
 from __future__ import annotations
 
@@ -35,8 +36,8 @@ def _lossless_publisher(zs, key: str):
     return zs.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def test_a_burst_leaves_only_the_newest_samples_and_the_newest_is_used(router_endpoint):
-    with _station_and_link(router_endpoint, "ring0") as (station, link):
+def test_a_burst_leaves_only_the_newest_samples_and_the_newest_is_used(uncapped_router_endpoint):
+    with _station_and_link(uncapped_router_endpoint, "ring0") as (station, link):
         pub = _lossless_publisher(station, keys.hand("ring0"))
         time.sleep(0.5)  # declarations propagate through the router
         now = time.time()
@@ -58,8 +59,8 @@ def test_a_burst_leaves_only_the_newest_samples_and_the_newest_is_used(router_en
         assert link.take() is None
 
 
-def test_decoding_per_cycle_is_bounded_under_a_flood_of_invalid_payloads(router_endpoint):
-    with _station_and_link(router_endpoint, "ring1") as (station, link):
+def test_decoding_per_cycle_is_bounded_under_a_flood_of_invalid_payloads(uncapped_router_endpoint):
+    with _station_and_link(uncapped_router_endpoint, "ring1") as (station, link):
         pub = _lossless_publisher(station, keys.hand("ring1"))
         time.sleep(0.5)
         pub.put(hand_sample(0, time.time()).encode())
@@ -71,8 +72,8 @@ def test_decoding_per_cycle_is_bounded_under_a_flood_of_invalid_payloads(router_
         assert link.unexamined == HAND_RING_CAPACITY - MAX_HAND_DECODES_PER_CYCLE
 
 
-def test_no_estop_is_lost_and_each_waits_at_most_its_turn(router_endpoint):
-    with _station_and_link(router_endpoint, "fifo0") as (station, link):
+def test_no_estop_is_lost_and_each_waits_at_most_its_turn(uncapped_router_endpoint):
+    with _station_and_link(uncapped_router_endpoint, "fifo0") as (station, link):
         estop_pub = session.declare_publisher(station, keys.estop("fifo0"), EStop)
         hand_pub = session.declare_publisher(station, keys.hand("fifo0"), HandSample)
         time.sleep(0.5)

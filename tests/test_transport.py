@@ -69,8 +69,8 @@ def _wait_for_text(path, text: str, timeout_s: float = 5.0, count: int = 1) -> b
     return False
 
 
-def test_two_clients_exchange_hand_samples(router_endpoint):
-    settings = session.ZenohSettings(connect=[router_endpoint])
+def test_two_clients_exchange_hand_samples(uncapped_router_endpoint):
+    settings = session.ZenohSettings(connect=[uncapped_router_endpoint])
     a, b = session.open_session(settings), session.open_session(settings)
     try:
         rx = Receiver(b)

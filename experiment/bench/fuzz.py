@@ -1,8 +1,9 @@
 """``hmi-bench fuzz``: at least 100,000 random and mutated payloads at a running ``hmi-site``
 through a real router, with a legitimate station interleaved (``experiment.hardening.fuzz``).
 
-Router and site (simulated arm, direct mapping) run as subprocesses on a free loopback port; the
-campaign, its phases and its checks are described in :mod:`experiment.hardening.fuzz`. The JSON has the
+Router and site (simulated arm, direct mapping) run as subprocesses on a free loopback port, the
+router without the shipped cap on the hand stream (so that every payload reaches the site's
+decoder, not one every 20 ms); the campaign, its phases and its checks are described in :mod:`experiment.hardening.fuzz`. The JSON has the
 payloads sent per key and category, the site's rejections against the expected ones (total and
 per reason), limit violations, modes, the EE's following error per move, the wild phase, the
 e-stop check, the site's RSS every second and ``failures`` (empty: every check passed).
@@ -32,7 +33,7 @@ def run(args: argparse.Namespace) -> dict:
         raise SystemExit("hmi-bench fuzz: --messages must be >= 1 and --rate within 1..100000")
     with tempfile.TemporaryDirectory(prefix="hmi-fuzz-") as tmp:
         out = Path(args.out or tmp)
-        with LiveSite(out, "fuzz0", ["--mapping", "direct"]) as live:
+        with LiveSite(out, "fuzz0", ["--mapping", "direct"], capped=False) as live:
             result = fuzz.run_fuzz(live, fuzz.FuzzConfig(messages=args.messages, rate_hz=args.rate, seed=args.seed))
         result["failures"] = fuzz.failures(result)
         result["passed"] = not result["failures"]

@@ -1,7 +1,8 @@
 """``hmi-bench transport``: one-way latency of HandSamples through a real router on loopback.
 
-Two client sessions talk through an ``hmi-router`` subprocess. Two streams are interleaved in
-one run, so machine noise hits both alike:
+Two client sessions talk through an ``hmi-router`` subprocess, without the shipped cap on the
+hand stream (the streams run at 500 a second by default). Two streams are interleaved in one run,
+so machine noise hits both alike:
 
 - ``hand``: a ``HandSample`` encoded at send time (validation + msgpack), put with the hand QoS,
   decoded and validated in the subscriber's callback;
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> dict:
         raise SystemExit("hmi-bench transport: --samples must be ≥ 10 and --rate > 0")
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    with Router(listen=[endpoint]):
+    with Router(listen=[endpoint], capped=False):
         settings = session.ZenohSettings(connect=[endpoint])
         pub_session = session.open_session(settings)
         sub_session = session.open_session(settings)
