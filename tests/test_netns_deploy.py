@@ -2,7 +2,8 @@
 
 The network-namespace tests use these files with only paths, addresses and passwords
 replaced; here they are checked as shipped: Zenoh's own parser reads them, the
-access-control policies name existing rules and subjects, ``make-certs.sh`` makes
+access-control policies name existing rules and subjects, every router config caps the hand
+stream and nothing else where it should (``tests/test_router_caps.py`` runs the caps), ``make-certs.sh`` makes
 certificates that a TLS client accepts for exactly the given names and refuses bad
 arguments without writing anything, and the systemd units pass ``systemd-analyze verify``.
 """
@@ -19,6 +20,8 @@ import pytest
 import zenoh
 
 from netns import DEPLOY
+from shared import keys
+from shared.router import downsampling_caps, tightest_cap_hz
 
 ZENOH_FILES = ["router.json5", "router-secure.json5", "router-station-side.json5", "router-site-side.json5",
                "router-per-robot.json5",
@@ -29,6 +32,13 @@ SECURE_ROUTERS = {"router-secure.json5": "users.example.txt",
                   "router-site-side.json5": "users-site-side.example.txt",
                   "router-per-robot.json5": "users-per-robot.example.txt"}
 UNITS = sorted((DEPLOY / "systemd").glob("*.service"))
+#: router config -> its caps on a robot's hand stream (flows, samples a second): 50 from each
+#: station where stations log in, the 100 backstop toward each site where sites log in
+HAND_CAPS = {"router.json5": {(("ingress",), 50.0), (("egress",), 100.0)},
+             "router-secure.json5": {(("ingress",), 50.0), (("egress",), 100.0)},
+             "router-per-robot.json5": {(("ingress",), 50.0), (("egress",), 100.0)},
+             "router-station-side.json5": {(("ingress",), 50.0)},
+             "router-site-side.json5": {(("egress",), 100.0)}}
 
 
 @pytest.mark.parametrize("name", ZENOH_FILES)
@@ -36,6 +46,25 @@ def test_zenoh_reads_the_shipped_config_as_it_is(name):
     cfg = zenoh.Config.from_file(str(DEPLOY / name))
     expected_mode = "router" if name.startswith("router") else "client"
     assert cfg.get_json("mode") == f'"{expected_mode}"'
+
+
+@pytest.mark.parametrize("name", HAND_CAPS)
+def test_router_configs_cap_the_hand_stream_and_nothing_else(name):
+    caps = downsampling_caps(DEPLOY / name)
+    robots = ["robotA", "robotB"] if name == "router-per-robot.json5" else ["arm0", "robotA"]
+    for robot in robots:
+        hand = keys.hand(robot)
+        mine = [c for c in caps if zenoh.KeyExpr(c.key_expr).intersects(zenoh.KeyExpr(hand))]
+        assert {(c.flows, c.freq) for c in mine} == HAND_CAPS[name], f"{name}: {robot}'s hand stream: {mine}"
+        others = [keys.estop(robot), keys.state(robot), keys.scene(robot), keys.model(robot),
+                  *(keys.alive(robot, role) for role in keys.ROLES), *(keys.camera(robot, cam) for cam in keys.CAMERAS)]
+        for key in others:
+            assert tightest_cap_hz(caps, key) is None, f"{name} caps {key}"
+    # each robot its own rule: a rule is one cap per session, shared by every key it matches
+    per_rule = [c.key_expr for c in caps]
+    assert len(per_rule) == len(HAND_CAPS[name]) * (2 if name == "router-per-robot.json5" else 1), per_rule
+    for item in json5.loads((DEPLOY / name).read_text())["downsampling"]:
+        assert item["messages"] == ["put"]
 
 
 def access_control(name: str) -> dict:
