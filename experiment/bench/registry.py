@@ -24,7 +24,7 @@ BENCHMARKS: dict[str, tuple[ModuleType, str]] = {
     "e2e": (e2e, "frame capture to first joint command through the router"),
     "soak": (soak, "station, router and site for N minutes with link dropouts"),
     "fuzz": (fuzz, "100,000 random and mutated payloads at a running site, a station interleaved"),
-    "flood": (flood, "20,000 hand samples per second at a running site: misses, newest only, RSS"),
+    "flood": (flood, "20,000 hand samples per second at a running site through the capping router: misses, newest only, RSS"),
     "fleet": (fleet, "N station/site pairs (30 Hz hand, 50 Hz state each) through one router"),
     "calibration": (calibration, "gloves of other colours: default thresholds against colour calibration"),
     "amt-study": (amt_study, "AMT design study on the training seeds 100-139: Pareto front of time against error"),

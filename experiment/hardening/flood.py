@@ -4,21 +4,39 @@
 ``seconds`` (default 10 s) through the real router at a running ``hmi-site`` (a
 :class:`~experiment.live.LiveSite`), with the station's liveliness token, each sample the newest
 (``seq`` + 1, captured now) and the palm on a slow 5 cm circle, after ``baseline_s`` of an
-ordinary 30 Hz stream on the same path. :func:`failures` checks the result; the test suite
-(short) and ``hmi-bench flood`` (long) both use the two.
+ordinary 30 Hz stream on the same path. The router is the shipped one, which caps the hand stream
+(``deploy/router.json5``: 50 samples a second from each station, ``cap_hz``), unless the live site
+was started without the cap. :func:`failures` checks the result; the test suite (short) and
+``hmi-bench flood`` (long) both use the two.
 
 Measured, from the site's own counters (its ``--jsonl`` log) and telemetry:
 
 * deadline misses: control cycles that overran, over the cycles run, during the flood and during
-  the baseline (target ≤ 1 % during the flood);
+  the baseline (target ≤ 1 % during the flood), against a bare loop's in the same run;
+* what reached the site: hand payloads it took in, and their rate (``site_received_hz``: at most
+  the cap);
 * acting only on the newest sample: the site steps with at most one sample per cycle (``taken`` =
-  accepted − superseded ≤ cycles), the sample a command used lags the newest one sent by a
-  bounded time that does not grow over the flood (``hand_seq`` in the telemetry against this
-  module's send log: median, p99, first and last second), and the very last sample sent is the
-  one used after the flood;
+  accepted − superseded ≤ cycles), the sample a command used lags the newest one it could have
+  used by a bounded time that does not grow over the flood (``hand_seq`` in the telemetry against
+  this module's send log: median, p99, first and last second), and the very last sample sent is
+  the one used after the flood;
 * memory: the site's and the router's RSS every second; growth from 1 s into the flood to its
   end (target: none beyond 5 %);
-* TRACK throughout, 0 limit violations, and the site's CPU time per second.
+* TRACK throughout, 0 limit violations, and the CPU of the site, the router and this process
+  (the flooder) per second.
+
+The used-sample lag, per telemetry state: how much older (by the two samples' send times) the
+sample that the last command used is than the newest sample *that could reach the site* by then.
+Without a cap every sample sent could, so that is the newest sent. With the cap the router drops
+all but one sample in 20 ms by design, and a command can only use a sample that reached the site;
+what counts for the operator is whether the site used the newest of those, so the reference is
+the newest sample the capped stream delivered: the samples that a second session of this process
+receives through the same router (the cap on the station's ingress decides for every subscriber;
+the egress backstop at 100 a second never drops a sample that one let through), sent by the
+state's time. A sample held up in the router or in the site's transport, or one that reached the
+site and waited there, counts as lag; a sample the cap dropped does not. The lag behind the newest
+sample sent, which the cap alone makes up to 20 ms, is reported beside it
+(``used_sample_lag_vs_sent_*``).
 
 The samples go out with the station's QoS (real-time, express, dropped under congestion): a
 sample that the router or the site's transport drops is one fewer to supersede.
@@ -28,6 +46,7 @@ from __future__ import annotations
 
 import collections
 import json
+import os
 import subprocess
 import sys
 import time
@@ -54,6 +73,8 @@ MAX_LAG_P99_MS = 10.0
 MAX_ESTOP_LATENCY_MS = 20.0
 #: the site's deadline misses during the flood against a bare loop's in the same run
 MAX_MISS_TO_IDLE = 2.0
+#: hand payloads the site may take in above the cap (its counters are read from its log every 20 ms)
+CAP_TOLERANCE = 1.05
 
 
 @dataclass
@@ -156,6 +177,26 @@ class Flooder:
         self.pub.undeclare()
 
 
+class Delivered:
+    """The ``seq`` of every hand sample that the router hands to a session of its own: what the
+    capped stream delivered (module docstring)."""
+
+    def __init__(self, endpoint: str, robot: str):
+        self.seqs: list[int] = []
+        self.session = zsession.open_session(zsession.ZenohSettings(connect=[endpoint]))
+        self._sub = self.session.declare_subscriber(keys.hand(robot), self._on_hand)
+
+    def _on_hand(self, sample) -> None:
+        self.seqs.append(msgpack.unpackb(sample.payload.to_bytes())["seq"])
+
+    def sorted(self) -> np.ndarray:
+        return np.unique(np.array(self.seqs, dtype=np.int64))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
 def _miss_pct(c0: dict, c1: dict) -> float | None:
     cycles = c1["cycles"] - c0["cycles"]
     return round(100.0 * (c1["overruns"] - c0["overruns"]) / cycles, 3) if cycles > 0 else None
@@ -165,14 +206,15 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
     """Baseline at 30 Hz, then the flood; the measured figures (module docstring)."""
     tel = live.telemetry
     flooder = Flooder(live.session, live.robot)
+    delivered = Delivered(live.endpoint, live.robot) if live.cap_hz is not None else None
     probes = None
-    site_pid = live.site.proc.pid
+    pids = {"site": live.site.proc.pid, "router": live.router.proc.pid, "flooder": os.getpid()}
     try:
         t_start = time.time()
         flooder.stream(t_start, max(1.0, config.baseline_s))  # the site starts tracking here
         c_base0 = live.counters()
         flooder.stream(t_start, config.baseline_s)
-        c0, cpu0 = live.counters(), cpu_s(site_pid)
+        c0, cpu0 = live.counters(), {name: cpu_s(pid) for name, pid in pids.items()}
         # the flood: batches of rate·BATCH_S samples every BATCH_S
         batch = max(1, round(config.rate_hz * BATCH_S))
         sent_log_t, sent_log_seq, rss = [], [], []
@@ -197,7 +239,7 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
             if elapsed >= config.seconds:
                 if t1 is None:  # the flood's measured part ends; e-stops sent into the going flood
                     t1 = time.time()
-                    c1, cpu1 = live.counters(), cpu_s(site_pid)
+                    c1, cpu1 = live.counters(), {name: cpu_s(pid) for name, pid in pids.items()}
                     rss.append((round(elapsed, 2), live.rss_kib()))
                     sent = flooder.seq + 1 - seq0
                 probes.poll()
@@ -214,21 +256,35 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         flooder.close()
         if probes is not None:
             probes.close()
+        if delivered is not None:
+            delivered.close()
     alive = live.site.alive()
     code = live.stop_site()
-    lag_ms = _lags_ms(states, np.array(sent_log_t), np.array(sent_log_seq), config.rate_hz)
+    sent_t, sent_seq = np.array(sent_log_t), np.array(sent_log_seq)
+    delivered_seqs = None if delivered is None else delivered.sorted()
+    lag_ms = _lags_ms(states, sent_t, sent_seq, delivered_seqs)
+    lag_vs_sent_ms = lag_ms if delivered is None else _lags_ms(states, sent_t, sent_seq, None)
     estops = probes.latencies_ms(1.0 / live.rate_hz)
     holds = _holds(live.jsonl_records(), t0, t1, LinkConfig().timeout_s)
     growth = {name: _growth_pct(rss, name) for name in ("site", "router")}
     delta = {name: c1[name] - c0[name] for name in ("accepted", "superseded", "unexamined", "rejected", "cycles")}
+    received = c1["received"]["hand"] - c0["received"]["hand"]
     miss_pct = _miss_pct(c0, c1)
     per_second = len(lag_ms) // max(1, round(config.seconds))  # the lags of one second of the flood
+    cpu_pct = {name: None if cpu0[name] is None or cpu1[name] is None else round(100.0 * (cpu1[name] - cpu0[name]) / (t1 - t0), 1)
+               for name in pids}
     return {
         "config": {"rate_hz": config.rate_hz, "seconds": config.seconds, "baseline_s": config.baseline_s,
                    "estop_probes": config.estop_probes, "rt_priority": config.rt_priority},
+        "cap_hz": live.cap_hz,
         "samples_sent": sent,
+        "flood_s": round(t1 - t0, 3),
         "rate_achieved_hz": round(sent / (t1 - t0), 1),
-        "site_received": c1["received"]["hand"] - c0["received"]["hand"],
+        "site_received": received,
+        "site_received_hz": round(received / (t1 - t0), 1),
+        # what the capped stream delivered to this process's second session during the flood
+        "delivered_seen": None if delivered_seqs is None else int(np.count_nonzero(
+            (delivered_seqs >= seq0) & (delivered_seqs < seq0 + sent))),
         "site_accepted": delta["accepted"],
         "site_superseded": delta["superseded"],
         "site_unexamined": delta["unexamined"],
@@ -238,19 +294,23 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         "deadline_miss_baseline_pct": _miss_pct(c_base0, c0),
         "idle_loop_miss_pct": idle_result["miss_pct"],
         "idle_loop": idle_result,
-        "deadline_miss_to_idle_ratio": None if miss_pct is None or not idle_result["miss_pct"]
-        else round(miss_pct / idle_result["miss_pct"], 2),
+        "deadline_miss_to_idle_ratio": _ratio(miss_pct, idle_result["miss_pct"]),
+        "deadline_miss_baseline_to_idle_ratio": _ratio(_miss_pct(c_base0, c0), idle_result["miss_pct"]),
         "estop_latency_ms": estops,
         "estop_latency_median_ms": percentile(np.array([x for x in estops if x is not None]), 50),
         "estop_latency_max_ms": None if None in estops else max(estops, default=None),
         "overruns": c1["overruns"] - c0["overruns"],
-        "site_cpu_pct": None if cpu0 is None or cpu1 is None else round(100.0 * (cpu1 - cpu0) / (t1 - t0), 1),
+        "site_cpu_pct": cpu_pct["site"],
+        "router_cpu_pct": cpu_pct["router"],
+        "flooder_cpu_pct": cpu_pct["flooder"],
         # the flooder's own longest pause between two batches (this process descheduled, a GC)
         "flooder_max_gap_ms": round(float(np.max(np.diff(sent_log_t))) * 1e3, 2) if len(sent_log_t) > 1 else None,
         "used_sample_lag_median_ms": percentile(lag_ms, 50),
         "used_sample_lag_p99_ms": percentile(lag_ms, 99),
         "used_sample_lag_first_second_median_ms": percentile(lag_ms[:per_second], 50),
         "used_sample_lag_last_second_median_ms": percentile(lag_ms[-per_second:], 50),
+        "used_sample_lag_vs_sent_median_ms": percentile(lag_vs_sent_ms, 50),
+        "used_sample_lag_vs_sent_p99_ms": percentile(lag_vs_sent_ms, 99),
         "last_sample_used_after_flood": used_last,
         "holds_with_samples_arriving": holds["with_samples_arriving"],
         "holds_with_nothing_arriving": holds["with_nothing_arriving"],
@@ -261,6 +321,10 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         "site_alive_at_end": alive,
         "site_exit_code": code,
     }
+
+
+def _ratio(value: float | None, idle: float | None) -> float | None:
+    return None if value is None or not idle else round(value / idle, 2)
 
 
 def _holds(records: list[dict], t0: float, t1: float, timeout_s: float) -> dict[str, int]:
@@ -279,14 +343,26 @@ def _holds(records: list[dict], t0: float, t1: float, timeout_s: float) -> dict[
     return out
 
 
-def _lags_ms(states, sent_t: np.ndarray, sent_seq: np.ndarray, rate_hz: float) -> np.ndarray:
-    """Per telemetry state: how far (ms at ``rate_hz``) the sample the last command used was
-    behind the newest sample sent by then."""
+def _lags_ms(states, sent_t: np.ndarray, sent_seq: np.ndarray, delivered: np.ndarray | None) -> np.ndarray:
+    """Per telemetry state: how far (ms, by the send times) the sample the last command used was
+    behind the newest sample sent by then that could reach the site: the newest sent
+    (``delivered`` None), or the newest of the sorted ``delivered`` seqs (module docstring).
+    ``sent_t`` and ``sent_seq``: each batch's send time and its last ``seq``."""
+    def sent_at(seq: int) -> float:
+        return float(sent_t[min(int(np.searchsorted(sent_seq, seq, side="left")), len(sent_t) - 1)])
+
     lags = []
     for s in states:
         i = int(np.searchsorted(sent_t, s.t, side="right")) - 1
-        if i >= 0 and s.hand_seq is not None:
-            lags.append(max(0, int(sent_seq[i]) - s.hand_seq) / rate_hz * 1e3)
+        if i < 0 or s.hand_seq is None:
+            continue
+        newest = int(sent_seq[i])
+        if delivered is not None:
+            j = int(np.searchsorted(delivered, newest, side="right")) - 1
+            if j < 0:
+                continue
+            newest = int(delivered[j])
+        lags.append(max(0.0, sent_at(newest) - sent_at(s.hand_seq)) * 1e3)
     return np.array(lags)
 
 
@@ -311,7 +387,13 @@ def failures(result: dict, targets: bool = True) -> list[str]:
              f"modes during the flood: {r['modes']}, {r['holds_with_samples_arriving']} holds while samples arrived")
     need(r["site_rejected"] == 0, f"{r['site_rejected']} valid samples rejected")
     need(r["site_accepted"] <= r["site_cycles"], f"{r['site_accepted']} samples stepped in {r['site_cycles']} cycles")
-    need(r["site_received"] >= 0.5 * r["samples_sent"], f"only {r['site_received']} of {r['samples_sent']} arrived")
+    if r["cap_hz"] is None:
+        need(r["site_received"] >= 0.5 * r["samples_sent"], f"only {r['site_received']} of {r['samples_sent']} arrived")
+    else:  # the cap lets about one sample in 1/cap_hz through, no more
+        need(r["site_received_hz"] <= CAP_TOLERANCE * r["cap_hz"],
+             f"{r['site_received_hz']} hand samples a second reached the site through a cap of {r['cap_hz']:g}")
+        need(r["site_received_hz"] >= 0.5 * r["cap_hz"],
+             f"only {r['site_received_hz']} hand samples a second reached the site (cap {r['cap_hz']:g})")
     need(len(r["estop_latency_ms"]) == r["config"]["estop_probes"] and None not in r["estop_latency_ms"],
          f"e-stops sent into the flood did not all show ESTOP: {r['estop_latency_ms']}")
     need(r["last_sample_used_after_flood"], "the last sample sent was not the one used")
