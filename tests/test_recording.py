@@ -3,7 +3,9 @@
 A short distributed run (router, ``hmi-site``, ``hmi-station --source synthetic:wave``, an E-stop
 from this test) is recorded by an ``hmi-record`` process and read back with the ``mcap`` reader;
 then ``hmi-replay`` drives a fresh site from the recording and that site goes through the same
-modes.
+modes. The router has no cap on the hand stream: the recorder is under test, and the cap drops a
+real station's sample that follows the previous one by less than 20 ms (a frame that catches up
+after a slow one), which the recorder then never sees.
 """
 
 from __future__ import annotations
@@ -95,16 +97,16 @@ def read_mcap(path) -> dict[str, list[tuple[str, dict, int, int]]]:
 
 
 @pytest.fixture
-def zs(router_endpoint):
+def zs(uncapped_router_endpoint):
     """A Zenoh client session of the test on the router."""
-    z = session.open_session(session.ZenohSettings(connect=[router_endpoint]))
+    z = session.open_session(session.ZenohSettings(connect=[uncapped_router_endpoint]))
     yield z
     z.close()
 
 
 @pytest.mark.slow
-def test_record_a_distributed_run_and_replay_it_into_a_site(router_endpoint, zs, tmp_path):
-    connect = ["--connect", router_endpoint]
+def test_record_a_distributed_run_and_replay_it_into_a_site(uncapped_router_endpoint, zs, tmp_path):
+    connect = ["--connect", uncapped_router_endpoint]
     mcap_path = tmp_path / "session.mcap"
     original = Modes(zs, ROBOT)
     recorder = Process("hmi-record", ["--robot", ROBOT, "--out", str(mcap_path), *connect],

@@ -109,6 +109,7 @@ def test_site_follows_a_hand_over_zenoh_and_holds_when_the_station_dies(router_e
         for payload in (b"not msgpack", b"\x81\xa1v\x92\x01\x00", messages.EStop(
                 seq=1, t=time.time(), engage=True, source="test").encode()):
             junk.put(payload)  # garbage, a map without fields, a wrong type: dropped and counted
+            time.sleep(1.0 / RATE_HZ)  # at the camera's rate: the router's cap passes one in 20 ms
         station = subprocess.Popen([sys.executable, __file__, "--connect", router_endpoint, "--robot", ROBOT],
                                    stdout=subprocess.PIPE, text=True, start_new_session=True)
         assert json.loads(station.stdout.readline()) == {"ready": True}

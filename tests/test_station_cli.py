@@ -98,7 +98,9 @@ def test_station_publishes_hand_samples_through_a_router(router_endpoint, tmp_pa
         client.close()
     with lock:
         got, kinds = list(samples), list(presence)
-    assert len(got) >= 50  # express, real-time samples over loopback: practically none lost
+    # express, real-time samples over loopback: practically none lost; the shipped router's cap drops
+    # only a sample that follows the previous one by less than 20 ms (a frame caught up after a slow one)
+    assert len(got) >= 50
     # --frames 60: 60 frames processed, one sample each; the real-time source numbers its frames by
     # the wall clock at 30 fps and skips the ones a slow station missed, as a camera does
     assert [s.seq for s in got] == sorted(s.seq for s in got) and got[-1].seq <= 59

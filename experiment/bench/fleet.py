@@ -1,7 +1,10 @@
 """``hmi-bench fleet``: N station/site pairs through one router.
 
 For each N of ``--robots`` (default 1,5,20,50) one real ``hmi-router`` on loopback carries N
-robots' traffic: per robot a ``HandSample`` stream at 30 Hz (station → site, the hand QoS, the
+robots' traffic (without the shipped cap on the hand stream: the lightweight stations are one
+thread that puts every robot's samples on a schedule, and when it falls behind it catches up by
+putting a robot's next sample less than 20 ms after the last, which the cap would drop and this
+benchmark count as lost): per robot a ``HandSample`` stream at 30 Hz (station → site, the hand QoS, the
 station's liveliness token) and a ``RobotState`` stream at 50 Hz (site → station). The first
 ``--real-sites`` robots (default 2) are driven by real ``hmi-site`` processes (simulated arm,
 500 Hz loop, their own telemetry; no camera stream); every other robot's site is a lightweight
@@ -179,7 +182,7 @@ def run(args: argparse.Namespace) -> dict:
     runs: dict[int, list[dict]] = {n: [] for n in sizes}
     bare_runs = []
     with tempfile.TemporaryDirectory(prefix="hmi-fleet-") as tmp, \
-            Router(listen=[endpoint], log_file=Path(tmp) / "router.log") as router:
+            Router(listen=[endpoint], log_file=Path(tmp) / "router.log", capped=False) as router:
         for i in range(args.repeats):
             bare_runs.append(measure(router, endpoint, 1, 0, args.duration_s, False, Path(tmp)))
             log.info("bare stack: %s", bare_runs[-1])
