@@ -4,7 +4,8 @@ real router (``experiment.hardening.flood``).
 Router and site (simulated arm) run as subprocesses on a free loopback port, the router with the
 shipped ``deploy/router.json5``, which caps the hand stream at 50 samples a second from each station
 (``--uncapped``: the same router without the cap, to measure the site's own intake against the
-whole flood). The JSON has the rate achieved, the cap (``cap_hz``, null without) and the rate of
+whole flood; ``--flooder-nice 19``: the flooding thread yields the CPU to the rest, to tell what the
+sender's own CPU costs the site on a small machine). The JSON has the rate achieved, the cap (``cap_hz``, null without) and the rate of
 hand samples that reached the site (``site_received_hz``, from its own counters), the site's
 deadline misses during the flood and during a 30 Hz baseline against a bare loop's in the same run
 (and their ratios), how many samples it accepted, superseded and actually stepped with, how far
@@ -32,6 +33,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rt-priority", type=int, default=0, metavar="N",
                         help="the site's (and the idle loop's) SCHED_FIFO priority, hmi-site --rt-priority "
                         "(default 0: the normal scheduler)")
+    parser.add_argument("--flooder-nice", type=int, default=0, metavar="N",
+                        help="nice value of the flooding thread during the flood (default 0; 19: the site, the "
+                        "router and the idle loop get the CPU first), to tell the sender's own CPU from the rest")
     parser.add_argument("--uncapped", action="store_true",
                         help="run the router without the shipped cap on the hand stream (the whole flood reaches the site)")
     parser.add_argument("--out", default=None, metavar="DIR",
@@ -40,14 +44,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> dict:
     if not 30.0 <= args.rate <= 200_000.0 or not 1.0 <= args.seconds <= 3600.0 or not 0.0 < args.baseline <= 600.0 \
-            or not 0 <= args.rt_priority <= 99:
+            or not 0 <= args.rt_priority <= 99 or not 0 <= args.flooder_nice <= 19:
         raise SystemExit("hmi-bench flood: --rate within 30..200000, --seconds within 1..3600, --baseline within (0, 600], "
-                         "--rt-priority within 0..99")
+                         "--rt-priority within 0..99, --flooder-nice within 0..19")
     with tempfile.TemporaryDirectory(prefix="hmi-flood-") as tmp:
         out = Path(args.out or tmp)
         with LiveSite(out, "flood0", ["--rt-priority", str(args.rt_priority)], capped=not args.uncapped) as live:
             result = flood.run_flood(live, flood.FloodConfig(args.rate, args.seconds, args.baseline,
-                                                             rt_priority=args.rt_priority))
+                                                             rt_priority=args.rt_priority,
+                                                             flooder_nice=args.flooder_nice))
         result["failures"] = flood.failures(result)
         result["passed"] = not result["failures"]
         result["targets"] = {"deadline_miss_pct_max": flood.MAX_MISS_PCT, "rss_growth_pct_max": flood.MAX_RSS_GROWTH_PCT,

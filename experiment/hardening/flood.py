@@ -49,6 +49,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -86,6 +87,9 @@ class FloodConfig:
     estop_probes: int = 5
     #: SCHED_FIFO priority of the idle loop, the site's own (``--rt-priority``; 0: normal scheduler)
     rt_priority: int = 0
+    #: nice value of the flooding thread (this process's main thread) once the flood starts, so that
+    #: the site, the router and the idle loop get the CPU first (0: as it is)
+    flooder_nice: int = 0
 
 
 class EStopProbes:
@@ -222,6 +226,8 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         seq0 = flooder.seq + 1
         idle = subprocess.Popen([sys.executable, "-m", "experiment.bench.idle_loop", "--rate", str(live.rate_hz),
                                  "--seconds", str(config.seconds), "--rt-priority", str(config.rt_priority)], stdout=subprocess.PIPE, text=True)
+        if config.flooder_nice:  # this thread only: the idle loop has started, Zenoh's threads keep theirs
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), config.flooder_nice)
         t0 = time.time()
         mono0 = time.perf_counter()
         k = 0
@@ -275,7 +281,8 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
                for name in pids}
     return {
         "config": {"rate_hz": config.rate_hz, "seconds": config.seconds, "baseline_s": config.baseline_s,
-                   "estop_probes": config.estop_probes, "rt_priority": config.rt_priority},
+                   "estop_probes": config.estop_probes, "rt_priority": config.rt_priority,
+                   "flooder_nice": config.flooder_nice},
         "cap_hz": live.cap_hz,
         "samples_sent": sent,
         "flood_s": round(t1 - t0, 3),
