@@ -41,6 +41,7 @@ CASES = [
     ("hmi-demo", ["--seed", "-1"], "--seed"),
     ("hmi-demo", ["--out", "/proc/no/such/dir"], "--out"),
     ("hmi-bench", ["flood", "--rate", "5"], "--rate"),
+    ("hmi-bench", ["flood", "--flooder-nice", "20"], "--flooder-nice"),
     ("hmi-bench", ["fleet", "--robots", "1,0"], "--robots"),
     ("hmi-bench", ["amt-study", "--seeds", "1-5"], "training seeds"),
     ("hmi-bench", ["amt-study", "--candidates", "c99"], "unknown candidates"),
