@@ -91,16 +91,19 @@ def test_home_is_clear(name, holding):
 
 @pytest.mark.parametrize("name", URDF_ARMS)
 def test_hulls_are_conservative_and_close_to_the_meshes(name):
-    """Over 15 postures without contact (a mesh's distance is 0 in contact, no depth)."""
-    model, config, diffs = collision_model(name), SafetyConfig(), []
+    """Over 15 postures without contact (a mesh's distance is 0 in contact, no depth); the
+    independent check's own hulls (per geometry) are conservative too."""
+    model, config, diffs, check_diffs = collision_model(name), SafetyConfig(), [], []
     clear = [q for q in postures(name, 400, seed=5) if model.update(q, True, np.inf).min_distance_m > 0]
     for q in clear[:15]:
         hull = distances(model, q)
-        raw = pair_distances(robot(name), config, model.pairs, q)
+        raw = pair_distances(robot(name), config, model.pairs, q, hulls=False)
+        check_hull = pair_distances(robot(name), config, model.pairs, q)
         diffs += [raw[k] - hull[k] for k in hull]
+        check_diffs += [raw[k] - check_hull[k] for k in hull]
     diffs = np.array(diffs)
     assert len(diffs) == 15 * len(model.pairs)
-    assert diffs.min() > -1e-6  # a hull's distance is never longer than the mesh's
+    assert diffs.min() > -1e-6 and min(check_diffs) > -1e-6  # a hull's distance is never longer than the mesh's
     assert np.median(diffs) < 1e-3 and diffs.max() < 0.03  # UR5: up to 23 mm in the forearm's hollow
 
 
