@@ -101,20 +101,22 @@ def _hand(direction_base, distance_m: float, rotation_base, R_bc: np.ndarray, tu
     return path, u
 
 
-#: (arm, drive) pairs: every drive on every arm, but those where something else stops the arm before
-#: any pair comes within its slow-down margin: the GRB3016, the PUMA 560 and the Panda reaching out
-#: and down with the tool tilted stop at the singularity slow-down (their wrists line up; condition
-#: number 30) with their links 186 mm, 47 mm and 222 mm from the table; the PUMA's tool driven at
-#: its base stops at its joint limits with 50 mm to spare
-CASES = [(arm, drive) for arm in ARMS for drive in DRIVES
-         if (arm, drive) not in {("grb3016", "a_link_down_at_the_table"), ("puma560", "a_link_down_at_the_table"),
-                                 ("panda", "a_link_down_at_the_table"), ("puma560", "tool_at_the_base")}]
+#: a link down at the table, per arm: reaching out and down with the tool tilted out (the UR5's
+#: wrist comes down), or in toward the base and down with the tool tilted in (the forearm comes
+#: down): tilted out, the GRB3016's, the PUMA 560's and the Panda's wrists line up and the
+#: singularity slow-down stops them first
+LINK_DOWN = {"grb3016": ((-1.0, 0.0, -1.0), 0.8, (0.0, 0.8, 0.0)), "puma560": ((-1.0, 0.0, -1.0), 0.8, (0.0, 0.8, 0.0)),
+             "panda": ((-1.0, 0.0, -1.0), 0.8, (0.0, 0.8, 0.0))}
+#: (arm, drive) pairs: every drive on every arm but the PUMA 560's tool at its base, which its
+#: joint limits stop with 50 mm to spare before any pair comes within its slow-down margin
+CASES = [(arm, drive) for arm in ARMS for drive in DRIVES if (arm, drive) != ("puma560", "tool_at_the_base")]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("arm, drive", CASES)
 def test_a_drive_at_the_cell_or_the_arm_stops_short_and_backs_off_freely(arm, drive):
-    direction, distance_m, rotation = DRIVES[drive]
+    direction, distance_m, rotation = LINK_DOWN.get(arm, DRIVES[drive]) if drive == "a_link_down_at_the_table" \
+        else DRIVES[drive]
     config = _config()
     rig = Rig(robot=arm_model(arm), mapping="direct", camera=False, config=config)
     path, u = _hand(direction, distance_m, rotation, rig.R_bc)
