@@ -158,7 +158,7 @@ class SiteController:
             ik = self.ik
             dq_target = ik.solve(self._q_cmd, pose_error(pose, self._virtual), twist_ff)
             dq_target = self.safety.filter(self._q_cmd, ik.jacobian, dq_target, self.gripper_closed, ik.at_joint_limit)
-            if self.safety.holds_back:  # what the safety stage held back is dropped: no wind-up against it
+            if self.safety.holds_back:  # what the damper held back is dropped: no wind-up against an obstacle
                 self._virtual[:] = pose
         else:
             if was_tracking:
