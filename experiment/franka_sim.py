@@ -6,12 +6,18 @@ the loopback address it is given (``127.0.0.N``: one simulator per address). It 
 the simulated arm, so libfranka never misses a cycle, however slowly it runs. It simulates no
 safety behaviour (no limit checks, no reflexes): the site's own limits are what keep the arm in.
 
+A real FR3's controller is a computer of its own, which the site's load never slows; franky-sim
+shares the host with the site under test, and at the normal priority a busy host paused its
+state for up to 0.6 s (a robot that does not answer). As root it runs at nice :data:`SIM_NICE`, so
+that the site's processes do not starve the arm they are tested against.
+
 Used by the tests (``tests/franka_support.py``) and the benchmark, as :class:`~experiment.processes.Router` is.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import random
 import signal
 import socket
@@ -24,6 +30,8 @@ from experiment.processes import wait_for_port
 log = logging.getLogger("hmi.franka_sim")
 
 ROBOT_PORT, GRIPPER_PORT = 1337, 1338
+#: franky-sim's nice value when started as root (module docstring)
+SIM_NICE = -10
 
 
 def free_loopback_host() -> str:
@@ -52,7 +60,8 @@ class FrankySim:
         script = Path(sys.executable).with_name("franky-sim")
         out = open(self.log_file, "ab") if self.log_file else subprocess.DEVNULL
         # always --simulator mujoco: the default ("auto") tries Genesis first and exits without it
-        self.proc = subprocess.Popen([sys.executable, str(script), "--simulator", "mujoco", "--hostname", self.host],
+        nice = ["nice", "-n", str(SIM_NICE)] if os.geteuid() == 0 else []
+        self.proc = subprocess.Popen([*nice, sys.executable, str(script), "--simulator", "mujoco", "--hostname", self.host],
                                      stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         if out is not subprocess.DEVNULL:
             out.close()
