@@ -1,5 +1,6 @@
 """The arm's collision model: how far its links, its tool and a held object are from each other,
-the table and the cell's obstacles, and how fast each distance changes; one call per cycle.
+the table and the cell's obstacles, and how fast each distance changes; one call per cycle, for
+the pairs that call asks for.
 
 **Geometry** (metres, robot base frame):
 
