@@ -14,8 +14,6 @@ import statistics
 from dataclasses import asdict
 from pathlib import Path
 
-from scipy import stats
-
 from experiment.trial import TrialResult
 
 #: The paper's results (§6.2, Fig. 8, Table 2): "ours" is AMT, the baseline is position control
@@ -36,6 +34,8 @@ STYLES = {"amt": "-", "direct": ":", "position": "--"}
 def mean_interval(values: list[float], confidence: float = 0.95) -> list[float]:
     """Percentile bootstrap interval of the mean (Efron & Tibshirani 1993; ``scipy.stats.bootstrap``,
     ``BOOTSTRAP_RESAMPLES`` resamples, seeded: the same trials give the same interval)."""
+    from scipy import stats  # imported here, not at the top: it is most of hmi-demo's start-up (~1 s)
+
     if len(values) < 2 or min(values) == max(values):
         return [round(statistics.fmean(values), 3)] * 2
     ci = stats.bootstrap((values,), statistics.fmean, confidence_level=confidence, vectorized=False,

@@ -40,8 +40,8 @@ from operator_station.jsonl import JsonlWriter
 from operator_station.pipeline import StationPipeline
 from operator_station.publisher import HandPublisher
 from operator_station.runner import StationRunner
-from operator_station.view.server import DEFAULT_ADDRESS as DEFAULT_VIEW
-from operator_station.view.server import open_view, parse_address
+from operator_station.view.address import DEFAULT_ADDRESS as DEFAULT_VIEW
+from operator_station.view.address import parse_address
 from shared import config as shared_config
 from shared import keys
 from shared import session as zsession
@@ -209,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
                     source.on_outage.append(reporter.report)
                 log.info("publishing HandSample on %s", publisher.key)
             if args.view is not None:
+                # imported here, not at the top: aiohttp is a third of the station's start-up, and --no-view needs none
+                from operator_station.view.server import open_view
+
                 operator_view = open_view(args.view, session, config.robot, config.camera.color)
                 if operator_view is not None:
                     runner.own(operator_view)

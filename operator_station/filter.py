@@ -48,7 +48,7 @@ the k updates it takes part in; k = 1 is the ordinary bootstrap PF). A particle'
 positions in past frames are its own (resampling copies them with the particle), not a
 back-extrapolation of its velocity: the latter makes lagging particles look best and
 the filter unstable. Systematic
-resampling (``filterpy.monte_carlo.systematic_resample``) when N_eff = 1/Σw² falls below
+resampling (:func:`systematic_resample`, filterpy's algorithm) when N_eff = 1/Σw² falls below
 ``resample_threshold · N``. Vectorised over particles and markers.
 
 ``KalmanBaseline`` — ``filterpy.kalman.KalmanFilter`` per marker, same CV model
@@ -61,9 +61,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
-from filterpy.monte_carlo import systematic_resample
 
 from operator_station.config import FilterConfig
 
@@ -81,6 +78,15 @@ class FilterEstimate:
     bridged: np.ndarray
     lost: np.ndarray
     tracking: bool
+
+
+def systematic_resample(weights: np.ndarray) -> np.ndarray:
+    """Indexes of the particles kept by systematic resampling of ``weights`` (N,): the algorithm and
+    the one draw from numpy's global RNG of ``filterpy.monte_carlo.systematic_resample`` (same
+    indexes), vectorised, and without importing filterpy, whose package imports scipy.stats (~1 s)."""
+    n = len(weights)
+    positions = (np.random.random() + np.arange(n)) / n
+    return np.minimum(np.searchsorted(np.cumsum(weights), positions, side="right"), n - 1)
 
 
 def measurement_sigma(config: FilterConfig, z_m: np.ndarray) -> np.ndarray:
@@ -183,7 +189,7 @@ class ParticleFilter(_MarkerFilter):
         super().__init__(config)
         n, k = config.n_particles, config.window_k
         self.rng = np.random.default_rng(config.seed)
-        np.random.seed(config.seed)  # filterpy's systematic_resample draws from numpy's global RNG
+        np.random.seed(config.seed)  # systematic_resample draws from numpy's global RNG, as filterpy's does
         self.accel = np.asarray(config.accel_noise_m_s2, dtype=float)[:, None, None]
         self.particles = np.zeros((3, 3, n, 2))    # (marker, axis, particle, [p, v])
         self.weights = np.full((3, 3, n), 1.0 / n)
@@ -258,6 +264,9 @@ class KalmanBaseline(_MarkerFilter):
     """filterpy Kalman filter per marker with the same CV model (the baseline)."""
 
     def __init__(self, config: FilterConfig) -> None:
+        # imported here, not at the top: filterpy imports scipy.stats (~1 s), and only this filter needs it
+        from filterpy.kalman import KalmanFilter
+
         super().__init__(config)
         self.kfs = []
         for _ in range(3):
@@ -272,6 +281,8 @@ class KalmanBaseline(_MarkerFilter):
 
     def _model(self, m: int, dt: float, decay: float) -> tuple[np.ndarray, np.ndarray]:
         """(F, Q) of marker ``m`` over ``dt`` with velocity factor ``decay``."""
+        from filterpy.common import Q_discrete_white_noise  # not at the top: see __init__
+
         F = np.eye(6)
         F[:3, 3:] = decay * dt * np.eye(3)
         F[3:, 3:] = decay * np.eye(3)

@@ -26,9 +26,10 @@ from operator_station.config import StationConfig
 from operator_station.pipeline import StationPipeline
 from operator_station.config import ViewConfig
 from operator_station.sim.source import SyntheticSource
+from operator_station.view.address import parse_address
 from operator_station.view.remote_site import RemoteSite
 from operator_station.view.render import render
-from operator_station.view.server import OperatorView, open_view, parse_address
+from operator_station.view.server import OperatorView, open_view
 from operator_station.view.speed import SpeedMeter
 from robot_site.config import EECameraConfig
 from robot_site.loader import load_robot

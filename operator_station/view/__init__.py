@@ -1,6 +1,7 @@
 """The operator view: a live web page at the station (README, "Operator view").
 
-``server`` (``OperatorView``, ``open_view``: the aiohttp server and pipeline consumer), ``render``
-(the annotated station image), ``push`` (one browser's newest-value slots), ``remote_site`` (the
-arm in 3D and the EE camera, from Zenoh), ``speed`` (``SpeedMeter``) and ``static/`` (the page).
+``server`` (``OperatorView``, ``open_view``: the aiohttp server and pipeline consumer), ``address``
+(``--view HOST:PORT``), ``render`` (the annotated station image), ``push`` (one browser's
+newest-value slots), ``remote_site`` (the arm in 3D and the EE camera, from Zenoh), ``speed``
+(``SpeedMeter``) and ``static/`` (the page).
 """

@@ -42,7 +42,6 @@ each ``ee_frame`` text its EE camera JPEG), ``POST /api/estop`` and ``POST
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import collections
 import json
@@ -69,19 +68,9 @@ from shared.session import declare_publisher
 
 log = logging.getLogger("hmi.station.view")
 
-DEFAULT_ADDRESS = "127.0.0.1:8080"
 STATIC_DIR = Path(__file__).with_name("static")
 KINDS = ("color", "depth")
 ESTOP_SOURCE = "station-view"
-
-
-def parse_address(text: str) -> tuple[str, int]:
-    """``HOST:PORT`` (``[::1]:8080`` for IPv6) → (host, port); an argparse ``type``."""
-    host, sep, port = text.rpartition(":")
-    host = host.strip("[]")
-    if not sep or not host or not port.isdigit() or int(port) > 65535:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT (e.g. {DEFAULT_ADDRESS}), got {text!r}")
-    return host, int(port)
 
 
 def _num(x, digits: int = 4) -> float | None:
