@@ -48,7 +48,7 @@ the k updates it takes part in; k = 1 is the ordinary bootstrap PF). A particle'
 positions in past frames are its own (resampling copies them with the particle), not a
 back-extrapolation of its velocity: the latter makes lagging particles look best and
 the filter unstable. Systematic
-resampling (:func:`systematic_resample`, filterpy's algorithm) when N_eff = 1/Σw² falls below
+resampling (``filterpy.monte_carlo.systematic_resample``) when N_eff = 1/Σw² falls below
 ``resample_threshold · N``. Vectorised over particles and markers.
 
 ``KalmanBaseline`` — ``filterpy.kalman.KalmanFilter`` per marker, same CV model
@@ -78,15 +78,6 @@ class FilterEstimate:
     bridged: np.ndarray
     lost: np.ndarray
     tracking: bool
-
-
-def systematic_resample(weights: np.ndarray) -> np.ndarray:
-    """Indexes of the particles kept by systematic resampling of ``weights`` (N,): the algorithm and
-    the one draw from numpy's global RNG of ``filterpy.monte_carlo.systematic_resample`` (same
-    indexes), vectorised, and without importing filterpy, whose package imports scipy.stats (~1 s)."""
-    n = len(weights)
-    positions = (np.random.random() + np.arange(n)) / n
-    return np.minimum(np.searchsorted(np.cumsum(weights), positions, side="right"), n - 1)
 
 
 def measurement_sigma(config: FilterConfig, z_m: np.ndarray) -> np.ndarray:
@@ -189,7 +180,12 @@ class ParticleFilter(_MarkerFilter):
         super().__init__(config)
         n, k = config.n_particles, config.window_k
         self.rng = np.random.default_rng(config.seed)
-        np.random.seed(config.seed)  # systematic_resample draws from numpy's global RNG, as filterpy's does
+        # imported where a filter is built: filterpy's package imports scipy.stats (~1 s), which
+        # the station's --help and its refusal of bad arguments need not wait for
+        from filterpy.monte_carlo import systematic_resample
+
+        self._resample = systematic_resample
+        np.random.seed(config.seed)  # filterpy's systematic_resample draws from numpy's global RNG
         self.accel = np.asarray(config.accel_noise_m_s2, dtype=float)[:, None, None]
         self.particles = np.zeros((3, 3, n, 2))    # (marker, axis, particle, [p, v])
         self.weights = np.full((3, 3, n), 1.0 / n)
@@ -249,7 +245,7 @@ class ParticleFilter(_MarkerFilter):
         n_eff = 1.0 / np.sum(w * w, axis=2)                                   # (M, 3)
         for j, axis in zip(*np.nonzero(n_eff < self.config.resample_threshold * self.config.n_particles)):
             m = ms[j]
-            idx = systematic_resample(self.weights[m, axis])
+            idx = self._resample(self.weights[m, axis])
             self.particles[m, axis] = self.particles[m, axis, idx]
             self.trajectory[m, axis] = self.trajectory[m, axis, idx]
             self.weights[m, axis] = 1.0 / self.config.n_particles

@@ -60,7 +60,7 @@ def test_a_running_site_survives_fuzz_and_keeps_tracking_the_station(tmp_path):
     # process and takes a core at 4,000/s, which on a machine 2-3x slower starves the site it
     # tests. The 5,000/s campaign is the benchmark's (``hmi-bench fuzz``). The router has no cap on the
     # hand stream here: the site's decoder is under test, and the cap would let one payload in 20 ms through.
-    with LiveSite(tmp_path, "fuzzt", ["--mapping", "direct"], capped=False) as live:
+    with LiveSite(tmp_path, "fuzzt", fuzz.site_args(tmp_path), capped=False) as live:
         result = fuzz.run_fuzz(live, fuzz.FuzzConfig(messages=6_000, rate_hz=1000.0, seed=7))
     problems = fuzz.failures(result)
     assert problems == [], f"{problems}\n{result}\n{(tmp_path / 'site.log').read_text()[-3000:]}"

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from experiment.bench import tracking as bench_tracking
-from operator_station import filter as marker_filter
 from operator_station.config import FilterConfig
 from operator_station.filter import KalmanBaseline, ParticleFilter, RawMeasurement, make_filter
 
@@ -55,23 +54,12 @@ def test_pf_converges_and_smooths(k):
     assert np.allclose(mean_velocity, [[0.15, -0.05, 0.1], [0.15, -0.05, 0.12], [0.1, -0.05, 0.1]], atol=0.02)
 
 
-def test_systematic_resample_is_filterpys():
-    """The same indexes as filterpy's systematic_resample from the same global RNG state."""
-    from filterpy.monte_carlo import systematic_resample
+def test_pf_resamples_with_filterpy(monkeypatch):
+    import filterpy.monte_carlo
 
-    rng = np.random.default_rng(3)
-    for weights in [rng.random(150) ** 8, np.eye(150)[17], np.full(150, 1 / 150), rng.random(10)]:
-        weights = weights / weights.sum()
-        np.random.seed(11)
-        expected = systematic_resample(weights)
-        np.random.seed(11)
-        np.testing.assert_array_equal(marker_filter.systematic_resample(weights), expected)
-
-
-def test_pf_resamples_systematically(monkeypatch):
     calls = []
-    real = marker_filter.systematic_resample
-    monkeypatch.setattr(marker_filter, "systematic_resample", lambda w: calls.append(len(w)) or real(w))
+    real = filterpy.monte_carlo.systematic_resample
+    monkeypatch.setattr(filterpy.monte_carlo, "systematic_resample", lambda w: calls.append(len(w)) or real(w))
     t, _, z = _trajectory(20)
     pf = ParticleFilter(FilterConfig())
     _run(pf, t, z)

@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> dict:
         raise SystemExit("hmi-bench fuzz: --messages must be >= 1 and --rate within 1..100000")
     with tempfile.TemporaryDirectory(prefix="hmi-fuzz-") as tmp:
         out = Path(args.out or tmp)
-        with LiveSite(out, "fuzz0", ["--mapping", "direct"], capped=False) as live:
+        with LiveSite(out, "fuzz0", fuzz.site_args(out), capped=False) as live:
             result = fuzz.run_fuzz(live, fuzz.FuzzConfig(messages=args.messages, rate_hz=args.rate, seed=args.seed))
         result["failures"] = fuzz.failures(result)
         result["passed"] = not result["failures"]

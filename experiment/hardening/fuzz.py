@@ -31,6 +31,14 @@ site decodes newest first, so the invalid ones older than a good sample in the s
 passed over, not examined); it admitted no hand samples but the station's (or exact replays
 standing in for them); TRACK throughout the campaign and the EE follows each 3 cm move of the hand (direct
 mapping: ``R_console→base · Δhand``) within 1 mm; e-stop engage and release work afterwards.
+
+The site runs the bare direct mapping (:func:`site_args`): its tremor deadband (``amt.v_min_m_s``
+and the like) drops the steps of a window slower than the threshold, so how much of each move's
+start and end it drops depends on the samples' timing, which a loaded host changes (up to 1.5 mm
+of a 3 cm move); without it the EE's move is exactly the hand's. Where this process itself
+stopped sending for :data:`SENDER_GAP_S` or longer (a host that starves it), the site rightly
+holds or drops the gap's motion: a HOLD that follows such a gap is not the site's, and a move
+with one in it is not judged (``moves_skipped_for_sender_gaps``).
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ import math
 import random
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -64,6 +73,17 @@ MOVE_S, STILL_S, SETTLED_WINDOW_S = 1.0, 1.2, 0.25
 LEGIT_RATE_HZ = 30.0
 WILD_S, WILD_RATE_HZ = 2.0, 100.0
 MAX_FOLLOW_ERROR_MM = 1.0
+#: the station's own gap between two samples (s) that makes a HOLD or a move not the site's (3 frames)
+SENDER_GAP_S = 0.1
+
+
+def site_args(out_dir: Path) -> list[str]:
+    """``hmi-site`` arguments of the campaign: the direct mapping without the tremor deadband
+    (module docstring), written to ``out_dir/fuzz-site.toml``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = out_dir / "fuzz-site.toml"
+    config.write_text("[amt]\nv_min_m_s = 0.0\nv_min_depth_m_s = 0.0\nw_min_rad_s = 0.0\nw_min_tilt_rad_s = 0.0\n")
+    return ["--mapping", "direct", "--config", str(config)]
 
 
 @dataclass
@@ -128,6 +148,8 @@ class LegitStation(Sender):
         super().__init__(zs, keys.hand(robot))
         self.token = zs.liveliness().declare_token(keys.alive(robot, "station"))
         self.position = np.array(P0_M)
+        #: the capture time of every sample sent (UNIX s)
+        self.stamps: list[float] = []
 
     def send(self, now: float, position=None, **fields) -> None:
         """Publish the next sample, captured ``now`` at ``position`` (default: the last one)."""
@@ -135,6 +157,12 @@ class LegitStation(Sender):
             self.position = np.asarray(position, float)
         seq = self._next_seq()
         self._put(msgpack.packb({**hand_body(seq, now, self.position), **fields}), seq, now)
+        self.stamps.append(now)
+
+    def gaps(self, t0: float, t1: float) -> list[tuple[float, float]]:
+        """(start, end) of each gap of :data:`SENDER_GAP_S` or longer between samples sent within ``[t0, t1]``."""
+        stamps = [t for t in self.stamps if t0 <= t <= t1]
+        return [(a, b) for a, b in zip(stamps, stamps[1:]) if b - a >= SENDER_GAP_S]
 
     def replay_body(self, now: float) -> dict:
         """A body with the last ``seq`` sent, stamped ``now`` (what the site must refuse)."""
@@ -218,7 +246,8 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
         campaign = tel.between(t0 + 0.1, t1)
         rss1 = live.rss_kib()
         rss_shm = rss_kib(live.site.proc.pid, "RssShmem")
-        result.update(_campaign_figures(tel, t0, t1, sent, fuzzer))
+        gaps = station.gaps(t0 - 1.0, t1)
+        result.update(_campaign_figures(tel, t0, t1, sent, fuzzer, gaps))
 
         log.info("campaign done: %d payloads in %.1f s; wild phase", sent, t1 - t0)
         # wild: the legitimate station itself sends admitted extremes
@@ -254,6 +283,7 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
         "driver_commands": counters.get("commands"),
         "fault_states": sum(s.mode == Mode.FAULT for s in states),
         "campaign_modes": dict(collections.Counter(s.mode for s in campaign)),
+        **dict(zip(("holds_not_after_sender_gaps", "holds_after_sender_gaps"), _holds(campaign, gaps))),
         "site_alive_at_end": alive,
         "site_exit_code": code,
         "site_rss_kib": {"campaign_start": rss0["site"], "campaign_end": rss1["site"], "every_1_s": rss_series,
@@ -262,13 +292,27 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
     return result
 
 
-def _campaign_figures(tel, t0: float, t1: float, sent: int, fuzzer: Fuzzer) -> dict:
-    """Sent counts and the EE's following of each completed move of the square path."""
+def _holds(states, gaps: list[tuple[float, float]]) -> tuple[int, int]:
+    """Entries into HOLD among ``states``: (not after a sender gap, after one). A gap explains a
+    HOLD that the site entered within the dropout timeout after the gap ended or during it."""
+    timeout, counts = LinkConfig().timeout_s, [0, 0]
+    for prev, s in zip(states, states[1:]):
+        if s.mode == Mode.HOLD and prev.mode != Mode.HOLD:
+            counts[any(a <= s.t <= b + timeout + SENDER_GAP_S for a, b in gaps)] += 1
+    return counts[0], counts[1]
+
+
+def _campaign_figures(tel, t0: float, t1: float, sent: int, fuzzer: Fuzzer, gaps: list[tuple[float, float]]) -> dict:
+    """Sent counts and the EE's following of each completed move of the square path that had no
+    sender gap in it (module docstring)."""
     period = MOVE_S + STILL_S
     R_bc = np.asarray(AMTConfig().console_to_base)
-    errors = []
+    errors, skipped = [], 0
     for k in range(int((t1 - t0 + 0.05) // period)):
         t_move = t0 + k * period
+        if any(a < t_move + period and b > t_move - SETTLED_WINDOW_S for a, b in gaps):
+            skipped += 1
+            continue
         before = tel.between(t_move - SETTLED_WINDOW_S, t_move)
         after = tel.between(t_move + period - SETTLED_WINDOW_S, t_move + period)
         if not before or not after:
@@ -285,6 +329,8 @@ def _campaign_figures(tel, t0: float, t1: float, sent: int, fuzzer: Fuzzer) -> d
         "campaign_s": round(duration, 2),
         "fuzz_rate_achieved_hz": round(sent / duration, 1),
         "moves_checked": len(errors),
+        "moves_skipped_for_sender_gaps": skipped,
+        "sender_gaps_s": [round(b - a, 3) for a, b in gaps],
         "ee_follow_error_mm": [round(e, 3) for e in errors],
         "ee_follow_error_max_mm": round(max(errors), 3) if errors else None,
     }
@@ -362,7 +408,8 @@ def failures(result: dict) -> list[str]:
     need(r["site_accepted"] <= r["legit_samples_sent"] + replays,
          f"site accepted {r['site_accepted']} hand samples: the station sent {r['legit_samples_sent']}")
     modes = r["campaign_modes"]
-    need(set(modes) == {Mode.TRACK}, f"modes during the campaign: {modes}")
+    need(set(modes) <= {Mode.TRACK, Mode.HOLD} and r["holds_not_after_sender_gaps"] == 0,
+         f"modes during the campaign: {modes}, {r['holds_not_after_sender_gaps']} holds the station's gaps do not explain")
     need(r["moves_checked"] >= 1 and r["ee_follow_error_max_mm"] <= MAX_FOLLOW_ERROR_MM,
          f"EE did not follow the hand: errors {r['ee_follow_error_mm']} mm (max {MAX_FOLLOW_ERROR_MM})")
     need(r["wild"]["violations"] == 0 and Mode.FAULT not in r["wild"]["modes"], f"wild phase: {r['wild']}")
