@@ -18,6 +18,8 @@ import aiohttp
 import cv2
 import numpy as np
 import pytest
+from page_support import (StateWatcher, canvas, change, decode_png, drawn, page_only_from_the_station,
+                          page_text)
 from site_support import write_urdf_arm
 
 from experiment.processes import Process, Router, free_port, wait_for_port
@@ -245,25 +247,6 @@ def test_remote_site_shows_only_valid_models_scenes_and_frames(router_endpoint):
 # ---------------------------------------------------------------------------
 # The page in a real browser, against a real site
 # ---------------------------------------------------------------------------
-class _StateWatcher:
-    """The site's latest RobotState, read from Zenoh by the test itself."""
-
-    def __init__(self, zs, robot: str = "arm0"):
-        self.lock = threading.Lock()
-        self.state: messages.RobotState | None = None
-        self.sub = zs.declare_subscriber(keys.state(robot), self._on_state)
-
-    def _on_state(self, sample) -> None:
-        state = messages.decode(sample.payload.to_bytes(), messages.RobotState)
-        with self.lock:
-            self.state = state
-
-    @property
-    def mode(self) -> str | None:
-        with self.lock:
-            return None if self.state is None else self.state.mode
-
-
 def _until(predicate, timeout_s: float, what: str):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -273,18 +256,16 @@ def _until(predicate, timeout_s: float, what: str):
     raise AssertionError(f"not within {timeout_s:.0f} s: {what}")
 
 
-def _image(png: bytes) -> np.ndarray:
-    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(float)
-
-
-@pytest.fixture
-def browser(tmp_path):
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    """One Chromium for the module's page tests (each loads its own station's page): its start
+    takes seconds on a loaded machine."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
     options = webdriver.ChromeOptions()
     options.binary_location = CHROMIUM
-    for flag in (*CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'chromium-profile'}"):
+    for flag in (*CHROMIUM_FLAGS, f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"):
         options.add_argument(flag)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     # the page loads three.js (1 MB of modules) and starts WebGL in software: on a loaded 2-core
@@ -297,25 +278,6 @@ def browser(tmp_path):
         driver.quit()
 
 
-def _canvas(browser) -> np.ndarray:
-    return _image(browser.find_element("css selector", "#scene3d canvas").screenshot_as_png)
-
-
-def _drawn(image: np.ndarray) -> float:
-    """Share of the canvas that is not its background colour (#1c2026)."""
-    return float((np.abs(image - (0x26, 0x20, 0x1C)).sum(axis=2) > 30).mean())
-
-
-def _page_only_from_the_station(browser, port: int) -> None:
-    """Everything the page loaded came from the station, and the internet is out of reach."""
-    urls = browser.execute_script("return performance.getEntriesByType('resource').map((e) => e.name)")
-    assert any(u.endswith("/static/vendor/three/three.core.js") for u in urls)
-    assert all(u.startswith(f"http://127.0.0.1:{port}/") or u.startswith(f"ws://127.0.0.1:{port}/") for u in urls), urls
-    outside = browser.execute_async_script(
-        "const done = arguments[0]; fetch('https://unpkg.com/three').then(() => done('reached'), (e) => done(String(e)))")
-    assert outside != "reached" and "Failed to fetch" in outside
-
-
 @needs_chromium
 @pytest.mark.slow
 def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
@@ -326,23 +288,21 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
         site = Process("hmi-site", ["--connect", endpoint], log_file=tmp_path / "site.log")
         station = Process("hmi-station", ["--source", "synthetic:wave", "--duration", "300", "--view", f"127.0.0.1:{view_port}",
                                           "--connect", endpoint], log_file=tmp_path / "station.log")
-        watcher = _StateWatcher(zs)
+        watcher = StateWatcher(zs)
         try:
             site.start()
             station.start()
             wait_for_port(view_port, timeout_s=20.0)
             browser.get(f"http://127.0.0.1:{view_port}/")
             assert browser.title == "HMI operator view"
-            text = lambda element_id: browser.find_element("id", element_id).text  # noqa: E731
+            text = lambda element_id: page_text(browser, element_id)  # noqa: E731
             script = browser.execute_script
             camera = browser.find_element("id", "camera")
             _until(lambda: script("return arguments[0].naturalWidth", camera) == 640, PAGE_WAIT_S,
                    "a camera frame on the page")
-            first = _image(camera.screenshot_as_png)
-            time.sleep(0.6)
-            second = _image(camera.screenshot_as_png)
-            assert first.shape[:2] == second.shape[:2] and first.shape[1] >= 300
-            assert np.abs(first - second).mean() > 0.5, "the camera image did not change"
+            first = decode_png(camera.screenshot_as_png)
+            assert first.shape[1] >= 300
+            _until(lambda: change(first, decode_png(camera.screenshot_as_png)) > 0.5, PAGE_WAIT_S, "the camera image changing")
             # the whole page fits 1280 × 800
             assert script("return [innerWidth, innerHeight]") == [1280, 800]
             assert script("return [document.documentElement.scrollWidth, document.documentElement.scrollHeight]") \
@@ -362,15 +322,20 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             _until(lambda: script("return window.hmi3d.model") == "grb3016", PAGE_WAIT_S, "the 3D view built from hmi/arm0/model")
             assert script("return window.hmi3d.error") is None
             assert text("scene3d-label").startswith("grb3016 (DH, nominal estimate) · ")
-            _until(lambda: f" · {watcher.mode} · " in text("scene3d-label"), PAGE_WAIT_S, "the site's mode on the 3D view")
+
+            def label_shows_the_sites_mode() -> bool:
+                # the mode of the pose the page shows, as the site reported it: under load the site goes
+                # from TRACK to HOLD and back every second, faster than the page can be asked
+                label, seq = script("return [document.getElementById('scene3d-label').textContent, window.hmiSite.pose.seq]")
+                return f" · {watcher.mode_of(seq)} · " in label
+
+            _until(label_shows_the_sites_mode, PAGE_WAIT_S, "the site's mode on the 3D view")
             _until(lambda: watcher.mode == "TRACK", 20, f"the site in TRACK (last mode {watcher.mode})")
             poses = script("return window.hmi3d.poses")
-            moving = [_canvas(browser)]
-            time.sleep(0.8)
-            moving.append(_canvas(browser))
-            assert script("return window.hmi3d.poses") >= poses + 10, "fewer poses than the 50 Hz telemetry"
-            assert _drawn(moving[0]) > 0.2, "the 3D canvas is (nearly) empty"
-            assert np.abs(moving[0] - moving[1]).mean() > 0.2, "the 3D view did not change as the arm moved"
+            moving = canvas(browser)
+            assert drawn(moving) > 0.2, "the 3D canvas is (nearly) empty"
+            _until(lambda: script("return window.hmi3d.poses") >= poses + 10, PAGE_WAIT_S, "10 poses of the 50 Hz telemetry")
+            _until(lambda: change(moving, canvas(browser)) > 0.2, PAGE_WAIT_S, "the 3D view changing as the arm moves")
 
             # the EE camera image updates and shows its age
             ee = browser.find_element("id", "ee-camera")
@@ -385,20 +350,24 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             _until(lambda: watcher.mode == "ESTOP", PAGE_WAIT_S, f"the site in ESTOP (mode {watcher.mode})")
             _until(lambda: text("mode") == "ESTOP", PAGE_WAIT_S, "the page showing ESTOP")
             assert "station-view" in text("reason")
-            time.sleep(1.5)  # the arm comes to its jerk-limited stop
-            still = [_canvas(browser)]
-            time.sleep(0.8)
-            still.append(_canvas(browser))
-            assert np.abs(still[0] - still[1]).mean() < 0.05, "the 3D view changed while the arm stood still"
+            # the site says the arm stands and the page has its resting pose: then 0.8 s of poses at 50 Hz
+            # change nothing on the view
+            _until(lambda: watcher.at_rest, PAGE_WAIT_S, "the arm at rest after its jerk-limited stop")
+            rest = watcher.state.seq
+            _until(lambda: script("return window.hmiSite.pose.seq") >= rest, PAGE_WAIT_S, "the page at the arm's rest")
+            poses = script("return window.hmi3d.poses")
+            still = [canvas(browser)]
+            _until(lambda: script("return window.hmi3d.poses") >= poses + 40, PAGE_WAIT_S, "0.8 s of poses at rest")
+            still.append(canvas(browser))
+            assert change(*still) < 0.05, "the 3D view changed while the arm stood still"
             browser.save_screenshot(str(tmp_path / "estop.png"))
-            # mouse orbit moves the view; reset view brings it back (the arm still stands)
+            # mouse orbit moves the view; reset view brings it back (the arm still stands). Each is looked
+            # for until it shows: a loaded page draws it late
             ActionChains(browser).drag_and_drop_by_offset(browser.find_element("css selector", "#scene3d canvas"),
                                                           120, 40).perform()
-            time.sleep(0.3)
-            assert np.abs(_canvas(browser) - still[1]).mean() > 0.5, "dragging did not orbit the view"
+            _until(lambda: change(canvas(browser), still[1]) > 0.5, PAGE_WAIT_S, "the drag orbiting the view")
             browser.find_element("id", "reset-view").click()
-            time.sleep(0.3)
-            assert np.abs(_canvas(browser) - still[1]).mean() < 0.05, "reset view did not restore the view"
+            _until(lambda: change(canvas(browser), still[1]) < 0.05, PAGE_WAIT_S, "reset view restoring the view")
             browser.find_element("id", "release").click()
             _until(lambda: text("estop-result").startswith("release"), PAGE_WAIT_S,
                    f"the page sending the release (page says {text('estop-result')!r})")
@@ -406,7 +375,7 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
             _until(lambda: text("mode") in ("HOLD", "TRACK") and text("mode") == watcher.mode, PAGE_WAIT_S,
                    "the page showing HOLD/TRACK")
 
-            _page_only_from_the_station(browser, view_port)  # needs only the loaded page
+            page_only_from_the_station(browser, view_port)  # needs only the loaded page
             assert site.alive()  # the station's scenario lasts 300 s: still streaming on a slow machine
             assert station.stop() == 0, "the station did not stop cleanly with a browser connected"
         finally:
@@ -439,11 +408,11 @@ def test_page_draws_other_arms(robot, tmp_path, browser):
             wait_for_port(view_port, timeout_s=20.0)
             browser.get(f"http://127.0.0.1:{view_port}/")
             name = "urdf_arm" if robot == "urdf" else robot
-            _until(lambda: browser.execute_script("return window.hmi3d.model") == name, 20, f"{name} on the 3D view")
-            _until(lambda: browser.execute_script("return window.hmi3d.poses") > 10, 10, "poses from the telemetry")
-            label = browser.find_element("id", "scene3d-label").text
+            _until(lambda: browser.execute_script("return window.hmi3d.model") == name, PAGE_WAIT_S, f"{name} on the 3D view")
+            _until(lambda: browser.execute_script("return window.hmi3d.poses") > 10, PAGE_WAIT_S, "poses from the telemetry")
+            label = page_text(browser, "scene3d-label")
             assert label.startswith(f"{name} ({'URDF' if robot == 'urdf' else 'DH'})")
-            assert _drawn(_canvas(browser)) > 0.2
+            assert drawn(canvas(browser)) > 0.2
             # the URDF's <visual> box, cylinder and sphere are drawn (its mesh file is not)
             assert browser.execute_script("return window.hmi3d.visuals") == (3 if robot == "urdf" else 0)
         finally:

@@ -184,6 +184,7 @@ function buildRobot(model) {
   robot = {root, motions, tcp, claws, model};
   buildWorld(model.cell);
   setJoints(model.home_q_rad, false);
+  drawnPose = null;  // the new arm stands at home until the next pose
   root.updateMatrixWorld(true);
   defaultView = viewFor(root, model.cell);
   resetView();
@@ -264,6 +265,7 @@ function buildWorld(cell) {
   if (pedestal && cell.table_z_m < 0) group.add(pedestal);  // the base above the table stands on one
   scene.add(group);
   world = {group, block, target, cell};
+  drawnScene = null;  // block and target hidden until the next SceneState
 }
 
 function viewFor(root, cell) {  // from the front left, framing the arm at home and the cell's region
@@ -298,18 +300,31 @@ function setJoints(q, closed) {
   }
 }
 
+// A standing arm (HOLD, ESTOP) still reports 50 times a second, its joints drifting by 1e-16:
+// a pose is drawn only if it moves a joint by more than this (rad or m; 0.01 mm at 1 m, far
+// below a pixel) from the pose drawn, or changes the gripper or the mode.
+const DRAWN_Q_TOLERANCE = 1e-5;
 let lastPose = null;
+let drawnPose = null;  // the pose the view shows
 function showPose(pose) {
   lastPose = pose;
   status.poses += 1;
   if (!robot) return;
+  const same = drawnPose && drawnPose.gripper_closed === pose.gripper_closed && drawnPose.mode === pose.mode &&
+    pose.q_rad.every((q, i) => Math.abs(q - drawnPose.q_rad[i]) <= DRAWN_Q_TOLERANCE);
+  if (same) return;
+  drawnPose = pose;
   setJoints(pose.q_rad, pose.gripper_closed);
   showLabel();
   requestRender();
 }
 
+let drawnScene = null;  // the scene drawn, as the text of what shows of it: a repeated one is not drawn again
 function showScene(s) {
   if (!world) return;
+  const shown = JSON.stringify([s.block_position_m, s.block_yaw_rad, s.grasped, s.target_position_m, s.target_yaw_rad]);
+  if (shown === drawnScene) return;
+  drawnScene = shown;
   const {block, target} = world;
   block.visible = target.visible = true;
   block.position.set(...s.block_position_m);
