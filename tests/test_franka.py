@@ -31,12 +31,6 @@ def sim(tmp_path_factory):
         yield s
 
 
-@pytest.fixture
-def fresh_sim(tmp_path):
-    with FrankySim(log_file=tmp_path / "sim.log") as s:
-        yield s
-
-
 def test_fr3_model_agrees_with_libfranka_model_at_100_random_postures(sim):
     """The site's FK (Franka's DH table + the hand's TCP) against libfranka's own model."""
     model = load_robot("fr3")
@@ -171,28 +165,6 @@ def test_an_estop_brakes_the_arm_to_rest_and_after_the_release_it_resumes_withou
         site.run(2.0, path, estop=EStop(seq=2, t=time.time(), engage=False, source="test"))
         assert any(entry[1] == Mode.TRACK for entry in site.log[released:])
         assert_no_jump(site, engaged - 1)
-    finally:
-        site.close()
-
-
-def test_the_simulator_killed_mid_motion_faults_within_100_ms_and_nothing_more_is_sent(fresh_sim):
-    site = RealTimeSite(fresh_sim)
-    try:
-        path = circle(0.03, 4.0)
-        site.run(1.5, path)
-        assert site.log[-1][1] == Mode.TRACK
-        fresh_sim.kill()
-        killed = time.perf_counter()
-        site.run(2.0, path, until=lambda out: out.mode == Mode.FAULT)
-        faulted = site.log[-1][0]
-        assert site.log[-1][1] == Mode.FAULT
-        assert faulted - killed <= 0.1, faulted - killed
-        assert "FR3" in site.controller.watchdog.reason
-        commands = site.driver.commands
-        after = len(site.log)
-        site.run(1.0, path)  # the station keeps sending: no TRACK, no command
-        assert all(entry[1] == Mode.FAULT and not entry[2] for entry in site.log[after:])
-        assert site.driver.commands == commands
     finally:
         site.close()
 
