@@ -4,6 +4,7 @@ the driver's bridge into a false "no state" before the kill."""
 
 from __future__ import annotations
 
+import importlib.util
 import time
 
 import pytest
@@ -12,7 +13,8 @@ from experiment.franka_sim import FrankySim
 from shared.messages import Mode
 from tests.franka_support import RealTimeSite, circle
 
-pytest.importorskip("franky")
+if importlib.util.find_spec("franky_sim") is None:
+    pytest.skip("franky-sim (the test extra) is not installed", allow_module_level=True)
 
 pytestmark = pytest.mark.slow
 
