@@ -253,8 +253,10 @@ def test_router_killed_and_restarted_both_sides_reconnect(deployed):
 
 
 def test_real_station_drives_the_site_across_the_namespaces(deployed):
-    # The real hmi-station (synthetic glove video) with the shipped station config.
-    duration_s = 4.0
+    # The real hmi-station (synthetic glove video) with the shipped station config. Judged from
+    # the site's first TRACK on: how long the station takes to start (its imports, the first
+    # detections, the filter's convergence) is the host's, and a loaded host has taken 1.3 s more.
+    duration_s = 6.0
     config = deployed.deploy.client_config("station", deployed.station_endpoint)
     with open(deployed.tmp / "station.log", "ab") as log:
         station = deployed.topo.popen(deployed.topo.station, str(VENV_BIN / "hmi-station"),
@@ -262,8 +264,14 @@ def test_real_station_drives_the_site_across_the_namespaces(deployed):
                                       "--zenoh-config", str(config), stdout=log, stderr=log)
     assert station.wait(timeout=60) == 0, deployed.logs()
     states = deployed.finish()
-    tracking = [s for s in states if s["mode"] == "TRACK"]
-    assert len(tracking) >= 0.7 * duration_s * 50, f"only {len(tracking)} TRACK telemetry samples"
+    track = [k for k, s in enumerate(states) if s["mode"] == "TRACK"]
+    assert track, f"the site never tracked: {deployed.logs()}"
+    window = states[track[0]:track[-1] + 1]
+    window_s = window[-1]["t"] - window[0]["t"]
+    assert window_s >= 0.5 * duration_s, f"tracked for only {window_s:.2f} s of the station's {duration_s} s"
+    tracking = [s for s in window if s["mode"] == "TRACK"]
+    assert len(tracking) >= 0.95 * len(window), f"only {len(tracking)} of {len(window)} telemetry samples in TRACK"
+    assert len(window) >= 0.7 * window_s * 50, f"only {len(window)} telemetry samples in {window_s:.2f} s"
     seqs = [s["hand_seq"] for s in tracking]
-    assert max(seqs) - min(seqs) >= 0.7 * duration_s * RATE_HZ
+    assert max(seqs) - min(seqs) >= 0.7 * window_s * RATE_HZ
     assert_within_limits(states)
