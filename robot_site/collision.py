@@ -1,6 +1,5 @@
 """The arm's collision model: how far its links, its tool and a held object are from each other,
-the table and the cell's obstacles, and how fast each distance changes; one call per cycle, for
-the pairs that call asks for.
+the table and the cell's obstacles, and how fast each distance changes; one call per cycle.
 
 **Geometry** (metres, robot base frame):
 
@@ -220,26 +219,6 @@ def find_srdf(urdf: Path) -> Path | None:
     return None
 
 
-def _reach(model: pin.Model, geometry: pin.GeometryModel, joints: list[int]) -> np.ndarray | None:
-    """Per joint of ``joints``: a bound (m) on the distance from its origin to any point of the
-    geometry it moves, so that a point's speed is at most ``Σ_i |q̇_i| reach_i``. Each object's
-    bounding sphere (Coal's local AABB) about its joint's origin, then up the chain: a revolute
-    joint keeps its child joint's origin at a fixed distance (``jointPlacements``), so a joint's
-    reach is at most that distance plus the child's (triangle inequality). None when a joint is
-    not revolute (a prismatic joint moves its child's origin)."""
-    if not all(model.joints[j].shortname().startswith("JointModelR") for j in range(1, model.njoints)):
-        return None
-    reach = np.zeros(model.njoints)
-    for o in geometry.geometryObjects:
-        o.geometry.computeLocalAABB()
-        centre = o.placement.act(np.asarray(o.geometry.aabb_center))
-        reach[o.parentJoint] = max(reach[o.parentJoint], np.linalg.norm(centre) + o.geometry.aabb_radius)
-    for j in range(model.njoints - 1, 0, -1):  # Pinocchio numbers a child after its parent
-        parent = model.parents[j]
-        reach[parent] = max(reach[parent], np.linalg.norm(model.jointPlacements[j].translation) + reach[j])
-    return reach[joints]
-
-
 def _set_pairs(geometry: pin.GeometryModel, pairs: list[tuple[int, int, PairKind]]) -> None:
     geometry.removeAllCollisionPairs()
     for i, j, _ in pairs:
@@ -303,25 +282,19 @@ class CollisionModel:
         self.pairs = [Pair(names[i], names[j], kind, margin[kind]) for i, j, kind in pairs]
         self._names = [p.name for p in self.pairs]
         self._margin = np.array([p.stop_margin_m for p in self.pairs])
-        self.held = np.array([HELD in (p.a, p.b) for p in self.pairs], bool)  # the held object's pairs
+        self._held = np.array([HELD in (p.a, p.b) for p in self.pairs], bool)
         moved = np.array([[j in model.supports[b][1:] for j in joints] for b in body], float)  # robot's order
         self._moved = np.stack([moved[[j for _, j, _ in pairs]], moved[[i for i, _, _ in pairs]]])  # (b, a)
-        #: per pair: the distance and the clearance (m) of the last query that computed it
-        self.distance_m, self.clearance_m = np.zeros(len(pairs)), np.zeros(len(pairs))
+        self._distance, self._clearance = np.zeros(len(pairs)), np.zeros(len(pairs))
         self._near = np.zeros((3, len(pairs)))  # clearance, distance, stop margin of the near pairs
         self._rows = np.zeros((len(pairs), robot.n))
         self._out = Proximity()
-        self._active = np.ones(len(pairs), bool)  # as GeometryData starts
-        #: per pair and joint (the robot's order): the joint moves one of its two objects and not
-        #: both (a joint that moves both moves them rigidly together, which changes no distance)
-        self.exclusive = np.abs(self._moved[0] - self._moved[1])
-        #: per joint (the robot's order): how far (m) the geometry it moves can lie from its axis,
-        #: None for an arm with a joint that is not revolute (see :func:`_reach`)
-        self.reach_m = _reach(model, geometry, joints)
+        self._holding = True
+        self._set_holding(False)
         reasons = list(self.disabled.values())
         log.info("collision model of %s: %d pairs %s (%d with the held object), %s; disabled: %s", robot.name,
                  len(self.pairs), {k.value: sum(p.kind is k for p in self.pairs) for k in PairKind},
-                 int(self.held.sum()), f"SRDF {srdf}" if srdf else "no SRDF",
+                 int(self._held.sum()), f"SRDF {srdf}" if srdf else "no SRDF",
                  {why: reasons.count(why) for why in sorted(set(reasons))})
 
     @staticmethod
@@ -389,36 +362,25 @@ class CollisionModel:
             inside[s] = np.array([r.min_distance for r in results]) < margins
         return list(zip(inside[0], inside[1:].mean(axis=0)))
 
-    def _activate(self, active: np.ndarray) -> None:
-        """Make ``active`` (per pair) the pairs ``computeDistances`` computes."""
-        for k in np.flatnonzero(active != self._active).tolist():
-            (self._geometry_data.activateCollisionPair if active[k] else
-             self._geometry_data.deactivateCollisionPair)(k)
-        self._active[:] = active
+    def _set_holding(self, holding: bool) -> None:
+        for k in np.flatnonzero(self._held):
+            (self._geometry_data.activateCollisionPair if holding else
+             self._geometry_data.deactivateCollisionPair)(int(k))
+        self._holding = holding
 
-    def update(self, q: np.ndarray, holding: bool, within_m: float, due: np.ndarray | None = None) -> Proximity:
+    def update(self, q: np.ndarray, holding: bool, within_m: float) -> Proximity:
         """Every active pair's distance at joint positions ``q`` (rad, the robot's order), the held
         object's pairs only while ``holding``; the rate rows of the pairs whose clearance is below
-        ``within_m`` (m). ``due`` (per pair of ``pairs``, default all): the pairs to compute; the
-        others keep their last distance and must be known to be farther than ``within_m``
-        (:class:`robot_site.safety.QueryHorizon`). Returns the :class:`Proximity`, overwritten by
-        the next call."""
-        active = ~self.held if not holding else np.ones(len(self.pairs), bool)
-        if due is not None:
-            active &= due
-        if not np.array_equal(active, self._active):
-            self._activate(active)
+        ``within_m`` (m). Returns the :class:`Proximity`, overwritten by the next call."""
+        if holding != self._holding:
+            self._set_holding(holding)
         self._q[self._q_index] = q
         pin.computeDistances(self._model, self._data, self._geometry, self._geometry_data, self._q)
-        d, c, out, results = self.distance_m, self.clearance_m, self._out, self._results
-        if due is None:
-            d[:] = [r.min_distance for r in results]
-        else:
-            computed = active.nonzero()[0]
-            d[computed] = [results[k].min_distance for k in computed.tolist()]
+        d, c, out = self._distance, self._clearance, self._out
+        d[:] = [r.min_distance for r in self._results]
         np.subtract(d, self._margin, out=c)
         if not holding:
-            c[self.held] = np.inf
+            c[self._held] = np.inf
         closest = c.argmin()
         out.min_clearance_m, out.min_distance_m = c[closest].item(), d[closest].item()
         out.closest_pair = self._names[closest]

@@ -99,7 +99,7 @@ class SiteController:
                  self.lead.linear_m, self.lead.angular_rad, c.catch_up_s)
         q, _ = driver.read_joints()
         self.trajectory.reset(q)  # raises ValueError outside the limits
-        self._q_cmd, self._dq_cmd = self.trajectory.output.position, self.trajectory.output.velocity
+        self._q_cmd = self.trajectory.output.position
         self._virtual = model.fk(q).copy()
         self._twist: EETwist | None = None
         self._twist_left_s = 0.0
@@ -157,8 +157,7 @@ class SiteController:
             twist_ff = self._integrate(pose)
             ik = self.ik
             dq_target = ik.solve(self._q_cmd, pose_error(pose, self._virtual), twist_ff)
-            dq_target = self.safety.filter(self._q_cmd, self._dq_cmd, ik.jacobian, dq_target, self.gripper_closed,
-                                           ik.at_joint_limit)
+            dq_target = self.safety.filter(self._q_cmd, ik.jacobian, dq_target, self.gripper_closed, ik.at_joint_limit)
             if self.safety.holds_back:  # what the damper held back is dropped: no wind-up against an obstacle
                 self._virtual[:] = pose
         else:
@@ -166,7 +165,7 @@ class SiteController:
                 self.amt.reset()
                 self._twist, self._twist_left_s = None, 0.0
             self._virtual[:] = pose
-            self.safety.observe(self._q_cmd, self._dq_cmd, self.gripper_closed)
+            self.safety.observe(self._q_cmd, self.gripper_closed)
             dq_target = self._zero_n
         return self._command(dq_target)
 

@@ -45,18 +45,6 @@ motion along the obstacle or away from it stays free, so the operator can slide 
 table and back off. Bounds that contradict each other (pinched between two obstacles) give
 ``q̇ = 0``, which meets every bound of a pair outside its stop margin.
 
-**Queries in free space.** A pair's distance is computed on every cycle on which it could be
-within ``slowdown_margin_m`` of its stop margin, and not on the others (:class:`QueryHorizon`).
-A joint that moves both objects of a pair moves them together and changes nothing; a joint
-``i`` that moves one of them moves its points at most ``|q̇_i| r_i`` (``r_i``: the collision
-model's ``reach_m``, revolute joints). So the distance changes at most ``V = Σ_i |q̇_i| r_i``
-over the pair's exclusive joints, and with every joint within its acceleration limit ``V``
-grows by at most ``A = Σ_i q̈_max,i r_i`` per second: from the last query that computed the
-pair, its clearance then ``c`` and the joints moving at ``q̇``, it cannot reach the slow-down
-margin within ``h`` while ``V h + ½ A h² < c − slowdown_margin_m``. Such a pair is not near, the
-damper has nothing to bound for it, and the nearest pair reported is the last query's. The
-held object's pairs are computed again as soon as it comes or goes.
-
 **Workspace box**: the desired TCP position is clipped to ``safety.workspace_*`` (default: the
 cell's region widened by :data:`WORKSPACE_MARGIN_M`, from ``control.floor_clearance_m`` above
 the table to :data:`WORKSPACE_HEIGHT_M`), applied to the target as the floor clearance was:
@@ -131,38 +119,6 @@ class SingularitySlowDown:
         return float(np.clip(1.0 - (kappa - self.slow) / (self.stop - self.slow), 0.0, 1.0))
 
 
-class QueryHorizon:
-    """``due() -> mask`` once a cycle: the pairs whose distance the query must compute (module
-    docstring, "Queries in free space"); ``queried(due, clearance_m, dq)`` after it ran."""
-
-    def __init__(self, exclusive: np.ndarray, reach_m: np.ndarray, ddq_max: np.ndarray, within_m: float, dt_s: float):
-        self.within_m, self.dt_s = within_m, dt_s
-        self._speed_rows = exclusive * reach_m  # (pairs, n): ·|q̇| gives each pair's bound V (m/s)
-        self._accel = self._speed_rows @ ddq_max  # A (m/s²) per pair
-        n = len(exclusive)
-        self._gap, self._speed, self._elapsed = np.full(n, -np.inf), np.zeros(n), np.zeros(n)
-        self._due = np.ones(n, bool)
-        #: pair distances not computed, in all (the query's share saved)
-        self.skipped = 0
-
-    def due(self) -> np.ndarray:
-        h = self._elapsed + self.dt_s
-        np.greater_equal(self._speed * h + 0.5 * self._accel * h * h, self._gap, out=self._due)
-        self._elapsed = np.where(self._due, 0.0, h)
-        self.skipped += len(self._due) - int(self._due.sum())
-        return self._due
-
-    def queried(self, due: np.ndarray, clearance_m: np.ndarray, dq: np.ndarray) -> None:
-        """The query computed the pairs of ``due``: their clearance (m, per pair) and the joints
-        moving at ``dq`` (rad/s)."""
-        self._gap[due] = clearance_m[due] - self.within_m
-        self._speed[due] = (self._speed_rows[due] @ np.abs(dq))
-
-    def forget(self, pairs: np.ndarray) -> None:
-        """Query ``pairs`` (a mask) on the next cycle (the held object came or went)."""
-        self._gap[pairs] = -np.inf
-
-
 class VelocityDamper:
     """``limit(J, dq_d, clearance_m, rate_rows) -> dq``: the velocity damper's QP (module docstring)."""
 
@@ -210,10 +166,6 @@ class MotionSafety:
     def __init__(self, model: RobotModel, config: SafetyConfig, control: ControlConfig, ik: IKConfig):
         self.config = config
         self.collision = CollisionModel(model, config) if config.collision else None
-        cm = self.collision
-        self.horizon = None if cm is None or cm.reach_m is None else QueryHorizon(
-            cm.exclusive, cm.reach_m, model.ddq_max, config.slowdown_margin_m, 1.0 / control.rate_hz)
-        self._holding: bool | None = None
         self.singularity = SingularitySlowDown(model, config)
         self.damper = VelocityDamper(model, ik)
         self.box_low, self.box_high = workspace_box(model, config, control)
@@ -234,26 +186,24 @@ class MotionSafety:
         self._clamped = bool(np.any(clipped != position_m))
         position_m[:] = clipped
 
-    def observe(self, q: np.ndarray, dq: np.ndarray, holding: bool) -> None:
-        """Update the collision model's distances at ``q`` (the joints moving at ``dq``) without
-        filtering (HOLD, ESTOP)."""
+    def observe(self, q: np.ndarray, holding: bool) -> None:
+        """Update the collision model's distances at ``q`` without filtering (HOLD, ESTOP)."""
         self._clamped = False
         self.slowed = ()
         if self.collision is not None:
-            self._distances(q, dq, holding)
+            self._distances(q, holding)
 
-    def filter(self, q: np.ndarray, dq: np.ndarray, J: np.ndarray, dq_d: np.ndarray, holding: bool,
+    def filter(self, q: np.ndarray, J: np.ndarray, dq_d: np.ndarray, holding: bool,
                at_joint_limit: bool = False) -> np.ndarray:
-        """The joint velocity target (rad/s) the arm may follow at ``q``, moving at ``dq``
-        (rad/s), toward the IK's ``dq_d`` (``J``: the TCP Jacobian at ``q``; ``holding``: the
-        gripper is closed)."""
+        """The joint velocity target (rad/s) the arm may follow at ``q`` toward the IK's ``dq_d``
+        (``J``: the TCP Jacobian at ``q``; ``holding``: the gripper is closed)."""
         slowed = []
         s = self.singularity.scale(q, J, dq_d)
         if s < 1.0:
             dq_d = dq_d * s
             slowed.append(SlowDown.SINGULARITY)
         if self.collision is not None:
-            near = self._distances(q, dq, holding)
+            near = self._distances(q, holding)
             dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows)
             if self.damper.active:
                 slowed.append(SlowDown.COLLISION)
@@ -267,18 +217,7 @@ class MotionSafety:
         self.slowed = tuple(slowed)
         return dq_d
 
-    def _distances(self, q: np.ndarray, dq: np.ndarray, holding: bool):
-        """The collision model's :class:`~robot_site.collision.Proximity` at ``q``, the pairs that
-        :class:`QueryHorizon` cannot rule out computed."""
-        cm, horizon = self.collision, self.horizon
-        if horizon is None:
-            near = cm.update(q, holding, self.config.slowdown_margin_m)
-        else:
-            if holding != self._holding:
-                horizon.forget(cm.held)
-                self._holding = holding
-            due = horizon.due()
-            near = cm.update(q, holding, self.config.slowdown_margin_m, due)
-            horizon.queried(due, cm.clearance_m, dq)
+    def _distances(self, q: np.ndarray, holding: bool):
+        near = self.collision.update(q, holding, self.config.slowdown_margin_m)
         self.min_distance_m, self.closest_pair = near.min_distance_m, near.closest_pair
         return near

@@ -1,7 +1,7 @@
 """The arm's collision model (:mod:`robot_site.collision`) on the five arms: which pairs it
 checks, clear at home, distances against an independent check on the raw geometry
 (``collision_support``), the rate rows against finite differences, penetration, the held object,
-obstacles, the query horizon's bound, and the cost of one update."""
+obstacles, and the cost of one update."""
 
 from __future__ import annotations
 
@@ -210,52 +210,3 @@ def test_update_cost(name):
     print(f"{name}: {len(model.pairs)} pairs, update median {median_us:.0f} µs, "
           f"p90 {1e6 * np.percentile(times, 90):.0f} µs, {len(p.names)} near pairs at the last posture")
     assert median_us < 1000
-
-
-@pytest.mark.parametrize("name", ARMS)
-def test_no_distance_changes_faster_than_the_query_horizon_bounds(name):
-    """Over 20 ms from a random posture and joint velocity, with a random acceleration within the
-    limits, no pair's distance changes by more than ``V h + ½ A h²`` over its exclusive joints
-    (:class:`robot_site.safety.QueryHorizon`'s bound)."""
-    model, r = collision_model(name), robot(name)
-    speed_rows = model.exclusive * model.reach_m
-    rng, h = np.random.default_rng(3), 0.02
-    worst = 0.0
-    for q0 in postures(name, 300, seed=4):
-        dq = rng.uniform(-r.dq_max, r.dq_max)
-        q1 = np.clip(q0 + dq * h + 0.5 * rng.uniform(-r.ddq_max, r.ddq_max) * h * h, r.q_min, r.q_max)
-        model.update(q0, True, -np.inf)
-        d0 = model.distance_m.copy()
-        model.update(q1, True, -np.inf)
-        bound = speed_rows @ np.abs(dq) * h + 0.5 * (speed_rows @ r.ddq_max) * h * h
-        worst = max(worst, float(np.max(np.abs(model.distance_m - d0) / bound)))
-    print(f"{name}: largest change {worst:.2f} of the bound")
-    assert worst <= 1.0 + 1e-6
-
-
-@pytest.mark.parametrize("name", ARMS)
-def test_the_query_horizon_never_misses_a_near_pair(name):
-    """Along a random hand-like drive, the safety stage that skips the pairs its horizon rules out
-    finds, on every cycle, the same near pairs with the same clearances as a query of every pair."""
-    from robot_site.config import ControlConfig, IKConfig
-    from robot_site.safety import MotionSafety
-
-    r, config = robot(name), SafetyConfig()
-    safety = MotionSafety(r, config, ControlConfig(), IKConfig())
-    full = CollisionModel(r, config)
-    assert safety.horizon is not None
-    rng, dt = np.random.default_rng(5), 1.0 / ControlConfig().rate_hz
-    q, dq = r.q_home.copy(), np.zeros(r.n)
-    for k in range(3000):
-        if k % 250 == 0:  # a new random joint velocity to head for
-            goal = rng.uniform(-0.5, 0.5, r.n) * r.dq_max
-        dq += np.clip(goal - dq, -r.ddq_max * dt, r.ddq_max * dt)
-        q = np.clip(q + dq * dt, r.q_min, r.q_max)
-        holding = (k // 700) % 2 == 1
-        ours = safety._distances(q, dq, holding)
-        names, clearance = list(ours.names), ours.clearance_m.copy()
-        theirs = full.update(q, holding, config.slowdown_margin_m)
-        assert names == theirs.names, k
-        np.testing.assert_allclose(clearance, theirs.clearance_m, atol=1e-9)
-    print(f"{name}: {safety.horizon.skipped} of {3000 * len(full.pairs)} pair distances not computed")
-    assert safety.horizon.skipped > 0

@@ -5,8 +5,7 @@ UR5 and Panda), in the same run:
 
 * the control step (:meth:`SiteController.step`, direct mapping, kinematic world, the hand on the
   5 cm circle at 30 Hz) timed cycle by cycle with ``safety.collision`` on and off, and their
-  difference: the cost of the check plus the damper at that posture, and the share of pair
-  distances the query horizon left to compute (:class:`robot_site.safety.QueryHorizon`);
+  difference: the cost of the check plus the damper at that posture;
 * the collision model's ``update`` alone (every active pair's distance, the rate rows of the
   pairs within the slow-down margin) at random postures within the joint limits (fixed seed), so
   postures near the table and near the arm itself are in it too.
@@ -57,12 +56,9 @@ def compare(arms: list[str], cycles: int) -> dict:
             times = timed_steps(controller, cycles)[100:]
             runs[collision] = (controller, stats_us(times, "max_us", "n"))
         (on, step_on), (_, step_off) = runs[True], runs[False]
-        horizon, pairs = on.safety.horizon, len(on.safety.collision.pairs)
         check = _check_alone(on, POSTURES)
         out[name] = {
-            "pairs": pairs,
-            "pair_distances_computed_pct": None if horizon is None else
-            round(100.0 * (1.0 - horizon.skipped / (cycles * pairs)), 1),
+            "pairs": len(on.safety.collision.pairs),
             "step_collision_on": step_on,
             "step_collision_off": step_off,
             "step_on_to_off_ratio": round(step_on["median_us"] / step_off["median_us"], 3),
