@@ -332,10 +332,11 @@ def test_page_in_chromium_shows_the_site_and_e_stops_it(tmp_path, browser):
 
             _until(label_shows_the_sites_mode, PAGE_WAIT_S, "the site's mode on the 3D view")
             _until(lambda: watcher.mode == "TRACK", 20, f"the site in TRACK (last mode {watcher.mode})")
-            poses = script("return window.hmi3d.poses")
+            poses, counted_from = script("return window.hmi3d.poses"), time.monotonic()
             moving = canvas(browser)
             assert drawn(moving) > 0.2, "the 3D canvas is (nearly) empty"
-            _until(lambda: script("return window.hmi3d.poses") >= poses + 10, PAGE_WAIT_S, "10 poses of the 50 Hz telemetry")
+            time.sleep(max(0.0, 0.8 - (time.monotonic() - counted_from)))
+            assert script("return window.hmi3d.poses") >= poses + 10, "fewer poses than the 50 Hz telemetry"
             _until(lambda: change(moving, canvas(browser)) > 0.2, PAGE_WAIT_S, "the 3D view changing as the arm moves")
 
             # the EE camera image updates and shows its age
