@@ -74,8 +74,12 @@ def test_an_arm_that_is_not_there_is_a_clear_error_within_5_s():
 def test_start_reads_the_arm_and_commands_stay_where_it_is(sim):
     site = RealTimeSite(sim)
     try:
-        q0, _ = site.driver.read_joints()
+        # the controller's set-point before its first cycle: the joints it read from the arm
+        q0 = site.controller.out.q.copy()
         assert site.model.within_limits(q0)
+        # that was the arm's position: a fresh reading of the arm at rest agrees (franky-sim's
+        # position hold lets the joints settle by a few µrad between two readings)
+        assert np.abs(site.driver.read_joints()[0] - q0).max() < 1e-4
         site.run(0.5)  # no station: HOLD, the set-point stays at the measured start
         commanded = np.array([entry[3] for entry in site.log if entry[2]])
         assert len(commanded) > 100

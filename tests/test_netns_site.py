@@ -178,6 +178,25 @@ def first_at_or_after(states: list[dict], t: float, mode: str) -> dict | None:
     return next((s for s in states if s["t"] >= t and s["mode"] == mode), None)
 
 
+def assert_tracked_throughout(states: list[dict], min_window_s: float) -> list[dict]:
+    """From the site's first TRACK to its last (at least ``min_window_s``): TRACK in >= 95 % of
+    the telemetry, telemetry at >= 70 % of its 50 Hz and the station's samples at >= 70 % of
+    their 30 Hz. The host's own start-up and load are not the site's: a loaded 2-core host has
+    made the site's 500 Hz loop skip cycles, and its telemetry goes out every 10th cycle it runs.
+    Returns the TRACK states."""
+    track = [k for k, s in enumerate(states) if s["mode"] == "TRACK"]
+    window = states[track[0]:track[-1] + 1]
+    window_s = window[-1]["t"] - window[0]["t"]
+    assert window_s >= min_window_s, f"tracked for only {window_s:.2f} s, not {min_window_s:.2f} s"
+    tracking = [s for s in window if s["mode"] == "TRACK"]
+    assert len(tracking) >= 0.95 * len(window), f"only {len(tracking)} of {len(window)} telemetry samples in TRACK"
+    assert len(window) >= 0.7 * window_s * 50, f"only {len(window)} telemetry samples in {window_s:.2f} s"
+    seqs = [s["hand_seq"] for s in tracking]
+    assert seqs == sorted(seqs), "the site used the station's samples out of order"
+    assert max(seqs) - min(seqs) >= 0.7 * window_s * RATE_HZ, f"only {max(seqs) - min(seqs)} samples in {window_s:.2f} s"
+    return tracking
+
+
 # ---------------------------------------------------------------------------
 # Tests
 # ---------------------------------------------------------------------------
@@ -197,10 +216,8 @@ def test_site_tracks_the_stations_hand_path_and_ignores_another_user(deployed):
     before = [s for s in states if s["t"] <= offender_end]
     assert before and all(s["mode"] == "HOLD" and s["hand_seq"] is None and s["rejected"] == 0
                           for s in before), "the site saw the other user's hand samples"
-    tracking = [s for s in states if s["mode"] == "TRACK"]
-    assert len(tracking) >= 0.9 * 4.0 * 50, f"only {len(tracking)} TRACK telemetry samples in 4 s"
-    seqs = [s["hand_seq"] for s in tracking]
-    assert seqs == sorted(seqs) and max(seqs) < 1_000_000 and max(seqs) - min(seqs) >= 0.9 * 4.0 * RATE_HZ
+    tracking = assert_tracked_throughout(states, 0.9 * 4.0)
+    assert max(s["hand_seq"] for s in tracking) < 1_000_000, "the site used the other user's samples"
     agreement = mean_direction_agreement(states)
     print(f"TCP velocity vs hand velocity: mean cosine {agreement:.3f}")
     assert agreement >= 0.8
@@ -264,14 +281,6 @@ def test_real_station_drives_the_site_across_the_namespaces(deployed):
                                       "--zenoh-config", str(config), stdout=log, stderr=log)
     assert station.wait(timeout=60) == 0, deployed.logs()
     states = deployed.finish()
-    track = [k for k, s in enumerate(states) if s["mode"] == "TRACK"]
-    assert track, f"the site never tracked: {deployed.logs()}"
-    window = states[track[0]:track[-1] + 1]
-    window_s = window[-1]["t"] - window[0]["t"]
-    assert window_s >= 0.5 * duration_s, f"tracked for only {window_s:.2f} s of the station's {duration_s} s"
-    tracking = [s for s in window if s["mode"] == "TRACK"]
-    assert len(tracking) >= 0.95 * len(window), f"only {len(tracking)} of {len(window)} telemetry samples in TRACK"
-    assert len(window) >= 0.7 * window_s * 50, f"only {len(window)} telemetry samples in {window_s:.2f} s"
-    seqs = [s["hand_seq"] for s in tracking]
-    assert max(seqs) - min(seqs) >= 0.7 * window_s * RATE_HZ
+    assert any(s["mode"] == "TRACK" for s in states), f"the site never tracked: {deployed.logs()}"
+    assert_tracked_throughout(states, 0.5 * duration_s)
     assert_within_limits(states)
