@@ -41,7 +41,11 @@ def hand_path(t: float) -> np.ndarray:
 
 
 def publish(argv: list[str]) -> int:
-    """The scripted station: HandSamples of :func:`hand_path` at RATE_HZ until killed."""
+    """The scripted station: HandSamples of :func:`hand_path` at RATE_HZ until killed.
+
+    Each sample is the path at the time it is stamped, as a camera's frame is: a stall of this
+    process on a loaded host is then a gap in the stream (the site bridges it, or holds after
+    ``link.timeout_s``), not a burst of old positions with new stamps, which reads as a jump."""
     p = argparse.ArgumentParser()
     session.add_arguments(p)
     p.add_argument("--robot", default=ROBOT)
@@ -52,8 +56,8 @@ def publish(argv: list[str]) -> int:
     print(json.dumps({"ready": True}), flush=True)
     start = time.monotonic()
     for k in range(10**9):
-        palm = tuple(hand_path(k / RATE_HZ).tolist())
         now = time.time()
+        palm = tuple(hand_path(time.monotonic() - start).tolist())
         pub.put(messages.HandSample(
             seq=k, t=now, t_capture=now, frame=k, tracking=True, position_m=palm,
             orientation_wxyz=(1.0, 0.0, 0.0, 0.0), grip_closed=False, aperture_m=0.08,
