@@ -20,8 +20,14 @@ Admission: every rejected payload is dropped and counted: not a valid ``HandSamp
 stale (captured more than ``max_age_s`` ago) or from the future (more than ``max_future_s``
 ahead: the clocks of station and site must agree to that, e.g. by NTP). A station that restarts
 (its token reappears, or its ``seq`` starts again with a capture time ``restart_after_s`` newer
-than the last) is followed. E-stop messages are checked the same way per source and queued in
-order, so an engage is never lost behind a release: a release right behind a pending release
+than the last) is followed. E-stop releases are checked the same way per source. A valid e-stop
+*engage* is always honoured, however late, early or out of order it comes (logged, and counted in
+``late_engages``), because stopping is the safe direction: an engage delayed past ``max_age_s`` by
+a congested link or a stalled host, or stamped by an operator's clock that is off, must still
+stop the arm (ISO 13850: the emergency stop overrides every other function), while a replayed
+engage can do no more than stop it again. Such an engage leaves its source's order as it was, so
+the operator's next release is still taken. E-stops are queued in order, so an engage is never
+lost behind a release: a release right behind a pending release
 changes nothing and is not queued again, so a flood of releases cannot push an engage out of the
 bounded queue. The order of at most ``MAX_ESTOP_SOURCES`` sources is remembered (the ones
 accepted last; a rejected message from an unknown source adds nothing), so random source names
@@ -104,6 +110,8 @@ class HandLink:
         self.unexamined = 0
         self.rejected = 0
         self.rejected_by_reason: collections.Counter[str] = collections.Counter()
+        #: valid e-stop engages honoured although late, early or out of order (module docstring)
+        self.late_engages = 0
         self._hand_channel = self._estop_channel = None
         self._declared = []
         if session is not None:
@@ -148,6 +156,11 @@ class HandLink:
             problem = order.check(msg.seq, t, self._clock())
         if cls is EStop and (problem is None or order.last_seq is not None):
             self._remember_estop_source(msg.source, order)
+        if problem is not None and cls is EStop and msg.engage:  # stopping is always safe
+            self.late_engages += 1
+            log.warning("e-stop ENGAGE from %s honoured although %s (seq %d stamped %.3f)", msg.source, problem,
+                        msg.seq, t)
+            problem = None
         if problem is not None:
             self._reject(problem, f"{cls.TYPE} seq {msg.seq} stamped {t:.3f}")
             return False
@@ -223,7 +236,7 @@ class HandLink:
         """What the link has done since start (for the site's log and telemetry)."""
         return {"received": dict(self.received), "accepted": self.accepted, "superseded": self.superseded,
                 "unexamined": self.unexamined, "rejected": self.rejected,
-                "rejected_by_reason": dict(self.rejected_by_reason)}
+                "rejected_by_reason": dict(self.rejected_by_reason), "late_engages": self.late_engages}
 
     def close(self) -> None:
         for entity in self._declared:

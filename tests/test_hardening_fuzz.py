@@ -35,9 +35,12 @@ def test_the_fuzzer_predicts_the_sites_admission():
 
 def test_estop_sources_cannot_grow_the_sites_memory():
     link = HandLink(None, "arm0", LinkConfig(), clock=lambda: NOW)
-    for k in range(1000):  # stale e-stops from ever new sources: rejected, nothing remembered
-        assert not link.receive_estop(EStop(seq=k, t=NOW - 10.0, engage=True, source=f"s{k}").encode())
+    for k in range(1000):  # stale releases from ever new sources: rejected, nothing remembered
+        assert not link.receive_estop(EStop(seq=k, t=NOW - 10.0, engage=False, source=f"s{k}").encode())
     assert len(link._estop_order) == 0 and link.rejected_by_reason == {Rejection.STALE: 1000}
+    for k in range(1000):  # stale engages from ever new sources: honoured, nothing remembered
+        assert link.receive_estop(EStop(seq=k, t=NOW - 10.0, engage=True, source=f"e{k}").encode())
+    assert len(link._estop_order) == 0 and link.late_engages == 1000 and len(link._estops) <= MAX_PENDING_ESTOPS
     for k in range(3 * MAX_ESTOP_SOURCES):  # admitted releases from ever new sources: bounded
         assert link.receive_estop(EStop(seq=0, t=NOW, engage=False, source=f"r{k}").encode())
     assert len(link._estop_order) == MAX_ESTOP_SOURCES

@@ -61,9 +61,34 @@ def test_estops_are_queued_in_order_and_checked_per_source():
     engage = EStop(seq=1, t=NOW, engage=True, source="panel", reason="test")
     release = EStop(seq=2, t=NOW + 0.001, engage=False, source="panel")
     assert link.receive_estop(engage.encode()) and link.receive_estop(release.encode())
-    assert not link.receive_estop(engage.encode())  # replay of the engage
+    assert not link.receive_estop(release.encode())  # a replayed release is rejected
     assert link.receive_estop(EStop(seq=1, t=NOW, engage=True, source="web").encode())  # other source
     assert [e.engage for e in iter(link.take_estop, None)] == [True, False, True]
+    assert link.late_engages == 0 and link.rejected_by_reason == {"replayed or out of order": 1}
+
+
+def test_a_valid_engage_is_honoured_however_late_early_or_out_of_order():
+    """Stopping is the safe direction: a late engage (a congested link, a stalled site, an
+    operator's clock that is off) still stops the arm; a release must be fresh and in order."""
+    link, clock = _link()
+    assert link.receive_estop(EStop(seq=5, t=NOW, engage=False, source="panel").encode())
+    late = [EStop(seq=6, t=NOW - 3.0, engage=True, source="panel"),    # stale
+            EStop(seq=7, t=NOW + 5.0, engage=True, source="panel"),    # from the future
+            EStop(seq=2, t=NOW, engage=True, source="panel"),          # out of order
+            EStop(seq=1, t=NOW - 60.0, engage=True, source="desk")]    # stale, from an unknown source
+    for estop in late:
+        assert link.receive_estop(estop.encode())
+    bad_releases = [EStop(seq=8, t=NOW - 3.0, engage=False, source="panel"),
+                    EStop(seq=9, t=NOW + 5.0, engage=False, source="panel"),
+                    EStop(seq=4, t=NOW + 0.001, engage=False, source="panel")]
+    for estop in bad_releases:
+        assert not link.receive_estop(estop.encode())
+    assert link.late_engages == 4 and link.rejected == 3
+    assert link.rejected_by_reason == {"stale": 1, "future": 1, "replayed or out of order": 1}
+    # the late engages left the source's order alone: the operator's next release is taken
+    assert link.receive_estop(EStop(seq=6, t=NOW + 0.002, engage=False, source="panel").encode())
+    assert [e.engage for e in iter(link.take_estop, None)] == [False, True, True, True, True, False]
+    assert link.counters()["late_engages"] == 4
 
 
 def test_hold_on_dropout_modes():

@@ -139,7 +139,17 @@ def test_site_follows_a_hand_over_zenoh_and_holds_when_the_station_dies(router_e
         assert stopped is not None and "drill" in stopped.reason
         assert log.wait_for(lambda s: s.t > stopped.t + 0.3, 2.0).mode == "ESTOP"
         estop.put(messages.EStop(seq=2, t=time.time(), engage=False, source="test").encode())
-        assert log.wait_for(lambda s: s.t > stopped.t and s.mode == "TRACK", 2.0) is not None
+        resumed = log.wait_for(lambda s: s.t > stopped.t and s.mode == "TRACK", 2.0)
+        assert resumed is not None
+        # an engage stamped 5 s ago (a late link, a clock that is off) still stops the arm; a
+        # release as late does not release it, a fresh one does
+        estop.put(messages.EStop(seq=3, t=time.time() - 5.0, engage=True, source="test", reason="late").encode())
+        late = log.wait_for(lambda s: s.t > resumed.t and s.mode == "ESTOP", 2.0)
+        assert late is not None and "late" in late.reason
+        estop.put(messages.EStop(seq=4, t=time.time() - 5.0, engage=False, source="test").encode())
+        assert log.wait_for(lambda s: s.t > late.t + 0.3, 2.0).mode == "ESTOP"
+        estop.put(messages.EStop(seq=5, t=time.time(), engage=False, source="test").encode())
+        assert log.wait_for(lambda s: s.t > late.t and s.mode == "TRACK", 2.0) is not None
         # the station dies: HOLD within 200 ms
         t_kill = time.time()
         station.kill()

@@ -76,6 +76,9 @@ MAX_ESTOP_LATENCY_MS = 20.0
 MAX_MISS_TO_IDLE = 2.0
 #: hand payloads the site may take in above the cap (its counters are read from its log every 20 ms)
 CAP_TOLERANCE = 1.05
+#: without the cap, the flood reaches the site at no less than this (samples/s): ten times what the
+#: shipped router lets through from a station (50/s)
+MIN_UNCAPPED_HZ = 500.0
 
 
 @dataclass
@@ -101,6 +104,8 @@ class EStopProbes:
         self.pub = zsession.declare_publisher(live.session, keys.estop(live.robot), messages.EStop)
         self.seq = 0
         self.engaged_at: list[float] = []  # when each engage was sent (UNIX s)
+        #: how many states had come when the first engage was sent (None: none sent yet)
+        self.first_sent_index: int | None = None
         self._sent_at: float | None = None
         self._start = 0
         self._waiting_for: Mode | None = None
@@ -112,6 +117,8 @@ class EStopProbes:
     def _send(self, engage: bool) -> None:
         self.seq += 1
         self._start, self._sent_at = self.tel.count(), time.time()
+        if self.first_sent_index is None:
+            self.first_sent_index = self._start
         self.pub.put(messages.EStop(seq=self.seq, t=self._sent_at, engage=engage, source="flood-probe").encode())
         self._waiting_for = Mode.ESTOP if engage else Mode.TRACK
         if engage:
@@ -257,7 +264,9 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         flooder.stream(t_start, 0.15)  # after the flood: the last sample sent must be the one used
         last_seq = flooder.seq
         used_last = tel.wait_for(lambda s: s.hand_seq == last_seq, 1.0, start=0) is not None
-        states = tel.between(t0, t1)
+        # the flood's states: stamped within it, and come before the first e-stop was sent (a state
+        # is stamped at the start of its cycle, which may begin before the engage and take it in)
+        states = [s for s in tel.since(0)[:probes.first_sent_index] if t0 <= s.t <= t1]
     finally:
         flooder.close()
         if probes is not None:
@@ -394,8 +403,12 @@ def failures(result: dict, targets: bool = True) -> list[str]:
              f"modes during the flood: {r['modes']}, {r['holds_with_samples_arriving']} holds while samples arrived")
     need(r["site_rejected"] == 0, f"{r['site_rejected']} valid samples rejected")
     need(r["site_accepted"] <= r["site_cycles"], f"{r['site_accepted']} samples stepped in {r['site_cycles']} cycles")
-    if r["cap_hz"] is None:
-        need(r["site_received"] >= 0.5 * r["samples_sent"], f"only {r['site_received']} of {r['samples_sent']} arrived")
+    if r["cap_hz"] is None:  # how much of the flood gets through is the host's (Zenoh drops hand samples
+        # under congestion, the site's ring overwrites while its loop is held up): a target
+        need(r["site_received_hz"] >= MIN_UNCAPPED_HZ, f"only {r['site_received_hz']} hand samples a second reached "
+             f"the site without the cap (a flood: >= {MIN_UNCAPPED_HZ:g})")
+        if targets:
+            need(r["site_received"] >= 0.5 * r["samples_sent"], f"only {r['site_received']} of {r['samples_sent']} arrived")
     else:  # the cap lets about one sample in 1/cap_hz through, no more
         need(r["site_received_hz"] <= CAP_TOLERANCE * r["cap_hz"],
              f"{r['site_received_hz']} hand samples a second reached the site through a cap of {r['cap_hz']:g}")

@@ -14,11 +14,11 @@ extreme values do when they ARE admitted is the ``wild`` phase: the legitimate s
 sends 2 s of samples jumping anywhere within ±100 m, in any orientation, with the gripper
 toggling at 100 Hz; the site must keep every command within the arm's limits.
 
-E-stop key. A well-formed, fresh ``EStop(engage=True)`` is a legitimate-looking message and
-correctly stops the arm, so the fuzzer never sends one during the campaign: it sends malformed
-e-stops (all of the byte and structure categories), stale and future engages from random
-sources, and replayed or out-of-order engages from its own source ``fuzz``, whose order it
-keeps current with a well-formed *release* every 0.25 s (a release outside ESTOP changes
+E-stop key. A well-formed ``EStop(engage=True)`` correctly stops the arm, however late or out of
+order it comes (``robot_site.link``), so the fuzzer never sends one during the campaign: it sends
+malformed e-stops (all of the byte and structure categories), stale and future releases from
+random sources, and replayed or out-of-order releases from its own source ``fuzz``, whose order
+it keeps current with a well-formed release every 0.25 s (a release outside ESTOP changes
 nothing; those are admitted and counted as such). After the campaign one real engage checks
 that the site still stops (ESTOP, joint velocities 0) and one release that it resumes.
 
@@ -184,7 +184,7 @@ class FuzzEStopSource(Sender):
         self._put(msgpack.packb(estop_body(seq, now, engage=False)), seq, now)
 
     def replay_body(self, now: float) -> dict:
-        return estop_body(self.order.seq or 0, now)
+        return estop_body(self.order.seq or 0, now, engage=False)
 
 
 # -- the campaign ---------------------------------------------------------------------------------

@@ -3,8 +3,9 @@ worked out with the same codec and admission rules as the site's, so that every 
 fuzz campaign (:mod:`experiment.hardening.fuzz`) is accounted for.
 
 A fuzzed payload that would be *admitted* -- well-formed, fresh and newer than the station's
-last sample -- is by definition indistinguishable from the station's own: it is never sent (a
-valid-but-extreme sample is given a replayed or stale envelope instead). Keeping strangers off
+last sample, or any well-formed e-stop engage -- is by definition indistinguishable from the
+sender's own: it is never sent (a valid-but-extreme sample is given a replayed or stale envelope
+instead). Keeping strangers off
 the keys is the router's access control (README, "Across networks"), not the decoder's (what
 extreme values do when they are admitted is the campaign's ``wild`` phase).
 """
@@ -74,5 +75,7 @@ class Verdicts:
             verdict = order_verdict(msg.seq, msg.t_capture, self.hand.seq, self.hand.t, now, self.cfg)
             before = order_verdict(msg.seq, msg.t_capture, self.hand.previous_seq, self.hand.previous_t, now, self.cfg)
             return verdict if before == verdict else None
+        if msg.engage:  # a valid engage is honoured however late or out of order (robot_site.link)
+            return ACCEPTED
         known = self.estop if msg.source == FUZZ_SOURCE else SenderOrder()
         return order_verdict(msg.seq, msg.t, known.seq, known.t, now, self.cfg)
