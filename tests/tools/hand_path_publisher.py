@@ -6,9 +6,12 @@ liveliness token ``hmi/<robot>/alive/station`` while it runs, like ``hmi-station
 
 The palm moves on a circle of ``--radius-m`` in the console frame's x-y plane
 (camera axes, metres) around (0, 0, 0.8) m, one turn per ``--period-s``; the
-orientation is constant and the grip open. Sequence numbers start at
-``--seq-start``, so a test can tell two publishers' samples apart; ``--key`` puts
-them on another key (to test that the router refuses it).
+orientation is constant and the grip open. Sample ``k`` is the camera's frame ``k``,
+taken ``k / --rate-hz`` s after the start: when this process stalls, the frames it
+missed are skipped (a gap in ``seq``), as a camera drops them, so ``seq`` tells the
+time of the path. Sequence numbers start at ``--seq-start``, so a test can tell two
+publishers' samples apart; ``--key`` puts them on another key (to test that the
+router refuses it).
 
 Runs for ``--duration-s`` (0: until SIGTERM/SIGINT). Logs to stderr; prints one
 JSON line ``{"ready": true}`` once the session is open and ``{"sent": N}`` at the end.
@@ -79,14 +82,17 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"ready": True}), flush=True)
     period = 1.0 / args.rate_hz
     start = time.monotonic()
-    sent = 0
+    sent, frame = 0, -1
     while not stop.is_set():
         elapsed = time.monotonic() - start
         if args.duration_s and elapsed >= args.duration_s:
             break
-        pub.put(hand_sample(args.seq_start + sent, sent, elapsed, args.radius_m, args.period_s).encode())
+        # as a camera: frame k at k periods; after a stall of this process the frames it missed
+        # are gone (a gap in seq), not sent late in a burst
+        frame = max(frame + 1, int(elapsed / period))
+        pub.put(hand_sample(args.seq_start + frame, frame, elapsed, args.radius_m, args.period_s).encode())
         sent += 1
-        stop.wait(max(0.0, start + sent * period - time.monotonic()))
+        stop.wait(max(0.0, start + (frame + 1) * period - time.monotonic()))
     token.undeclare()
     pub.undeclare()
     zs.close()
