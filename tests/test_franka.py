@@ -71,24 +71,6 @@ def test_an_arm_that_is_not_there_is_a_clear_error_within_5_s():
     assert time.monotonic() - start < 5.0
 
 
-def test_start_reads_the_arm_and_commands_stay_where_it_is(sim):
-    site = RealTimeSite(sim)
-    try:
-        # the controller's set-point before its first cycle: the joints it read from the arm
-        q0 = site.controller.out.q.copy()
-        assert site.model.within_limits(q0)
-        # that was the arm's position: a fresh reading of the arm at rest agrees (franky-sim's
-        # position hold lets the joints settle by a few µrad between two readings)
-        assert np.abs(site.driver.read_joints()[0] - q0).max() < 1e-4
-        site.run(0.5)  # no station: HOLD, the set-point stays at the measured start
-        commanded = np.array([entry[3] for entry in site.log if entry[2]])
-        assert len(commanded) > 100
-        assert np.abs(commanded - q0).max() < 1e-6
-        assert site.driver.fault() is None and site.driver.violations == 0
-    finally:
-        site.close()
-
-
 #: the measured TCP follows the site's commanded TCP within this while tracking the hand circle
 #: (mm, every cycle): the 25 mm franky-sim's own tests allow. franky-sim's joint servo lags its
 #: commanded position by about 0.1 s of simulated time, and on this shared 2-core host it runs at
@@ -98,6 +80,26 @@ TRACKING_MAX_MM = 25.0
 #: franky-sim on this shared host pauses up to ~0.15 s (its state stops, as a robot that does not
 #: answer): the tests that are not about a lost connection allow that much
 PAUSE_S = 0.3
+
+
+def test_start_reads_the_arm_and_commands_stay_where_it_is(sim):
+    site = RealTimeSite(sim, state_timeout_s=PAUSE_S)
+    try:
+        # the controller's set-point before its first cycle: the joints it read from the arm
+        q0 = site.controller.out.q.copy()
+        assert site.model.within_limits(q0)
+        # that was the arm's position: a fresh reading of the arm at rest agrees (franky-sim's
+        # position hold lets the joints settle by a few µrad between two readings)
+        assert np.abs(site.driver.read_joints()[0] - q0).max() < 1e-4
+        # no station: HOLD, the set-point stays at the measured start (250 cycles: 0.5 s at 500 Hz,
+        # longer on a loaded host)
+        site.run(5.0, until=lambda out: len(site.log) >= 250)
+        commanded = np.array([entry[3] for entry in site.log if entry[2]])
+        assert len(commanded) > 100
+        assert np.abs(commanded - q0).max() < 1e-6
+        assert site.driver.fault() is None and site.driver.violations == 0
+    finally:
+        site.close()
 
 
 def test_the_site_drives_the_simulated_fr3_along_the_hand_circle_and_grips(sim):
@@ -189,17 +191,22 @@ def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_
         sent = site.sent()
         position = np.array([0.0, 0.0, 0.8])
         steps = iter(stream)
+        left = len(stream)
 
         def path(t):
-            nonlocal position
+            nonlocal position, left
             dx, dy, dz, _, _ = next(steps, (0.0, 0.0, 0.0, False, 0))
+            left -= 1
             position = np.clip(position + (dx, dy, dz), -1.5, 1.5)
             return position
 
-        site.run(len(stream) / 30.0, path, grip=lambda t: bool(int(t * 7) % 2))
+        # the whole stream at 30 Hz, and at least 150 commands to judge (a loaded host runs fewer
+        # of the 500 Hz cycles in the stream's time)
+        site.run(len(stream) / 30.0 + 5.0, path, grip=lambda t: bool(int(t * 7) % 2),
+                 until=lambda out: left <= 0 and len(sent) >= 150)
         m, dt = site.model, 1.0 / 500.0
         q = np.array(sent)
-        assert len(q) > 100
+        assert left <= 0 and len(q) >= 150, (left, len(q))
         assert np.all((q >= m.q_min) & (q <= m.q_max))
         tol = 1.0 + 1e-6
         d1 = np.diff(q, axis=0)
