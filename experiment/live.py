@@ -83,10 +83,11 @@ class Telemetry:
         with self._lock:
             return self.states[index:]
 
-    def between(self, t0: float, t1: float) -> list[messages.RobotState]:
-        """States stamped (site clock, UNIX s) within ``[t0, t1]``."""
+    def between(self, t0: float, t1: float, received_before: int | None = None) -> list[messages.RobotState]:
+        """States stamped (site clock, UNIX s) within ``[t0, t1]``, of the first ``received_before``
+        received (None: of all)."""
         with self._lock:
-            return [s for s in self.states if t0 <= s.t <= t1]
+            return [s for s in self.states[:received_before] if t0 <= s.t <= t1]
 
     def wait_for(self, predicate: Callable[[messages.RobotState], bool], timeout_s: float,
                  start: int | None = None) -> messages.RobotState | None:

@@ -261,9 +261,11 @@ class KalmanBaseline(_MarkerFilter):
 
     def __init__(self, config: FilterConfig) -> None:
         # imported here, not at the top: filterpy imports scipy.stats (~1 s), and only this filter needs it
+        from filterpy.common import Q_discrete_white_noise
         from filterpy.kalman import KalmanFilter
 
         super().__init__(config)
+        self._white_noise = Q_discrete_white_noise
         self.kfs = []
         for _ in range(3):
             kf = KalmanFilter(dim_x=6, dim_z=3)
@@ -277,12 +279,10 @@ class KalmanBaseline(_MarkerFilter):
 
     def _model(self, m: int, dt: float, decay: float) -> tuple[np.ndarray, np.ndarray]:
         """(F, Q) of marker ``m`` over ``dt`` with velocity factor ``decay``."""
-        from filterpy.common import Q_discrete_white_noise  # not at the top: see __init__
-
         F = np.eye(6)
         F[:3, 3:] = decay * dt * np.eye(3)
         F[3:, 3:] = decay * np.eye(3)
-        Q = Q_discrete_white_noise(dim=2, dt=dt, var=self.config.accel_noise_m_s2[m] ** 2, block_size=3,
+        Q = self._white_noise(dim=2, dt=dt, var=self.config.accel_noise_m_s2[m] ** 2, block_size=3,
                                    order_by_dim=False)
         return F, Q
 

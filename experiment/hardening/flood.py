@@ -266,7 +266,7 @@ def run_flood(live: LiveSite, config: FloodConfig) -> dict:
         used_last = tel.wait_for(lambda s: s.hand_seq == last_seq, 1.0, start=0) is not None
         # the flood's states: stamped within it, and come before the first e-stop was sent (a state
         # is stamped at the start of its cycle, which may begin before the engage and take it in)
-        states = [s for s in tel.since(0)[:probes.first_sent_index] if t0 <= s.t <= t1]
+        states = tel.between(t0, t1, received_before=probes.first_sent_index)
     finally:
         flooder.close()
         if probes is not None:

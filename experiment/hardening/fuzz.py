@@ -283,7 +283,7 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
         "driver_commands": counters.get("commands"),
         "fault_states": sum(s.mode == Mode.FAULT for s in states),
         "campaign_modes": dict(collections.Counter(s.mode for s in campaign)),
-        **dict(zip(("holds_not_after_sender_gaps", "holds_after_sender_gaps"), _holds(campaign, gaps, config.link.timeout_s))),
+        **_holds(campaign, gaps, config.link.timeout_s),
         "site_alive_at_end": alive,
         "site_exit_code": code,
         "site_rss_kib": {"campaign_start": rss0["site"], "campaign_end": rss1["site"], "every_1_s": rss_series,
@@ -292,14 +292,12 @@ def run_fuzz(live: LiveSite, config: FuzzConfig) -> dict:
     return result
 
 
-def _holds(states, gaps: list[tuple[float, float]], timeout_s: float) -> tuple[int, int]:
-    """Entries into HOLD among ``states``: (not after a sender gap, after one). A gap explains a
+def _holds(states, gaps: list[tuple[float, float]], timeout_s: float) -> dict[str, int]:
+    """Entries into HOLD among ``states``, not after a sender gap and after one. A gap explains a
     HOLD that the site entered during it or within the dropout ``timeout_s`` after it ended."""
-    counts = [0, 0]
-    for prev, s in zip(states, states[1:]):
-        if s.mode == Mode.HOLD and prev.mode != Mode.HOLD:
-            counts[any(a <= s.t <= b + timeout_s + SENDER_GAP_S for a, b in gaps)] += 1
-    return counts[0], counts[1]
+    explained = [any(a <= s.t <= b + timeout_s + SENDER_GAP_S for a, b in gaps)
+                 for prev, s in zip(states, states[1:]) if s.mode == Mode.HOLD and prev.mode != Mode.HOLD]
+    return {"holds_not_after_sender_gaps": explained.count(False), "holds_after_sender_gaps": explained.count(True)}
 
 
 def _campaign_figures(tel, t0: float, t1: float, sent: int, fuzzer: Fuzzer, gaps: list[tuple[float, float]]) -> dict:
