@@ -22,7 +22,7 @@ from operator_station.sim.operator import SimulatedOperator
 from operator_station.sim.renderer import GloveRenderer
 from operator_station.sim.source import FPS
 from robot_site.config import SiteConfig
-from robot_site.control import build_site
+from robot_site.control.controller import build_site
 from shared import config as shared_config
 
 log = logging.getLogger("hmi.lockstep")

@@ -1,14 +1,14 @@
 """``hmi-site``: the robot site process. It parses the flags and the configuration and wires the
-stages; the cycle itself is :class:`robot_site.cycle.SiteCycle`, run by
-:class:`robot_site.runtime.FixedRateLoop`.
+stages; the cycle itself is :class:`robot_site.control.cycle.SiteCycle`, run by
+:class:`robot_site.control.runtime.FixedRateLoop`.
 
 A fixed-rate real-time loop (default 500 Hz) calls :meth:`SiteController.step` with the newest
-hand sample from Zenoh (:class:`~robot_site.link.HandLink`), the station's liveliness and any
+hand sample from Zenoh (:class:`~robot_site.intake.link.HandLink`), the station's liveliness and any
 e-stop; it declares the site's liveliness token ``hmi/<robot>/alive/site`` and publishes
 ``RobotState`` on ``hmi/<robot>/state`` and, with the simulated driver, ``SceneState`` on
 ``hmi/<robot>/scene`` (both at ``telemetry_rate_hz``, default 50 Hz). It answers the queryable
 ``hmi/<robot>/model`` with the robot's description (:mod:`robot_site.model_server`) and streams
-the EE camera as JPEG on ``hmi/<robot>/camera/ee`` (:mod:`robot_site.camera_stream`, its own
+the EE camera as JPEG on ``hmi/<robot>/camera/ee`` (:mod:`robot_site.camera.stream`, its own
 thread; ``[stream]`` in site.toml, ``--no-camera-stream`` to switch it off). ``--jsonl`` logs the same
 telemetry, one JSON object per line (``{"state": {...}, "scene": {...}, "counters": {...}}``);
 ``counters`` are the site's own: loop cycles, overruns and skipped cycles, payloads received per
@@ -18,7 +18,7 @@ change (an e-stop shows in the telemetry within one control period).
 A control cycle that raises (a bug, a driver's I/O error) latches FAULT: no further command, the
 reason in the telemetry and the log; the process keeps running and reporting.
 
-Scheduling (:mod:`robot_site.runtime`): cycle k is released at ``t0 + k·T``; a cycle that ends
+Scheduling (:mod:`robot_site.control.runtime`): cycle k is released at ``t0 + k·T``; a cycle that ends
 after the next release is an *overrun*, and a loop a whole period behind skips the lost releases.
 The controller's clock is UNIX time that never jumps. SIGINT/SIGTERM (or ``--duration``) end the
 loop cleanly; bad arguments or configuration exit 2 (before Zenoh opens), a real arm that cannot
@@ -34,15 +34,15 @@ import sys
 import threading
 from pathlib import Path
 
-from robot_site.camera_stream import open_ee_stream
+from robot_site.camera.stream import open_ee_stream
 from robot_site.config import DRIVER_KINDS, MAPPINGS, WORLD_KINDS, SiteConfig
-from robot_site.control import build_site
-from robot_site.cycle import SiteCycle
+from robot_site.control.controller import build_site
+from robot_site.control.cycle import SiteCycle
 from robot_site.drivers import ArmUnavailable
-from robot_site.link import HandLink
-from robot_site.loader import available_robots
+from robot_site.intake.link import HandLink
+from robot_site.kinematics.loader import available_robots
 from robot_site.model_server import ModelServer, describe
-from robot_site.runtime import FixedRateLoop, SlewedClock
+from robot_site.control.runtime import FixedRateLoop, SlewedClock
 from shared import config as cfg
 from shared import keys
 from shared import session as zsession

@@ -26,7 +26,7 @@ DRIVER_KINDS = ("sim", "franka")
 FRANKA_REALTIME = ("enforce", "ignore")
 #: ``world.kind``: the simulated world of the sim driver, kinematic (default, faster) or MuJoCo physics
 WORLD_KINDS = ("kinematic", "mujoco")
-#: ``amt.mapping``: hand → robot mapping (:mod:`robot_site.amt`, :mod:`robot_site.position_mapping`)
+#: ``amt.mapping``: hand → robot mapping (:mod:`robot_site.mapping.amt`, :mod:`robot_site.mapping.position`)
 MAPPINGS = ("amt", "direct", "position")
 #: ``amt.rotation_axes``
 ROTATION_AXES = ("all", "vertical")
@@ -42,7 +42,7 @@ MAX_STREAM_FPS = 15.0
 class RobotConfig:
     """Which arm: ``id`` names it on the wire (``hmi/<id>/...``); ``model`` is a shipped robot
     name, a robot ``.toml`` or a ``.urdf``. A URDF's limits, TCP, home and cell come from the
-    URDF (:mod:`robot_site.loader`); ``limits`` is a robot file that overrides any of them,
+    URDF (:mod:`robot_site.kinematics.loader`); ``limits`` is a robot file that overrides any of them,
     ``tcp_frame`` the URDF link of the TCP, ``tcp_offset_m`` the TCP's offset from that frame
     (or, for a DH robot, from its flange)."""
 
@@ -137,12 +137,12 @@ class ControlConfig:
     rate_hz: float = 500.0
     telemetry_rate_hz: float = 50.0
     #: anti-wind-up: the virtual pose leads the commanded TCP by at most what the arm closes from
-    #: rest in this time at its limits (s; :mod:`robot_site.lead`)
+    #: rest in this time at its limits (s; :mod:`robot_site.mapping.lead`)
     catch_up_s: float = 1.0
     #: the virtual TCP stays this far above the table top (m)
     floor_clearance_m: float = 0.01
     #: SCHED_FIFO priority of the control loop's thread, 1-99 (0: the normal scheduler); see
-    #: :class:`robot_site.runtime.FixedRateLoop`
+    #: :class:`robot_site.control.runtime.FixedRateLoop`
     rt_priority: int = 0
 
     def validate(self) -> None:
@@ -157,7 +157,7 @@ class ControlConfig:
 
 @dataclass
 class AMTConfig:
-    """AMT parameters (:mod:`robot_site.amt` gives the reasons for the defaults)."""
+    """AMT parameters (:mod:`robot_site.mapping.amt` gives the reasons for the defaults)."""
 
     mapping: str = "amt"
     scale_fine: float = 0.8
@@ -336,8 +336,8 @@ class ObstacleConfig:
 
 @dataclass
 class SafetyConfig:
-    """What keeps a real arm off itself and its cell (``[safety]``; :mod:`robot_site.collision`,
-    :mod:`robot_site.safety`). Margins in the manner of MoveIt Servo's safety parameters.
+    """What keeps a real arm off itself and its cell (``[safety]``; :mod:`robot_site.safety.collision`,
+    :mod:`robot_site.safety.motion_safety`). Margins in the manner of MoveIt Servo's safety parameters.
 
     Collision avoidance, a velocity damper (Faverjon & Tournassoud 1987): within
     ``slowdown_margin_m`` beyond a pair's stop margin, the speed at which the pair closes is

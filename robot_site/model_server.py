@@ -1,6 +1,6 @@
 """The site's description of its robot, answered on the Zenoh queryable ``hmi/<robot>/model``.
 
-:func:`describe` turns the site's :class:`~robot_site.model.RobotModel` (a DH table, paper
+:func:`describe` turns the site's :class:`~robot_site.kinematics.model.RobotModel` (a DH table, paper
 §5.2, or a URDF, both through Pinocchio), its EE camera settings and its cell into a
 :class:`shared.robot_description.RobotDescription`: the kinematic tree as Pinocchio holds it
 (joint placements and axes, the flange and TCP frames), the joint limits, the source table (DH
@@ -21,8 +21,8 @@ import pinocchio as pin
 
 from robot_site.worlds.base import BLOCK_SIZE_M
 from robot_site.config import EECameraConfig
-from robot_site.ee_camera import mount_transform
-from robot_site.model import RobotModel
+from robot_site.camera.ee_camera import mount_transform
+from robot_site.kinematics.model import RobotModel
 from shared import keys
 from shared import robot_description as rd
 from shared.geometry import quat_from_matrix

@@ -70,7 +70,7 @@ class Rejection(enum.StrEnum):
 
 class SlowDown(enum.StrEnum):
     """Why the site slowed the arm below what the operator asked (``RobotState.slowed``;
-    :mod:`robot_site.safety`)."""
+    :mod:`robot_site.safety.motion_safety`)."""
 
     COLLISION = "collision"  #: a pair within its slow-down margin: the closing speed is limited
     SINGULARITY = "singularity"  #: moving toward a singularity: the Jacobian's condition number is high

@@ -1,4 +1,4 @@
-"""An independent check of :mod:`robot_site.collision`: each pair's distance from plain
+"""An independent check of :mod:`robot_site.safety.collision`: each pair's distance from plain
 ``coal.distance`` calls on geometry rebuilt here, placed by forward kinematics.
 
 * A URDF arm: the URDF's ``<collision>`` geometry on the *full* model (no joint locked: the
@@ -24,9 +24,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial import ConvexHull
 
-from robot_site.collision import HELD, PEDESTAL, TABLE, TOOL, TABLE_SIZE_M, Pair, PairKind
+from robot_site.safety.collision import HELD, PEDESTAL, TABLE, TOOL, TABLE_SIZE_M, Pair, PairKind
 from robot_site.config import SafetyConfig
-from robot_site.model import RobotModel
+from robot_site.kinematics.model import RobotModel
 from shared.geometry import rpy_matrix
 
 #: every distance query: GJK to 1e-8 m, not Coal's default 1e-6 m (the site's), which lets a

@@ -9,9 +9,9 @@ import numpy as np
 
 from experiment.franka_sim import FrankySim
 from robot_site.config import FrankaConfig, SiteConfig
-from robot_site.control import SiteController
+from robot_site.control.controller import SiteController
 from robot_site.drivers.franka import FrankaDriver
-from robot_site.loader import load_robot
+from robot_site.kinematics.loader import load_robot
 from shared.messages import EStop
 from tests.site_support import hand_sample
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from experiment.arms import EXAMPLE_URDFS, example_urdf  # noqa: F401 (the tests import them from here)
 from robot_site.config import SiteConfig
-from robot_site.control import build_site
+from robot_site.control.controller import build_site
 from shared import keys, messages
 from shared.messages import HandSample
 

@@ -16,7 +16,7 @@ from experiment.franka_sim import FrankySim, free_loopback_host
 from robot_site.config import check_host
 from robot_site.drivers import ArmUnavailable
 from robot_site.drivers.franka import FrankaDriver
-from robot_site.loader import load_robot
+from robot_site.kinematics.loader import load_robot
 from shared.messages import EStop, Mode
 from tests.franka_support import RealTimeSite, circle, sim_config
 

@@ -12,7 +12,7 @@ from site_support import hand_sample
 from experiment.hardening import fuzz, fuzz_oracle, fuzz_payloads
 from experiment.live import LiveSite
 from robot_site.config import LinkConfig
-from robot_site.link import MAX_ESTOP_SOURCES, MAX_PENDING_ESTOPS, HandLink
+from robot_site.intake.link import MAX_ESTOP_SOURCES, MAX_PENDING_ESTOPS, HandLink
 from shared.messages import EStop, Rejection
 
 NOW = 1_700_000_000.0

@@ -29,7 +29,7 @@ import pytest
 
 from netns import TLS_PORT, VENV_BIN, deployment, start_router, tool, topology  # noqa: F401
 from robot_site.config import AMTConfig
-from robot_site.loader import load_robot
+from robot_site.kinematics.loader import load_robot
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 

@@ -1,4 +1,4 @@
-"""Collision avoidance in the motion (robot_site/safety.py): the operator drives the arm at the
+"""Collision avoidance in the motion (robot_site/safety/motion_safety.py): the operator drives the arm at the
 table, a link toward the table and the tool at the arm's own base; the arm stops at least each
 pair's stop margin short of contact and moves away freely afterwards. A random hand stream
 (hypothesis) never brings it into contact.
@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from site_support import Rig
 
 from experiment.arms import arm_model
-from robot_site.collision import PairKind
+from robot_site.safety.collision import PairKind
 from robot_site.config import SiteConfig
 from shared.geometry import quat_from_matrix
 from shared.messages import Mode, SlowDown

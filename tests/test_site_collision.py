@@ -1,4 +1,4 @@
-"""The arm's collision model (:mod:`robot_site.collision`) on the five arms: which pairs it
+"""The arm's collision model (:mod:`robot_site.safety.collision`) on the five arms: which pairs it
 checks, clear at home, distances against an independent check on the raw geometry
 (``collision_support``), the rate rows against finite differences, penetration, the held object,
 obstacles, and the cost of one update."""
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from collision_support import pair_distances, smallest_per_kind
-from robot_site.collision import HELD, TABLE, TOOL, CollisionModel, PairKind
+from robot_site.safety.collision import HELD, TABLE, TOOL, CollisionModel, PairKind
 from robot_site.config import ObstacleConfig, SafetyConfig
-from robot_site.loader import load_robot
-from robot_site.workspace import solve_pose, tool_down
+from robot_site.kinematics.loader import load_robot
+from robot_site.kinematics.workspace import solve_pose, tool_down
 from site_support import example_urdf
 
 DH_ARMS = ("grb3016", "puma560", "fr3")

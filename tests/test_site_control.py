@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from site_support import T0, Rig, hand_sample
 
-from robot_site.amt import amt_scale
+from robot_site.mapping.amt import amt_scale
 from shared.geometry import matrix_from_quat, matrix_from_rotation_vector, quat_from_matrix
 from shared.messages import EStop, Mode, RobotState, decode
 

@@ -11,7 +11,7 @@ import zenoh
 from site_support import hand_sample
 
 from robot_site.config import LinkConfig
-from robot_site.link import HAND_RING_CAPACITY, MAX_HAND_DECODES_PER_CYCLE, HandLink
+from robot_site.intake.link import HAND_RING_CAPACITY, MAX_HAND_DECODES_PER_CYCLE, HandLink
 from shared import keys, session
 from shared.messages import EStop, HandSample
 

@@ -1,4 +1,4 @@
-"""The virtual pose's lead over the arm (robot_site/lead.py): what the arm closes in catch_up_s at
+"""The virtual pose's lead over the arm (robot_site/mapping/lead.py): what the arm closes in catch_up_s at
 its limits; a lead within it is kept (a brisk movement arrives whole), a longer one is cut."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import pytest
 from ruckig import InputParameter, Ruckig, Trajectory
 from site_support import Rig
 
-from robot_site.lead import cartesian_limits, lead_bound
-from robot_site.loader import load_robot
+from robot_site.mapping.lead import cartesian_limits, lead_bound
+from robot_site.kinematics.loader import load_robot
 
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 

@@ -6,8 +6,8 @@ import msgpack
 from site_support import hand_sample
 
 from robot_site.config import LinkConfig
-from robot_site.link import HandLink
-from robot_site.watchdog import HoldOnDropout
+from robot_site.intake.link import HandLink
+from robot_site.intake.modes import HoldOnDropout
 from shared.messages import EStop, Mode
 
 NOW = 1_700_000_000.0

@@ -12,7 +12,7 @@ import threading
 
 import pytest
 
-from robot_site.runtime import FixedRateLoop, SlewedClock
+from robot_site.control.runtime import FixedRateLoop, SlewedClock
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root here")

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from robot_site.config import IKConfig
-from robot_site.ik import DampedLeastSquaresIK, pose_error
-from robot_site.loader import ROBOTS_DIR, load_robot
+from robot_site.kinematics.ik import DampedLeastSquaresIK, pose_error
+from robot_site.kinematics.loader import ROBOTS_DIR, load_robot
 from shared.config import ConfigError
 from shared.geometry import rpy_matrix
 

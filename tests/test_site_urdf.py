@@ -17,9 +17,9 @@ import pytest
 from experiment.live import Telemetry
 from experiment.processes import Process
 from robot_site.config import IKConfig
-from robot_site.ik import DampedLeastSquaresIK, pose_error
-from robot_site.loader import DEFAULT_ACCEL_TIME_S, DEFAULT_JERK_TIME_S, load_robot
-from robot_site.workspace import HOME_HEIGHT_M
+from robot_site.kinematics.ik import DampedLeastSquaresIK, pose_error
+from robot_site.kinematics.loader import DEFAULT_ACCEL_TIME_S, DEFAULT_JERK_TIME_S, load_robot
+from robot_site.kinematics.workspace import HOME_HEIGHT_M
 from shared import session
 from shared.config import ConfigError
 from shared.geometry import rpy_matrix

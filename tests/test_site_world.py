@@ -10,9 +10,9 @@ import pytest
 from robot_site.worlds.base import BLOCK_SIZE_M, placement_error
 from robot_site.worlds.kinematic import KinematicWorld
 from robot_site.config import EECameraConfig
-from robot_site.ee_camera import SimulatedEECamera, TargetDistanceDetector
-from robot_site.loader import load_robot
-from robot_site.trajectory import CommandGuard, VelocityTrajectory
+from robot_site.camera.ee_camera import SimulatedEECamera, TargetDistanceDetector
+from robot_site.kinematics.loader import load_robot
+from robot_site.motion.trajectory import CommandGuard, VelocityTrajectory
 from shared.geometry import rpy_matrix
 from shared.messages import SceneState, decode
 from site_support import example_urdf
@@ -188,7 +188,7 @@ def test_video_capture_camera_uses_the_same_detector(grb, tmp_path):
 
     import cv2
 
-    from robot_site.ee_camera import VideoCaptureCamera
+    from robot_site.camera.ee_camera import VideoCaptureCamera
 
     w = KinematicWorld(grb.cell, seed=2)
     config = EECameraConfig()

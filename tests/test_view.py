@@ -34,7 +34,7 @@ from operator_station.view.render import render
 from operator_station.view.server import OperatorView, open_view
 from operator_station.view.speed import SpeedMeter
 from robot_site.config import EECameraConfig
-from robot_site.loader import load_robot
+from robot_site.kinematics.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
 

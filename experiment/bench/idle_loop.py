@@ -1,5 +1,5 @@
 """The bare-stack baseline of the control loop's deadline misses: ``hmi-site``'s own
-:class:`~robot_site.runtime.FixedRateLoop` with an empty body, as a process of its own, so that a
+:class:`~robot_site.control.runtime.FixedRateLoop` with an empty body, as a process of its own, so that a
 benchmark runs it beside the site under the same load and prints the ratio of the two.
 
 ``python -m experiment.bench.idle_loop --rate 500 --seconds 10`` prints one JSON document
@@ -13,7 +13,7 @@ import argparse
 import json
 import threading
 
-from robot_site.runtime import FixedRateLoop
+from robot_site.control.runtime import FixedRateLoop
 
 
 def run(rate_hz: float, seconds: float, rt_priority: int = 0) -> dict:

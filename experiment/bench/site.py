@@ -7,7 +7,7 @@
    cycle by cycle on ``perf_counter``. Quoted: median and p99 over all cycles, over the cycles
    without the camera, and over the camera cycles; plus the two big stages alone (``ik.solve``,
    ``VelocityTrajectory.update``).
-2. Deadline misses: the CLI's :class:`~robot_site.runtime.FixedRateLoop` at 500 Hz and at 1 kHz for
+2. Deadline misses: the CLI's :class:`~robot_site.control.runtime.FixedRateLoop` at 500 Hz and at 1 kHz for
    ``--seconds`` each, running the same step plus the CLI's 50 Hz telemetry (RobotState and
    SceneState built and encoded), with samples arriving at 30 Hz
    (:func:`experiment.bench.site_loop.deadline_misses`). A miss is a cycle that ends after the

@@ -1,7 +1,7 @@
 """``hmi-bench site --driver franka``: the site on the Franka driver against franky-sim, and the
 kinematic sim driver on the same FR3 model in the same run.
 
-For each driver, the site's real-time loop (:class:`~robot_site.runtime.FixedRateLoop`, 500 Hz,
+For each driver, the site's real-time loop (:class:`~robot_site.control.runtime.FixedRateLoop`, 500 Hz,
 ``--seconds``) runs :meth:`SiteController.step` and the CLI's 50 Hz telemetry (``RobotState``
 built and encoded) while a synthetic hand repeats: ``REST_S`` still (tracking), then ``MOVE_S``
 moving at ``HAND_SPEED_M_S`` along the console's x, forth and back in turn. Quoted:
@@ -54,7 +54,7 @@ def _latency_ms(seconds: list[float]) -> dict:
 
 def _drive(controller, seconds: float) -> dict:
     """The real-time loop on ``controller`` with the resting/moving hand (module docstring)."""
-    from robot_site.runtime import FixedRateLoop
+    from robot_site.control.runtime import FixedRateLoop
 
     model, driver = controller.model, controller.driver
     loop = FixedRateLoop(RATE_HZ)
@@ -106,11 +106,11 @@ def run(args) -> dict:
     """The FR3 on franky-sim, then the kinematic sim driver, on the ``fr3`` model (module docstring)."""
     from experiment.franka_sim import FrankySim
     from robot_site.config import FrankaConfig, SiteConfig
-    from robot_site.control import SiteController
+    from robot_site.control.controller import SiteController
     from robot_site.drivers import ArmUnavailable
     from robot_site.drivers.franka import FrankaDriver
     from robot_site.drivers.sim import SimDriver
-    from robot_site.loader import load_robot
+    from robot_site.kinematics.loader import load_robot
 
     config = SiteConfig()
     config.robot.model, config.amt.mapping = "fr3", args.mapping

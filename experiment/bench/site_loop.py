@@ -1,6 +1,6 @@
 """The site's control loop as ``hmi-bench site`` and ``hmi-bench transport --with-video`` run it:
 a simulated site (:func:`simulated_site`) and the deadline misses of ``hmi-site``'s own
-:class:`~robot_site.runtime.FixedRateLoop` stepping it (:func:`deadline_misses`)."""
+:class:`~robot_site.control.runtime.FixedRateLoop` stepping it (:func:`deadline_misses`)."""
 
 from __future__ import annotations
 
@@ -27,9 +27,9 @@ class SimulatedSite:
 
 
 def simulated_site(site: SimulatedSite, rate_hz: float):
-    """``(SiteController, world)`` of ``robot_site.control.build_site`` at ``rate_hz`` (Hz)."""
+    """``(SiteController, world)`` of ``robot_site.control.controller.build_site`` at ``rate_hz`` (Hz)."""
     from robot_site.config import SiteConfig
-    from robot_site.control import build_site
+    from robot_site.control.controller import build_site
 
     config = SiteConfig()
     config.robot.model = site.model
@@ -64,7 +64,7 @@ def deadline_misses(site: SimulatedSite, rate_hz: float, seconds: float, on_tele
     samples arriving at 30 Hz plus the CLI's 50 Hz telemetry (RobotState and SceneState built and
     encoded); ``on_telemetry(now, world)`` runs with the telemetry (as the CLI's hand-over of a
     camera snapshot does). A miss is a cycle that ends after the next cycle's release."""
-    from robot_site.runtime import FixedRateLoop
+    from robot_site.control.runtime import FixedRateLoop
 
     controller, world = simulated_site(site, rate_hz)
     loop = FixedRateLoop(rate_hz)

@@ -12,7 +12,7 @@ Latency = time from just before encoding the message (or putting, for raw) to th
 subscriber's callback, on the same monotonic clock. The ratio hand/raw is the codec's and schema's overhead.
 
 ``--with-video`` runs the hand stream in ``VIDEO_BLOCKS`` alternating blocks with the
-EE camera stream off and on, in the same run: a :class:`~robot_site.camera_stream.CameraStreamer`
+EE camera stream off and on, in the same run: a :class:`~robot_site.camera.stream.CameraStreamer`
 on the subscribing (site) session sends its worst case, frames of noise that JPEG cannot shrink,
 at the default cap (2 Mbit/s, ≤ 15 fps) through the same router to the publishing (station)
 session, where the operator view's :class:`~operator_station.view.remote_site.RemoteSite` receives and
@@ -190,7 +190,7 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
     from operator_station.pipeline import StationPipeline
     from operator_station.sim.source import FPS, SyntheticSource
     from operator_station.view.remote_site import RemoteSite
-    from robot_site.camera_stream import CameraStreamer
+    from robot_site.camera.stream import CameraStreamer
     from robot_site.config import StreamConfig
 
     stream_config, station_config = StreamConfig(), StationConfig()
@@ -258,7 +258,7 @@ def _measure_with_video(pub_session, sub_session, n: int, rate_hz: float) -> dic
 def _site_loop_with_video(site_session, station_session, stream_config) -> dict:
     """Deadline misses of the site's 500 Hz loop with its EE camera stream off and on (alternating),
     the stream subscribed to on ``station_session`` (a stream nobody subscribes to sends nothing)."""
-    from robot_site.camera_stream import CameraStreamer, SimulatedFrames
+    from robot_site.camera.stream import CameraStreamer, SimulatedFrames
     from robot_site.config import EECameraConfig
 
     cycles, misses = {False: 0, True: 0}, {False: 0, True: 0}

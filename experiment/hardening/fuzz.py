@@ -15,7 +15,7 @@ sends 2 s of samples jumping anywhere within ±100 m, in any orientation, with t
 toggling at 100 Hz; the site must keep every command within the arm's limits.
 
 E-stop key. A well-formed ``EStop(engage=True)`` correctly stops the arm, however late or out of
-order it comes (``robot_site.link``), so the fuzzer never sends one during the campaign: it sends
+order it comes (``robot_site.intake.link``), so the fuzzer never sends one during the campaign: it sends
 malformed e-stops (all of the byte and structure categories), stale and future releases from
 random sources, and replayed or out-of-order releases from its own source ``fuzz``, whose order
 it keeps current with a well-formed release every 0.25 s (a release outside ESTOP changes

@@ -1,4 +1,4 @@
-"""The fuzzer's oracle: the verdict the site's intake (``robot_site.link``) must give a payload,
+"""The fuzzer's oracle: the verdict the site's intake (``robot_site.intake.link``) must give a payload,
 worked out with the same codec and admission rules as the site's, so that every rejection of the
 fuzz campaign (:mod:`experiment.hardening.fuzz`) is accounted for.
 
@@ -27,7 +27,7 @@ FUZZ_SOURCE = "fuzz"
 
 def order_verdict(seq: int, t: float, last_seq: int | None, last_t: float | None, now: float,
                   cfg: LinkConfig) -> str | None:
-    """What ``robot_site.link``'s admission does with a well-formed message, seen from a sender
+    """What ``robot_site.intake.link``'s admission does with a well-formed message, seen from a sender
     whose clock is the site's and whose payload arrives within ``DELIVERY_MARGIN_S``: a rejection
     reason, ``ACCEPTED``, or None where delivery time could decide either way."""
     age = now - t
@@ -75,7 +75,7 @@ class Verdicts:
             verdict = order_verdict(msg.seq, msg.t_capture, self.hand.seq, self.hand.t, now, self.cfg)
             before = order_verdict(msg.seq, msg.t_capture, self.hand.previous_seq, self.hand.previous_t, now, self.cfg)
             return verdict if before == verdict else None
-        if msg.engage:  # a valid engage is honoured however late or out of order (robot_site.link)
+        if msg.engage:  # a valid engage is honoured however late or out of order (robot_site.intake.link)
             return ACCEPTED
         known = self.estop if msg.source == FUZZ_SOURCE else SenderOrder()
         return order_verdict(msg.seq, msg.t, known.seq, known.t, now, self.cfg)

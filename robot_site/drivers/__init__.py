@@ -17,7 +17,7 @@ from __future__ import annotations
 from robot_site.config import DRIVER_KINDS, SiteConfig
 from robot_site.drivers.base import ArmUnavailable, Backend, RobotDriver
 from robot_site.drivers.sim import open_simulated
-from robot_site.model import RobotModel
+from robot_site.kinematics.model import RobotModel
 from shared.config import ConfigError
 
 __all__ = ["ArmUnavailable", "Backend", "RobotDriver", "open_driver"]

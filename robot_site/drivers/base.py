@@ -22,7 +22,7 @@ from typing import Protocol
 
 import numpy as np
 
-from robot_site.ee_camera import EECamera
+from robot_site.camera.ee_camera import EECamera
 from robot_site.worlds.base import World
 
 

@@ -43,7 +43,7 @@ import numpy as np
 from robot_site.config import FrankaConfig, check_host
 from robot_site.drivers.base import ArmUnavailable
 from robot_site.drivers.franka_bridge import N_JOINTS, SharedState, Slot
-from robot_site.model import RobotModel
+from robot_site.kinematics.model import RobotModel
 
 log = logging.getLogger(__name__)
 

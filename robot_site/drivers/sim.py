@@ -24,8 +24,8 @@ import numpy as np
 
 from robot_site.config import WORLD_KINDS, SiteConfig
 from robot_site.drivers.base import Backend
-from robot_site.ee_camera import SimulatedEECamera
-from robot_site.model import RobotModel
+from robot_site.camera.ee_camera import SimulatedEECamera
+from robot_site.kinematics.model import RobotModel
 from robot_site.worlds.kinematic import KinematicWorld
 
 if TYPE_CHECKING:

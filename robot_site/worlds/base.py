@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from robot_site.model import CellSpec
+from robot_site.kinematics.model import CellSpec
 from shared.geometry import quat_from_matrix, rpy_matrix
 from shared.messages import SceneState
 

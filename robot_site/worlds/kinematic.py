@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from robot_site.model import CellSpec
+from robot_site.kinematics.model import CellSpec
 from robot_site.worlds import base
 from shared.messages import SceneState
 

@@ -4,7 +4,7 @@ The arm comes from the same Pinocchio model the site controls (a DH table or a U
 joints removed): one body per joint at Pinocchio's joint placement, a hinge about the joint's
 axis within its position limits, the link's inertia (a DH table has none: ``NOMINAL_LINK_MASS_KG``
 and a small inertia). The links' geoms are the site's collision model's own
-(:func:`robot_site.collision.arm_geometry`), so that MuJoCo's distance query checks the bodies
+(:func:`robot_site.safety.collision.arm_geometry`), so that MuJoCo's distance query checks the bodies
 the site keeps apart: a DH arm's capsules of ``safety.link_radius_m`` and its pedestal, a URDF
 arm's convex hull of each link as a mesh (MuJoCo collides a mesh as its convex hull), each named
 :func:`link_geom` of its name in the collision pairs. Arm and gripper are gravity-compensated
@@ -50,10 +50,10 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from robot_site.collision import arm_geometry
+from robot_site.safety.collision import arm_geometry
 from robot_site.config import EECameraConfig, SafetyConfig
-from robot_site.ee_camera import mount_transform
-from robot_site.model import RobotModel
+from robot_site.camera.ee_camera import mount_transform
+from robot_site.kinematics.model import RobotModel
 from robot_site.worlds import base
 from shared.geometry import quat_from_matrix, rpy_matrix
 

@@ -13,7 +13,7 @@ whose arm is MuJoCo's: an accepted command goes to the servos (:meth:`MujocoWorl
 
 :class:`MujocoEECamera` renders the wrist camera's grey image offscreen (``MUJOCO_GL``, default
 ``egl``; without a GPU, Mesa's software EGL takes about 1.3–2 ms for 160 × 120 with 4×
-multisampling) and runs the same :class:`~robot_site.ee_camera.TargetDistanceDetector`.
+multisampling) and runs the same :class:`~robot_site.camera.ee_camera.TargetDistanceDetector`.
 Without a working GL, :func:`open_camera` returns None and the site uses the built-in renderer.
 """
 
@@ -29,8 +29,8 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from robot_site.config import EECameraConfig, SafetyConfig  # noqa: E402
-from robot_site.ee_camera import TargetDistanceDetector  # noqa: E402
-from robot_site.model import RobotModel  # noqa: E402
+from robot_site.camera.ee_camera import TargetDistanceDetector  # noqa: E402
+from robot_site.kinematics.model import RobotModel  # noqa: E402
 from robot_site.worlds import base, mjcf  # noqa: E402
 from shared.geometry import quat_from_matrix  # noqa: E402
 from shared.messages import SceneState  # noqa: E402

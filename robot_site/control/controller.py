@@ -5,26 +5,26 @@ Ruckig → position-limit braking → limit check → driver.
 clock of its own. The real-time CLI calls it from its fixed-rate loop with the wall-clock time;
 the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
 
-1. :class:`~robot_site.watchdog.HoldOnDropout` decides the mode from the new sample (if any), the
+1. :class:`~robot_site.intake.modes.HoldOnDropout` decides the mode from the new sample (if any), the
    station's liveliness and e-stop messages.
 2. Every ``rate_hz / camera.rate_hz`` cycles the EE camera measures ``d`` (AMT's distance).
-3. A new hand sample gives, through :class:`~robot_site.amt.AdaptiveMultispaceTransform` (or,
-   with ``mapping = "position"``, :class:`~robot_site.position_mapping.PositionMapping`), a TCP
+3. A new hand sample gives, through :class:`~robot_site.mapping.amt.AdaptiveMultispaceTransform` (or,
+   with ``mapping = "position"``, :class:`~robot_site.mapping.position.PositionMapping`), a TCP
    twist for the sample's interval ``Δt``. The twist is integrated into the desired TCP pose, the
    paper's *virtual position*, over the next ``Δt`` (so each sample moves it by exactly
    ``K · v · Δt`` and nothing is integrated past it when samples stop):
    ``p_v += v h``, ``R_v ← exp(ω h) R_v``. What the arm has not followed yet is kept: the
    virtual pose may lead the commanded TCP by what the arm closes in ``catch_up_s`` at its limits
-   (:mod:`robot_site.lead`; a longer lead means the arm is held back, at a limit or the edge of
+   (:mod:`robot_site.mapping.lead`; a longer lead means the arm is held back, at a limit or the edge of
    its reach, and the excess is dropped: no wind-up), and stays inside the workspace box, whose
-   floor is ``floor_clearance_m`` above the table (:func:`robot_site.safety.workspace_box`).
-4. :class:`~robot_site.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist;
-   :class:`~robot_site.safety.MotionSafety` slows it near singularities and limits the speed at
+   floor is ``floor_clearance_m`` above the table (:func:`robot_site.safety.motion_safety.workspace_box`).
+4. :class:`~robot_site.kinematics.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist;
+   :class:`~robot_site.safety.motion_safety.MotionSafety` slows it near singularities and limits the speed at
    which the arm closes on itself, the table and the cell's obstacles (a velocity damper). Motion
    the damper holds back is dropped, not kept as lead: the virtual pose restarts at the arm's,
    so the arm leaves an obstacle as soon as the hand turns away (the feed-forward twist still
    carries the motion along the obstacle).
-5. :class:`~robot_site.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
+5. :class:`~robot_site.motion.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
    jerk-limited command and brakes before position limits; :class:`CommandGuard` checks it.
 6. ``driver.command(q, q̇, gripper_closed)``; the gripper follows the newest sample's
    ``grip_closed`` while tracking and keeps its state in HOLD/ESTOP.
@@ -42,18 +42,18 @@ import logging
 import numpy as np
 import pinocchio as pin
 
-from robot_site.amt import AdaptiveMultispaceTransform, EETwist, amt_scale
+from robot_site.mapping.amt import AdaptiveMultispaceTransform, EETwist, amt_scale
 from robot_site.config import SiteConfig
 from robot_site.drivers import RobotDriver, open_driver
-from robot_site.ee_camera import EECamera, VideoCaptureCamera
-from robot_site.ik import DampedLeastSquaresIK, pose_error
-from robot_site.lead import lead_bound
-from robot_site.loader import load_robot
-from robot_site.model import RobotModel
-from robot_site.position_mapping import PositionMapping
-from robot_site.safety import MotionSafety
-from robot_site.trajectory import CommandGuard, VelocityTrajectory
-from robot_site.watchdog import HoldOnDropout
+from robot_site.camera.ee_camera import EECamera, VideoCaptureCamera
+from robot_site.kinematics.ik import DampedLeastSquaresIK, pose_error
+from robot_site.mapping.lead import lead_bound
+from robot_site.kinematics.loader import load_robot
+from robot_site.kinematics.model import RobotModel
+from robot_site.mapping.position import PositionMapping
+from robot_site.safety.motion_safety import MotionSafety
+from robot_site.motion.trajectory import CommandGuard, VelocityTrajectory
+from robot_site.intake.modes import HoldOnDropout
 from robot_site.worlds.base import World
 from shared.geometry import quat_from_matrix
 from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState, SlowDown
@@ -72,7 +72,7 @@ class CycleOutput:
         self.gripper_closed = False
         self.commanded = False
         self.distance_m: float | None = None
-        #: the safety stage's report (:class:`~robot_site.safety.MotionSafety`)
+        #: the safety stage's report (:class:`~robot_site.safety.motion_safety.MotionSafety`)
         self.slowed: tuple[SlowDown, ...] = ()
         self.min_distance_m: float | None = None
         self.closest_pair = ""

@@ -1,5 +1,5 @@
 """The link to the operator station: hand samples and e-stops taken in from Zenoh and admitted
-(the mode they lead to is :mod:`robot_site.watchdog`'s).
+(the mode they lead to is :mod:`robot_site.intake.modes`'s).
 
 :class:`HandLink` is the Zenoh side. Hand samples are not decoded one by one as they come: they
 wait in a bounded ring in Zenoh's native layer (``zenoh.handlers.RingChannel``, the newest

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot_site.amt import EETwist
+from robot_site.mapping.amt import EETwist
 from robot_site.config import AMTConfig
 from shared.geometry import matrix_from_quat, matrix_from_rotation_vector, rotation_vector
 from shared.messages import HandSample

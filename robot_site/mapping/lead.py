@@ -1,7 +1,7 @@
 """How far the desired (virtual) TCP pose may lead the arm: what the arm closes in a short time.
 
 A velocity mapping integrates the hand's displacement into the virtual pose, and the arm follows
-it within its joint limits (:mod:`robot_site.ik`, :mod:`robot_site.trajectory`). A fast hand
+it within its joint limits (:mod:`robot_site.kinematics.ik`, :mod:`robot_site.motion.trajectory`). A fast hand
 (or a large K) moves the virtual pose ahead of the arm; that lead is kept, not thrown away, and
 the arm closes it after the hand has stopped. The lead is bounded only so that the arm does not
 wind up behind a target it cannot reach (a joint at its limit, the edge of its reach): it may
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
-from robot_site.model import RobotModel
+from robot_site.kinematics.model import RobotModel
 
 #: directions searched for the slowest one
 DIRECTIONS = 200

@@ -18,9 +18,9 @@ The operator watched the robot in the paper (§6); here the site sends what its 
   share raise the quality by half a step, then the rate back towards ``max_fps``.
 
 Sources: :class:`SimulatedFrames` renders the simulated EE camera (the rendering
-:class:`~robot_site.ee_camera.SimulatedEECamera` makes for d) at the display size
+:class:`~robot_site.camera.ee_camera.SimulatedEECamera` makes for d) at the display size
 (default 320 × 240, the same field of view); :class:`VideoFrames` passes on the frames of a
-real camera (:class:`~robot_site.ee_camera.VideoCaptureCamera`).
+real camera (:class:`~robot_site.camera.ee_camera.VideoCaptureCamera`).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from robot_site.config import EECameraConfig, StreamConfig
-from robot_site.ee_camera import SimulatedEECamera
+from robot_site.camera.ee_camera import SimulatedEECamera
 from shared import keys
 from shared.messages import CameraFrame
 from shared.session import declare_publisher
@@ -86,7 +86,7 @@ class SimulatedFrames:
 
 
 class VideoFrames:
-    """The newest frame of a :class:`~robot_site.ee_camera.VideoCaptureCamera`."""
+    """The newest frame of a :class:`~robot_site.camera.ee_camera.VideoCaptureCamera`."""
 
     def __init__(self, camera):
         self._camera = camera

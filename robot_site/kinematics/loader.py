@@ -1,7 +1,7 @@
 """Loading an arm: a shipped robot, a DH robot file, or a URDF as it comes.
 
 :func:`load_robot` takes a shipped robot's name (``robot_site/robots/<name>.toml``), a DH robot
-file (``.toml``, :mod:`robot_site.model`) or a URDF (``.urdf``). A URDF needs nothing else:
+file (``.toml``, :mod:`robot_site.kinematics.model`) or a URDF (``.urdf``). A URDF needs nothing else:
 
 * **TCP frame**: ``tcp_frame`` (``--tcp-frame``), else the robot file's ``flange_frame``, else
   the last link of the chain: the deepest link reached from the root through revolute and fixed
@@ -16,9 +16,9 @@ file (``.toml``, :mod:`robot_site.model`) or a URDF (``.urdf``). A URDF needs no
   ``j_max = q̈_max / DEFAULT_JERK_TIME_S`` (full acceleration in 0.1 s) -- the ratios of the
   shipped robot files (PUMA 560: 120 °/s, 300 °/s², 3000 °/s³), and for the Panda below its
   datasheet's acceleration (7.5–20 rad/s²) and jerk (3750–10000 rad/s³) limits.
-* **Home and cell**: :func:`robot_site.workspace.place_cell` (the tool pointing down above the
+* **Home and cell**: :func:`robot_site.kinematics.workspace.place_cell` (the tool pointing down above the
   middle of a cell placed within reach).
-* **Collision geometry** (:func:`collision_geometry`, for :mod:`robot_site.collision`): the
+* **Collision geometry** (:func:`collision_geometry`, for :mod:`robot_site.safety.collision`): the
   URDF's ``<collision>`` elements, reduced with the same locked joints; ``package://`` meshes are
   looked up in the URDF's parent directories.
 
@@ -37,13 +37,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from robot_site import workspace
-from robot_site.model import RobotFile, RobotModel
+from robot_site.kinematics import workspace
+from robot_site.kinematics.model import RobotFile, RobotModel
 from shared import config as cfg
 
 log = logging.getLogger(__name__)
 
-ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
 DEFAULT_ACCEL_TIME_S = 0.4
 DEFAULT_JERK_TIME_S = 0.1
 

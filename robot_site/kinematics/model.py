@@ -14,7 +14,7 @@ the position, velocity, acceleration and jerk limits (degrees in the file, radia
 model), then the tool offset, the home posture and the simulated cell (table height and the
 region where the simulated world places block and target). A URDF arm needs no file: its
 limits come from the URDF, and a robot file without the DH columns overrides any of them
-(:mod:`robot_site.loader`).
+(:mod:`robot_site.kinematics.loader`).
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ class RobotModel:
 
     @classmethod
     def from_urdf(cls, spec: RobotFile, model: pin.Model) -> RobotModel:
-        """A Pinocchio model built from a URDF (:mod:`robot_site.loader`): ``spec.joint`` names its
+        """A Pinocchio model built from a URDF (:mod:`robot_site.kinematics.loader`): ``spec.joint`` names its
         1-DOF joints (URDF names, in chain order), ``spec.flange_frame`` the link the tool offset
         starts from. Raises ``ValueError`` naming what does not match."""
         q_index = []
@@ -189,7 +189,7 @@ class RobotModel:
         return cls(spec, model, model.getFrameId(spec.flange_frame), np.asarray(q_index))
 
     def place(self, q_home_rad: np.ndarray, cell: CellSpec) -> None:
-        """Set the home posture and the cell (of an arm placed by :mod:`robot_site.workspace`)."""
+        """Set the home posture and the cell (of an arm placed by :mod:`robot_site.kinematics.workspace`)."""
         if not self.within_limits(q_home_rad):
             raise ValueError("home posture outside the joint limits")
         self.q_home = np.array(q_home_rad, float)

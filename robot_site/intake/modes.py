@@ -1,6 +1,6 @@
 """The dropout watchdog: :class:`HoldOnDropout`, the site's mode machine over
 :class:`shared.messages.Mode` (``TRACK``, ``HOLD``, ``ESTOP``, ``FAULT``), fed once per cycle with
-what :class:`robot_site.link.HandLink` admitted:
+what :class:`robot_site.intake.link.HandLink` admitted:
 
 * ``TRACK → HOLD`` when no fresh sample came for ``timeout_s`` (default 0.150 s, about 4 frames
   at 30 Hz), a sample says ``tracking = false``, or the station's liveliness token is gone (a

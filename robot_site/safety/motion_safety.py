@@ -5,7 +5,7 @@
 the arm may follow; :meth:`MotionSafety.clamp_target` keeps the desired TCP inside the cell's
 box. The margins and thresholds are :class:`~robot_site.config.SafetyConfig`, in the manner of
 MoveIt Servo's safety parameters. Ruckig's velocity, acceleration and jerk limits and the limit
-check stay downstream (:mod:`robot_site.trajectory`).
+check stay downstream (:mod:`robot_site.motion.trajectory`).
 
 **Singularity slow-down** (MoveIt Servo's ``velocityScalingFactorForSingularity``). With the
 Jacobian's singular values σ₁ ≥ … ≥ σ₆ and condition number κ = σ₁/σ₆ (metres and radians
@@ -19,17 +19,17 @@ mixed, as MoveIt Servo does), a joint velocity ``q̇_d`` that raises κ (κ at `
 can always leave. (MoveIt Servo judges the direction by a look-ahead step along the last left
 singular vector; where κ rises both ways along it, that test can hold the arm whichever way the
 operator turns, which the look-ahead on the motion asked for cannot.) The damped least squares
-of :mod:`robot_site.ik` stay underneath.
+of :mod:`robot_site.kinematics.ik` stay underneath.
 
 **Velocity damper** (Faverjon & Tournassoud 1987; Kanoun, Lamiraux & Wieber 2011 give the QP form).
-For every pair of :mod:`robot_site.collision` whose clearance ``c = d − d_s`` (distance beyond the
+For every pair of :mod:`robot_site.safety.collision` whose clearance ``c = d − d_s`` (distance beyond the
 pair's stop margin ``d_s``) is below ``slowdown_margin_m``, the distance's rate ``ḋ = J_d q̇`` is
 bounded from below:
 
     J_d q̇ ≥ −v(c),     v(c) = min(k_p c,  √(2 A c))   (c ≥ 0),     v(c) = k_p c   (c < 0)
 
 ``k_p`` is the IK's gain (``ik.gain_1_s``): the pair closes its clearance exponentially with the
-IK's own time constant, as a joint approaches its limit (:mod:`robot_site.ik`). ``√(2 A c)`` is
+IK's own time constant, as a joint approaches its limit (:mod:`robot_site.kinematics.ik`). ``√(2 A c)`` is
 the braking curve: ``A = ‖J_d‖ · min_i ½ q̈_max,i / |ĵ_i|`` (ĵ = J_dᵀ/‖J_d‖) is the rate at which
 the joints, at half their deceleration limits, can stop the pair closing, so the closing speed
 is always one the arm can brake to zero before the stop margin (the other half is the jerk-
@@ -58,9 +58,9 @@ import logging
 import numpy as np
 import quadprog
 
-from robot_site.collision import CollisionModel
+from robot_site.safety.collision import CollisionModel
 from robot_site.config import ControlConfig, IKConfig, SafetyConfig
-from robot_site.model import RobotModel
+from robot_site.kinematics.model import RobotModel
 from shared.messages import SlowDown
 
 log = logging.getLogger(__name__)

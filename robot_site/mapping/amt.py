@@ -5,7 +5,7 @@ of the robot TCP in the working space, scaled by ``K(d)``, a function of the dis
 between the end effector and the target that the EE camera measures. It is integrated as a
 displacement, so that every movement arrives whole: each sample moves the desired TCP pose by
 ``K`` times the step of the *filtered hand pose*, exactly, whatever the timing of the samples
-(and the controller keeps what the arm has not yet followed, :mod:`robot_site.lead`):
+(and the controller keeps what the arm has not yet followed, :mod:`robot_site.mapping.lead`):
 
 * the filtered hand pose is the mean of the last ``n − 1`` samples (``n = velocity_window``):
   ``p̄_k = mean(p_{k−n+2} … p_k)``, and its orientation ``R̄_k = exp(mean_i log(R_i R̄_{k−1}ᵀ)) R̄_{k−1}``
@@ -29,7 +29,7 @@ and monotonically from a *fine* scale ``K_fine`` at ``d ≤ d_near`` to a *coars
 K > 1 lets small hand motions cover the cell), and is ``K_neutral`` when ``d`` is unknown
 (marker not seen). ``mapping = "direct"`` is a fixed scale 1 for both, still velocity-based
 (the same thresholds, integrated the same way); ``mapping = "position"`` is the paper's baseline,
-position control (:mod:`robot_site.position_mapping`).
+position control (:mod:`robot_site.mapping.position`).
 
 Defaults and why: the scales and distances are the choice of the design study
 (``hmi-bench amt-study``, training seeds 100–139, ``docs/amt-study.md``), the best-timed of the

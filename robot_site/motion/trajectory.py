@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
 
-from robot_site.model import RobotModel
+from robot_site.kinematics.model import RobotModel
 
 #: Positions are kept this far inside the joint limits (rad): room for rounding.
 LIMIT_EPS_RAD = 1e-6

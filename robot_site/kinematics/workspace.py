@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_site.ik import pose_error
-from robot_site.model import CellSpec, RobotModel
+from robot_site.kinematics.ik import pose_error
+from robot_site.kinematics.model import CellSpec, RobotModel
 from shared.geometry import rpy_matrix
 
 R_DOWN = rpy_matrix(math.pi, 0.0, 0.0)

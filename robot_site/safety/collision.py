@@ -3,7 +3,7 @@ the table and the cell's obstacles, and how fast each distance changes; one call
 
 **Geometry** (metres, robot base frame):
 
-* A URDF arm: its ``<collision>`` elements (:func:`robot_site.loader.collision_geometry`), the
+* A URDF arm: its ``<collision>`` elements (:func:`robot_site.kinematics.loader.collision_geometry`), the
   meshes and boxes of each link replaced by one convex hull (Qhull through Coal's
   ``BVHModel.buildConvexHull``; the Panda's fingers are four boxes each). A hull contains its
   meshes, so its distances are never longer (conservative: UR5 0–23 mm shorter, Panda < 1 mm),
@@ -69,8 +69,8 @@ import numpy as np
 import pinocchio as pin
 
 from robot_site.config import SafetyConfig
-from robot_site.loader import collision_geometry
-from robot_site.model import RobotModel
+from robot_site.kinematics.loader import collision_geometry
+from robot_site.kinematics.model import RobotModel
 from shared.geometry import rpy_matrix
 
 log = logging.getLogger(__name__)

@@ -1,9 +1,9 @@
 """One cycle of the running site: :meth:`SiteCycle.step`, what ``hmi-site``'s fixed-rate loop
-(:class:`~robot_site.runtime.FixedRateLoop`) calls once per control period.
+(:class:`~robot_site.control.runtime.FixedRateLoop`) calls once per control period.
 
 A cycle reads the controller's clock, takes what the link admitted since the last cycle (the
 newest hand sample, the station's liveliness, the oldest pending e-stop) and runs
-:meth:`SiteController.step <robot_site.control.SiteController.step>` on it. A step that raises
+:meth:`SiteController.step <robot_site.control.controller.SiteController.step>` on it. A step that raises
 (a bug, a driver's I/O error) latches FAULT: no further command, the reason in the telemetry and
 the log; the site keeps running and reporting.
 
@@ -20,10 +20,10 @@ import json
 import logging
 from typing import Callable, TextIO
 
-from robot_site.camera_stream import SimulatedFrames
-from robot_site.control import SiteController
-from robot_site.link import HandLink
-from robot_site.runtime import FixedRateLoop
+from robot_site.camera.stream import SimulatedFrames
+from robot_site.control.controller import SiteController
+from robot_site.intake.link import HandLink
+from robot_site.control.runtime import FixedRateLoop
 from robot_site.worlds.base import World
 from shared.messages import Mode, RobotState, SceneState, to_dict
 
@@ -42,7 +42,7 @@ def telemetry_line(state: RobotState, scene: SceneState | None, counters: dict) 
 class SiteCycle:
     """``step()`` once per control period (module docstring).
 
-    ``clock()`` is the controller's time (UNIX s, :class:`~robot_site.runtime.SlewedClock`);
+    ``clock()`` is the controller's time (UNIX s, :class:`~robot_site.control.runtime.SlewedClock`);
     ``loop`` the loop that runs the cycle (its counters are reported); ``world`` the simulated
     world (None: no scene); ``state_out`` / ``scene_out`` publishers (``put(bytes)``);
     ``sim_frames`` the simulated camera's stream (None: none); ``jsonl`` the telemetry log.

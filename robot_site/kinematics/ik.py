@@ -32,7 +32,7 @@ becomes joint velocities by weighted damped least squares (Wampler 1986; Nakamur
   exponentially and never reaches it.
 
 The result is the joint velocity target; velocity, acceleration, jerk and position limits are
-enforced downstream by :mod:`robot_site.trajectory`.
+enforced downstream by :mod:`robot_site.motion.trajectory`.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ import numpy as np
 import pinocchio as pin
 
 from robot_site.config import IKConfig
-from robot_site.model import RobotModel
+from robot_site.kinematics.model import RobotModel
 
 #: The pose-error feedback never asks a joint for more than this fraction of its deceleration
 #: limit to stop at the goal (the rest is margin for the jerk-limited ramp).
