@@ -37,7 +37,7 @@ def test_the_simulator_killed_mid_motion_faults_within_100_ms_and_nothing_more_i
         faulted = site.log[-1][0]
         assert site.log[-1][1] == Mode.FAULT
         assert faulted - killed <= 0.1, faulted - killed
-        assert "FR3" in site.controller.watchdog.reason
+        assert "FR3" in site.controller.reason
         commands = site.driver.commands
         after = len(site.log)
         site.run(1.0, path)  # the station keeps sending: no TRACK, no command

@@ -25,7 +25,7 @@ def _ramp(delta, t_start, t_move):
 def test_direct_mapping_moves_the_tcp_by_the_rotated_hand_displacement():
     rig = Rig(mapping="direct", camera=False)
     rig.run(0.3, lambda t: P0)
-    assert rig.controller.watchdog.mode == Mode.TRACK
+    assert rig.controller.mode == Mode.TRACK
     start = rig.ee()
     delta = np.array([0.04, -0.03, -0.06])  # console; 0.08 m in 1.2 s
     rig.run(3.0, _ramp(delta, 0.0, 1.2))
@@ -91,7 +91,7 @@ def test_hold_stops_without_drift_and_resumes_without_a_jump():
     t_stop = np.max(m.dq_max / m.ddq_max + m.ddq_max / m.dddq_max)
     positions = rig.run(cfg.link.timeout_s + t_stop + 0.1, record=True)
     times = rig.now - rig.dt * np.arange(len(positions))[::-1]
-    assert rig.controller.watchdog.mode == Mode.HOLD
+    assert rig.controller.mode == Mode.HOLD
     speed = _speed(positions, rig.dt)
     settle = times[1:] > t_last + cfg.link.timeout_s + t_stop
     assert speed[~settle].max() > 0.1  # it was moving
@@ -103,7 +103,7 @@ def test_hold_stops_without_drift_and_resumes_without_a_jump():
     # resume: the hand moved 0.3 m during the dropout; the arm must not jump toward it
     jumped = np.asarray(last_hand) + [0.3, -0.1, 0.2]
     trace = rig.run(0.8, lambda t: jumped, record=True)
-    assert rig.controller.watchdog.mode == Mode.TRACK
+    assert rig.controller.mode == Mode.TRACK
     steps = np.linalg.norm(np.diff(np.vstack([held, trace]), axis=0), axis=1)
     assert steps.max() <= cfg.amt.v_max_m_s * rig.dt  # within one cycle's step, always
     assert np.max(np.linalg.norm(trace - held, axis=1)) <= 1e-4  # and the still hand moves nothing
@@ -126,12 +126,12 @@ def test_estop_latches_stops_the_arm_and_releases_to_hold():
     rig.run(t_stop, moving)
     stopped = rig.ee()[:3, 3]
     after = rig.run(1.0, moving, record=True)  # samples keep coming: the arm stays
-    assert rig.controller.watchdog.mode == Mode.ESTOP
+    assert rig.controller.mode == Mode.ESTOP
     assert np.max(np.linalg.norm(after - stopped, axis=1)) < 1e-9
     release = EStop(seq=2, t=rig.now, engage=False, source="test")
     assert rig.step(estop=release).mode == Mode.HOLD
     rig.run(0.3, lambda t: P0 + [0.1, 0, 0])
-    assert rig.controller.watchdog.mode == Mode.TRACK
+    assert rig.controller.mode == Mode.TRACK
     assert np.linalg.norm(rig.ee()[:3, 3] - stopped) < 1e-6  # no jump on resume
     assert rig.driver.violations == 0
 
@@ -142,7 +142,7 @@ def test_gripper_follows_the_hand_while_tracking_and_keeps_its_state_in_hold():
     rig.step(rig.sample(P0, grip_closed=True))
     assert rig.driver.gripper_closed
     rig.run(0.5)  # dropout → HOLD
-    assert rig.controller.watchdog.mode == Mode.HOLD and rig.driver.gripper_closed
+    assert rig.controller.mode == Mode.HOLD and rig.driver.gripper_closed
     rig.step(rig.sample(P0, grip_closed=False))  # first sample after the gap: still HOLD
     assert rig.driver.gripper_closed
 
@@ -167,7 +167,7 @@ def test_sim_driver_refuses_a_command_beyond_the_limits():
     assert rig.driver.violations == 1 and "velocity" in rig.driver.fault()
     np.testing.assert_allclose(rig.driver.read_joints()[0], q)  # refused: the arm stays
     rig.step()
-    assert rig.controller.watchdog.mode == Mode.FAULT  # the controller stops on a driver fault
+    assert rig.controller.mode == Mode.FAULT  # the controller stops on a driver fault
 
 
 # -- property: no stream of hand samples makes the arm exceed a limit --------------------------
@@ -222,5 +222,5 @@ def test_any_hand_stream_keeps_every_command_within_the_limits(events, robot, ma
     rig.run(0.6)
     d = rig.driver
     assert d.violations == 0, d.fault()
-    assert rig.controller.watchdog.mode != Mode.FAULT, rig.controller.watchdog.reason
+    assert rig.controller.mode != Mode.FAULT, rig.controller.reason
     assert d.commands == rig.cycles, "the controller must command every cycle"

@@ -1,4 +1,4 @@
-"""Sample admission (HandLink without Zenoh) and the HoldOnDropout mode machine."""
+"""Sample admission (HandLink without Zenoh) and the ModeMachine mode machine."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from site_support import hand_sample
 
 from robot_site.config import LinkConfig
 from robot_site.intake.link import HandLink
-from robot_site.intake.modes import HoldOnDropout
+from robot_site.intake.modes import ModeMachine
 from shared.messages import EStop, Mode
 
 NOW = 1_700_000_000.0
@@ -92,7 +92,7 @@ def test_a_valid_engage_is_honoured_however_late_early_or_out_of_order():
 
 
 def test_hold_on_dropout_modes():
-    wd = HoldOnDropout(LinkConfig(timeout_s=0.15, resume_samples=3))
+    wd = ModeMachine(LinkConfig(timeout_s=0.15, resume_samples=3))
     t = 10.0
     assert wd.mode == Mode.HOLD and wd.reason == "waiting for hand samples"
     for i in range(2):
@@ -113,7 +113,7 @@ def test_hold_on_dropout_modes():
 
 
 def test_estop_latches_until_released():
-    wd = HoldOnDropout()
+    wd = ModeMachine()
     for i in range(3):
         wd.update(1.0 + i * 0.03, hand_sample(i, 1.0))
     assert wd.mode == Mode.TRACK

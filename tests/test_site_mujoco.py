@@ -268,7 +268,7 @@ def _drive_at_the_table_and_the_base(robot: str, collision: bool, speed_m_s: flo
         out["slowed"] |= SlowDown.COLLISION in rig.controller.out.slowed
         if rig.controller.out.min_distance_m is not None:
             out["site_smallest_m"] = min(out["site_smallest_m"], rig.controller.out.min_distance_m)
-    assert rig.controller.watchdog.mode != "ESTOP" and rig.driver.violations == 0
+    assert rig.controller.mode != "ESTOP" and rig.driver.violations == 0
     return out
 
 

@@ -61,9 +61,9 @@ def test_position_mapping_re_references_when_tracking_restarts():
         rig.step(rig.sample(away, tracking=False))
         for _ in range(round(500 / 30) - 1):
             rig.step()
-    assert rig.controller.watchdog.mode == Mode.HOLD
+    assert rig.controller.mode == Mode.HOLD
     trace = rig.run(1.0, lambda t: away, record=True)
-    assert rig.controller.watchdog.mode == Mode.TRACK
+    assert rig.controller.mode == Mode.TRACK
     assert np.max(np.linalg.norm(trace - held, axis=1)) < 1e-4
     # and from there the hand's displacement again, 1:1
     rig.run(2.0, lambda t: away + np.array([0.0, 0.04, 0.0]) * min(t / 0.5, 1.0))

@@ -1,6 +1,6 @@
 """``hmi-bench site``: the control cycle's compute time and the real-time loop's deadline misses.
 
-1. Compute time: :meth:`SiteController.step` (watchdog, AMT, virtual pose, DLS IK on Pinocchio,
+1. Compute time: :meth:`SiteController.step` (modes, AMT, virtual pose, DLS IK on Pinocchio,
    Ruckig, position-limit braking, limit check, sim driver and its world (``--world``: kinematic
    or MuJoCo, whose camera cycles render offscreen); the EE camera on every
    ``rate/50``-th cycle) in simulated time, with a hand moving on a 5 cm circle at 30 Hz, timed
@@ -81,7 +81,7 @@ def _compute_time(args) -> dict:
         "step_without_camera": stats_us(times[warm & ~camera], "max_us", "n"),
         "step_with_camera": stats_us(times[warm & camera], "max_us", "n"),
         "stages": stage,
-        "mode_at_end": controller.watchdog.mode,
+        "mode_at_end": controller.mode,
         "driver_violations": controller.driver.violations,
     }
 

@@ -65,6 +65,6 @@ def compare(arms: list[str], cycles: int) -> dict:
             "step_difference_median_us": round(step_on["median_us"] - step_off["median_us"], 1),
             "check_alone_random_postures": check,
             "check_fits_500hz": check["median_us"] <= MAX_CHECK_US and check["p99_us"] <= MAX_CHECK_US,
-            "mode_at_end": on.watchdog.mode,
+            "mode_at_end": on.mode,
         }
     return {"aim_check_us": MAX_CHECK_US, "arms": out}

@@ -95,7 +95,7 @@ def _drive(controller, seconds: float) -> dict:
         "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 4),
         "cycle_compute": stats_us(compute, "max_us", "n"),
         "hand_to_arm_latency": _latency_ms(latencies),
-        "mode_at_end": controller.watchdog.mode,
+        "mode_at_end": controller.mode,
         "fault": driver.fault(),
         "driver_commands": driver.commands,
         "driver_violations": driver.violations,

@@ -98,5 +98,5 @@ def deadline_misses(site: SimulatedSite, rate_hz: float, seconds: float, on_tele
         "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 4),
         "skipped_cycles": loop.skipped,
         "cycle_compute": stats_us(compute, "max_us", "n"),
-        "mode_at_end": controller.watchdog.mode,
+        "mode_at_end": controller.mode,
     }

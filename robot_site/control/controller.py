@@ -1,12 +1,12 @@
-"""The robot site's control cycle: watchdog → AMT → virtual pose → DLS IK →
+"""The robot site's control cycle: modes → AMT → virtual pose → DLS IK →
 Ruckig → position-limit braking → limit check → driver.
 
 :meth:`SiteController.step` is one cycle, deterministic: no threads, no Zenoh, no sleeping, no
 clock of its own. The real-time CLI calls it from its fixed-rate loop with the wall-clock time;
 the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
 
-1. :class:`~robot_site.intake.modes.HoldOnDropout` decides the mode from the new sample (if any), the
-   station's liveliness and e-stop messages.
+1. :class:`~robot_site.intake.modes.ModeMachine` decides the mode from the new sample (if any), the
+   station's liveliness, e-stop messages and the driver's fault.
 2. Every ``rate_hz / camera.rate_hz`` cycles the EE camera measures ``d`` (AMT's distance).
 3. A new hand sample gives, through :class:`~robot_site.mapping.amt.AdaptiveMultispaceTransform` (or,
    with ``mapping = "position"``, :class:`~robot_site.mapping.position.PositionMapping`), a TCP
@@ -53,7 +53,7 @@ from robot_site.kinematics.model import RobotModel
 from robot_site.mapping.position import PositionMapping
 from robot_site.safety.motion_safety import MotionSafety
 from robot_site.motion.trajectory import CommandGuard, VelocityTrajectory
-from robot_site.intake.modes import HoldOnDropout
+from robot_site.intake.modes import ModeMachine
 from robot_site.worlds.base import World
 from shared.geometry import quat_from_matrix
 from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState, SlowDown
@@ -86,7 +86,7 @@ class SiteController:
         self.config, self.model, self.driver, self.ee_camera = config, model, driver, ee_camera
         c = config.control
         self.dt_s = 1.0 / c.rate_hz
-        self.watchdog = HoldOnDropout(config.link)
+        self.modes = ModeMachine(config.link)
         self.amt = (PositionMapping(config.amt) if config.amt.mapping == "position"
                     else AdaptiveMultispaceTransform(config.amt))
         self.ik = DampedLeastSquaresIK(model, config.ik)
@@ -116,22 +116,24 @@ class SiteController:
 
     @property
     def mode(self) -> Mode:
-        """The watchdog's mode now."""
-        return self.watchdog.mode
+        """The mode now (:class:`~robot_site.intake.modes.ModeMachine`)."""
+        return self.modes.mode
+
+    @property
+    def reason(self) -> str:
+        """Why the site is in its mode."""
+        return self.modes.reason
 
     def fault(self, reason: str) -> None:
         """Latch FAULT for ``reason`` (e.g. a cycle that raised): no further command."""
-        self.watchdog.fault(reason)
+        self.modes.fault(reason)
 
     # -- one cycle --------------------------------------------------------------------------
     def step(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
              estop: EStop | None = None) -> CycleOutput:
-        out, wd = self.out, self.watchdog
+        out, wd = self.out, self.modes
         was_tracking = wd.mode == Mode.TRACK
-        fault = self.driver.fault()
-        if fault is not None:
-            wd.fault(f"driver: {fault}")
-        mode = wd.update(now_s, sample, station_alive, estop)
+        mode = wd.update(now_s, sample, station_alive, estop, self.driver.fault())
         out.mode, out.reason, out.commanded = mode, wd.reason, False
         if mode == Mode.FAULT:
             return out
@@ -202,7 +204,7 @@ class SiteController:
         return twist_ff
 
     def _command(self, dq_target: np.ndarray) -> CycleOutput:
-        out, wd = self.out, self.watchdog
+        out, wd = self.out, self.modes
         traj = self.trajectory.update(dq_target)
         problem = traj.error or self.guard.check(traj.position, traj.velocity, traj.acceleration)
         if problem is not None:
@@ -226,8 +228,8 @@ class SiteController:
         sample = self.last_sample
         return RobotState(
             seq=seq, t=t,
-            mode=self.watchdog.mode,
-            reason=self.watchdog.reason[:MAX_TEXT],
+            mode=self.modes.mode,
+            reason=self.modes.reason[:MAX_TEXT],
             q_rad=tuple(q.tolist()),
             dq_rad_s=tuple(dq.tolist()),
             ee_position_m=tuple(pose[:3, 3].tolist()),

@@ -1,6 +1,8 @@
-"""The dropout watchdog: :class:`HoldOnDropout`, the site's mode machine over
-:class:`shared.messages.Mode` (``TRACK``, ``HOLD``, ``ESTOP``, ``FAULT``), fed once per cycle with
-what :class:`robot_site.intake.link.HandLink` admitted:
+"""The site's mode machine: :class:`ModeMachine`, the only writer of the mode
+(:class:`shared.messages.Mode`: ``TRACK``, ``HOLD``, ``ESTOP``, ``FAULT``). ``update`` runs once per
+cycle with what :class:`robot_site.intake.link.HandLink` admitted and the driver's fault;
+``fault`` is the event of a later stage of the cycle failing (the limit guard, Ruckig) or of the
+cycle itself raising. Its transitions (``docs/design.md`` §3):
 
 * ``TRACK → HOLD`` when no fresh sample came for ``timeout_s`` (default 0.150 s, about 4 frames
   at 30 Hz), a sample says ``tracking = false``, or the station's liveliness token is gone (a
@@ -12,6 +14,8 @@ what :class:`robot_site.intake.link.HandLink` admitted:
   twist), so the arm never jumps toward where the hand went meanwhile.
 * ``EStop(engage=True)`` → ``ESTOP``, latched until an ``EStop(engage=False)``, then ``HOLD``.
 * ``FAULT`` (driver fault, a command that failed its limit check) latches until restart.
+
+It is a dropout watchdog: the timeout, ``tracking = false`` and the lost liveliness all hold.
 """
 
 from __future__ import annotations
@@ -24,39 +28,53 @@ from shared.messages import EStop, HandSample, Mode
 log = logging.getLogger(__name__)
 
 
-class HoldOnDropout:
-    """``update(now_s, sample, station_alive, estop) -> mode`` once per control cycle."""
+class ModeMachine:
+    """``update(now_s, sample, station_alive, estop, driver_fault) -> mode`` once per control
+    cycle, ``fault(reason)`` on a failure; ``mode`` and ``reason`` are read-only."""
 
     def __init__(self, config: LinkConfig | None = None):
         self.config = config or LinkConfig()
-        self.mode = Mode.HOLD
-        self.reason = "waiting for hand samples"
+        self._mode = Mode.HOLD
+        self._reason = "waiting for hand samples"
         self._last_fresh_s: float | None = None
         self._fresh = 0
 
+    @property
+    def mode(self) -> Mode:
+        return self._mode
+
+    @property
+    def reason(self) -> str:
+        """Why the machine is in its mode (for the telemetry and the log)."""
+        return self._reason
+
     def _stop(self, mode: Mode, reason: str) -> None:
         self._fresh = 0
-        if self.mode != mode:
-            log.warning("%s -> %s: %s", self.mode, mode, reason)
-        self.mode, self.reason = mode, reason
+        if self._mode != mode:
+            log.warning("%s -> %s: %s", self._mode, mode, reason)
+        self._mode, self._reason = mode, reason
 
     def fault(self, reason: str) -> None:
         """Latch FAULT (until restart)."""
-        if self.mode != Mode.FAULT:
-            log.error("%s -> FAULT: %s", self.mode, reason)
-        self.mode, self.reason = Mode.FAULT, reason
+        if self._mode != Mode.FAULT:
+            log.error("%s -> FAULT: %s", self._mode, reason)
+        self._mode, self._reason = Mode.FAULT, reason
 
     def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
-               estop: EStop | None = None) -> Mode:
-        if self.mode == Mode.FAULT:
+               estop: EStop | None = None, driver_fault: str | None = None) -> Mode:
+        """The mode of this cycle from its events: a ``driver_fault`` (the driver's reason)
+        latches FAULT, then the e-stop, the dropout timeout, the sample and the liveliness."""
+        if driver_fault is not None:
+            self.fault(f"driver: {driver_fault}")
+        if self._mode == Mode.FAULT:
             return Mode.FAULT
         if estop is not None:
             if estop.engage:
                 self._stop(Mode.ESTOP, f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else ""))
-            elif self.mode == Mode.ESTOP:
+            elif self._mode == Mode.ESTOP:
                 log.warning("ESTOP -> HOLD: released by %s", estop.source)
-                self.mode, self.reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
-        if self.mode == Mode.ESTOP:
+                self._mode, self._reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
+        if self._mode == Mode.ESTOP:
             return Mode.ESTOP
         cfg = self.config
         if self._last_fresh_s is not None and now_s - self._last_fresh_s > cfg.timeout_s:
@@ -69,7 +87,7 @@ class HoldOnDropout:
                 self._stop(Mode.HOLD, "hand not tracked by the station")
         if not station_alive:
             self._stop(Mode.HOLD, "no station liveliness token")
-        if self.mode == Mode.HOLD and self._fresh >= cfg.resume_samples:
+        if self._mode == Mode.HOLD and self._fresh >= cfg.resume_samples:
             log.info("HOLD -> TRACK after %d fresh samples", self._fresh)
-            self.mode, self.reason = Mode.TRACK, "tracking"
-        return self.mode
+            self._mode, self._reason = Mode.TRACK, "tracking"
+        return self._mode
