@@ -74,7 +74,7 @@ class Drive:
             position, orientation = path(k * rig.dt)
             sample = rig.sample(position, orientation=orientation) if k % 17 == 0 else None
             rig.step(sample)
-            self.slowed.update(rig.controller.safety.slowed)
+            self.slowed.update(rig.controller.out.slowed)
             self.steps += 1
             if self.steps % CHECK_EVERY:
                 continue

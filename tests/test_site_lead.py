@@ -58,7 +58,7 @@ def test_a_lead_the_arm_can_close_is_kept():
 def test_a_lead_beyond_the_bound_is_cut_when_the_arm_is_held_back():
     rig = Rig(mapping="direct", camera=False)
     rig.run(0.3, lambda t: P0)
-    bound = rig.controller.lead
+    bound = rig.controller.virtual.lead
     lead = _fast_move(rig, [0.0, -1.0, 0.0], 2.0)  # 1 m forward: beyond the arm's reach
     # the bound holds against the TCP at the start of a cycle; the arm measured here is one cycle on
     # (at most ~1.5 m/s × 2 ms away)

@@ -8,22 +8,21 @@ the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
 1. :class:`~robot_site.intake.modes.ModeMachine` decides the mode from the new sample (if any), the
    station's liveliness, e-stop messages and the driver's fault.
 2. Every ``rate_hz / camera.rate_hz`` cycles the EE camera measures ``d`` (AMT's distance).
-3. A new hand sample gives, through :class:`~robot_site.mapping.amt.AdaptiveMultispaceTransform` (or,
-   with ``mapping = "position"``, :class:`~robot_site.mapping.position.PositionMapping`), a TCP
-   twist for the sample's interval ``Δt``. The twist is integrated into the desired TCP pose, the
-   paper's *virtual position*, over the next ``Δt`` (so each sample moves it by exactly
-   ``K · v · Δt`` and nothing is integrated past it when samples stop):
-   ``p_v += v h``, ``R_v ← exp(ω h) R_v``. What the arm has not followed yet is kept: the
-   virtual pose may lead the commanded TCP by what the arm closes in ``catch_up_s`` at its limits
-   (:mod:`robot_site.mapping.lead`; a longer lead means the arm is held back, at a limit or the edge of
-   its reach, and the excess is dropped: no wind-up), and stays inside the workspace box, whose
+3. A new hand sample gives, through :class:`~robot_site.mapping.amt.AdaptiveMultispaceTransform`, a
+   TCP twist for the sample's interval ``Δt`` (with ``mapping = "position"``,
+   :class:`~robot_site.mapping.position.PositionMapping`, a target pose), which
+   :class:`~robot_site.mapping.virtual_pose.VirtualPose`, the owner of the desired TCP pose (the
+   paper's *virtual position*), integrates over the next ``Δt``; each cycle it bounds the pose's
+   lead over the arm (:mod:`robot_site.mapping.lead`) and keeps it inside the workspace box, whose
    floor is ``floor_clearance_m`` above the table (:func:`robot_site.safety.motion_safety.workspace_box`).
-4. :class:`~robot_site.kinematics.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the twist;
+4. :class:`~robot_site.kinematics.ik.DampedLeastSquaresIK`: ``q̇_des`` from the pose error and the
+   twist (an :class:`~robot_site.kinematics.ik.IKResult`);
    :class:`~robot_site.safety.motion_safety.MotionSafety` slows it near singularities and limits the speed at
-   which the arm closes on itself, the table and the cell's obstacles (a velocity damper). Motion
-   the damper holds back is dropped, not kept as lead: the virtual pose restarts at the arm's,
-   so the arm leaves an obstacle as soon as the hand turns away (the feed-forward twist still
-   carries the motion along the obstacle).
+   which the arm closes on itself, the table and the cell's obstacles (a velocity damper; a
+   :class:`~robot_site.safety.motion_safety.SafetyResult`). Motion the damper holds back is
+   dropped, not kept as lead: the virtual pose restarts at the arm's, so the arm leaves an
+   obstacle as soon as the hand turns away (the feed-forward twist still carries the motion
+   along the obstacle).
 5. :class:`~robot_site.motion.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
    jerk-limited command and brakes before position limits; :class:`CommandGuard` checks it.
 6. ``driver.command(q, q̇, gripper_closed)``; the gripper follows the newest sample's
@@ -40,9 +39,8 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-import pinocchio as pin
 
-from robot_site.mapping.amt import AdaptiveMultispaceTransform, EETwist, amt_scale
+from robot_site.mapping.amt import AdaptiveMultispaceTransform, amt_scale
 from robot_site.config import SiteConfig
 from robot_site.drivers import RobotDriver, open_driver
 from robot_site.camera.ee_camera import EECamera, VideoCaptureCamera
@@ -51,7 +49,8 @@ from robot_site.mapping.lead import lead_bound
 from robot_site.kinematics.loader import load_robot
 from robot_site.kinematics.model import RobotModel
 from robot_site.mapping.position import PositionMapping
-from robot_site.safety.motion_safety import MotionSafety
+from robot_site.mapping.virtual_pose import VirtualPose
+from robot_site.safety.motion_safety import MotionSafety, SafetyResult, workspace_box
 from robot_site.motion.trajectory import CommandGuard, VelocityTrajectory
 from robot_site.intake.modes import ModeMachine
 from robot_site.worlds.base import World
@@ -87,24 +86,24 @@ class SiteController:
         c = config.control
         self.dt_s = 1.0 / c.rate_hz
         self.modes = ModeMachine(config.link)
-        self.amt = (PositionMapping(config.amt) if config.amt.mapping == "position"
-                    else AdaptiveMultispaceTransform(config.amt))
+        self.mapping = (PositionMapping(config.amt) if config.amt.mapping == "position"
+                        else AdaptiveMultispaceTransform(config.amt))
         self.ik = DampedLeastSquaresIK(model, config.ik)
         self.trajectory = VelocityTrajectory(model, self.dt_s)
         self.guard = CommandGuard(model, self.dt_s)
         self._camera_every = max(1, round(c.rate_hz / config.camera.rate_hz))
-        self.safety = MotionSafety(model, config.safety, c, config.ik)
-        self.lead = lead_bound(model, c.catch_up_s)
+        self.safety = MotionSafety(model, config.safety, config.ik)
+        lead = lead_bound(model, c.catch_up_s)
         log.info("the virtual pose leads the arm by at most %.3f m, %.3f rad (what it closes in %g s at its limits)",
-                 self.lead.linear_m, self.lead.angular_rad, c.catch_up_s)
+                 lead.linear_m, lead.angular_rad, c.catch_up_s)
+        box = workspace_box(model, config.safety, c)
         q, _ = driver.read_joints()
         self.trajectory.reset(q)  # raises ValueError outside the limits
         self._q_cmd = self.trajectory.output.position
-        self._virtual = model.fk(q).copy()
-        self._twist: EETwist | None = None
-        self._twist_left_s = 0.0
-        self._zero6 = np.zeros(6)
-        self._zero_n = np.zeros(model.n)
+        self.virtual = VirtualPose(model.fk(q), lead, box, self.dt_s)
+        #: the safety stage's last report, and why the arm was slowed
+        self._safety = SafetyResult(np.zeros(model.n), (), None, "")
+        self._slowed: tuple[SlowDown, ...] = ()
         self._cycle = 0
         self.out = CycleOutput(model.n)
         self.out.q[:] = q
@@ -143,65 +142,34 @@ class SiteController:
         self._cycle += 1
         resuming = mode == Mode.TRACK and not was_tracking
         if resuming:  # re-reference the hand: no twist from motion before the resume
-            self.amt.reset()
+            self.mapping.reset()
         if sample is not None:
             self.last_sample = sample
             if not sample.tracking:
-                self.amt.reset()
+                self.mapping.reset()
+        virtual = self.virtual
         if mode == Mode.TRACK:
             if resuming:  # start from where the arm is
-                self._virtual[:] = pose
-                self._twist, self._twist_left_s = None, 0.0
+                virtual.restart(pose)
             if sample is not None:
-                self._start_twist(sample)
+                virtual.follow(self.mapping.update(sample, self.distance_m) if sample.tracking else None)
                 self.gripper_closed = sample.grip_closed
                 self.hand_seq, self.hand_latency_s = sample.seq, max(0.0, now_s - sample.t_capture)
-            twist_ff = self._integrate(pose)
-            ik = self.ik
-            dq_target = ik.solve(self._q_cmd, pose_error(pose, self._virtual), twist_ff)
-            dq_target = self.safety.filter(self._q_cmd, ik.jacobian, dq_target, self.gripper_closed, ik.at_joint_limit)
-            if self.safety.holds_back:  # what the damper held back is dropped: no wind-up against an obstacle
-                self._virtual[:] = pose
+            twist_ff, clamped = virtual.step(pose)
+            ik = self.ik.solve(self._q_cmd, pose_error(pose, virtual.pose), twist_ff)
+            safety = self.safety.filter(self._q_cmd, ik.jacobian, ik.dq_rad_s, self.gripper_closed)
+            if safety.holds_back:  # what the damper held back is dropped: no wind-up against an obstacle
+                virtual.drop_lead(pose)
+            self._slowed = (safety.slowed + ((SlowDown.JOINT_LIMIT,) if ik.at_joint_limit else ())
+                            + ((SlowDown.WORKSPACE,) if clamped else ()))
         else:
             if was_tracking:
-                self.amt.reset()
-                self._twist, self._twist_left_s = None, 0.0
-            self._virtual[:] = pose
-            self.safety.observe(self._q_cmd, self.gripper_closed)
-            dq_target = self._zero_n
-        return self._command(dq_target)
-
-    def _start_twist(self, sample: HandSample) -> None:
-        """Begin integrating a new sample's twist; what is left of the previous one is applied first."""
-        if self._twist is not None and self._twist_left_s > 0.0:
-            self._advance(self._twist, self._twist_left_s)
-        twist = self.amt.update(sample, self.distance_m, self._virtual) if sample.tracking else None
-        self._twist = twist
-        self._twist_left_s = 0.0 if twist is None else twist.duration_s
-
-    def _advance(self, twist: EETwist, h: float) -> None:
-        self._virtual[:3, 3] += twist.linear_m_s * h
-        self._virtual[:3, :3] = pin.exp3(twist.angular_rad_s * h) @ self._virtual[:3, :3]
-
-    def _integrate(self, pose: np.ndarray) -> np.ndarray:
-        """Move the virtual pose one cycle along the current twist; return the feed-forward twist."""
-        twist_ff = self._zero6
-        if self._twist is not None and self._twist_left_s > 0.0:
-            h = min(self.dt_s, self._twist_left_s)
-            self._advance(self._twist, h)
-            self._twist_left_s -= h
-            twist_ff = np.concatenate((self._twist.linear_m_s, self._twist.angular_rad_s)) * (h / self.dt_s)
-        v, bound = self._virtual, self.lead
-        lead = v[:3, 3] - pose[:3, 3]
-        dist = float(np.linalg.norm(lead))
-        if dist > bound.linear_m:
-            v[:3, 3] = pose[:3, 3] + lead * (bound.linear_m / dist)
-        self.safety.clamp_target(v[:3, 3])
-        rot = pin.log3(v[:3, :3] @ pose[:3, :3].T)
-        angle = float(np.linalg.norm(rot))
-        if angle > bound.angular_rad:
-            v[:3, :3] = pin.exp3(rot * (bound.angular_rad / angle)) @ pose[:3, :3]
-        return twist_ff
+                self.mapping.reset()
+            virtual.restart(pose)
+            safety = self.safety.observe(self._q_cmd, self.gripper_closed)
+            self._slowed = ()
+        self._safety = safety
+        return self._command(safety.dq_rad_s)
 
     def _command(self, dq_target: np.ndarray) -> CycleOutput:
         out, wd = self.out, self.modes
@@ -215,8 +183,7 @@ class SiteController:
         out.q[:] = traj.position
         out.dq[:] = traj.velocity
         out.gripper_closed, out.commanded, out.distance_m = self.gripper_closed, True, self.distance_m
-        safety = self.safety
-        out.slowed, out.min_distance_m, out.closest_pair = safety.slowed, safety.min_distance_m, safety.closest_pair
+        out.slowed, out.min_distance_m, out.closest_pair = self._slowed, self._safety.min_distance_m, self._safety.closest_pair
         return out
 
     # -- telemetry --------------------------------------------------------------------------
@@ -243,15 +210,15 @@ class SiteController:
             violations=self.driver.violations,
             hand_seq=self.hand_seq,
             hand_latency_s=self.hand_latency_s,
-            min_distance_m=self.safety.min_distance_m,
-            closest_pair=self.safety.closest_pair[:MAX_TEXT],
-            slowed=self.safety.slowed,
+            min_distance_m=self._safety.min_distance_m,
+            closest_pair=self._safety.closest_pair[:MAX_TEXT],
+            slowed=self._slowed,
         )
 
     @property
     def virtual_pose(self) -> np.ndarray:
         """The desired TCP pose (4×4, base frame): the paper's virtual position."""
-        return self._virtual.copy()
+        return self.virtual.pose.copy()
 
 
 def build_site(config: SiteConfig) -> tuple[SiteController, World | None]:

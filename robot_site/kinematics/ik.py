@@ -37,6 +37,8 @@ enforced downstream by :mod:`robot_site.motion.trajectory`.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pinocchio as pin
 
@@ -56,8 +58,22 @@ def pose_error(T_current: np.ndarray, T_desired: np.ndarray) -> np.ndarray:
     return e
 
 
+@dataclass(frozen=True, slots=True)
+class IKResult:
+    """What one :meth:`DampedLeastSquaresIK.solve` gives: the joint velocity target
+    ``dq_rad_s``, the TCP Jacobian at ``q`` it used (the safety stage's), whether a joint was
+    slowed inside its limit margin or its approach to the limit clipped (``at_joint_limit``), and
+    the damping λ and manipulability w of the solve."""
+
+    dq_rad_s: np.ndarray
+    jacobian: np.ndarray
+    at_joint_limit: bool
+    damping: float
+    manipulability: float
+
+
 class DampedLeastSquaresIK:
-    """``solve(q, pose_error) -> dq_des``: joint velocities (rad/s) that close ``pose_error``."""
+    """``solve(q, pose_error) -> IKResult``: joint velocities (rad/s) that close ``pose_error``."""
 
     def __init__(self, model: RobotModel, config: IKConfig | None = None):
         self.model = model
@@ -66,21 +82,15 @@ class DampedLeastSquaresIK:
         self._eye = np.eye(6)
         self._rhs = np.zeros((6, 2))
         self._approach_decel = APPROACH_DECEL * model.ddq_max
-        #: damping λ, manipulability w and TCP Jacobian of the last solve (telemetry, the safety stage)
-        self.damping = 0.0
-        self.manipulability = 0.0
-        self.jacobian = np.zeros((6, model.n))
-        #: the last solve slowed a joint inside its limit margin, or clipped its approach to the limit
-        self.at_joint_limit = False
 
     def damping_for(self, manipulability: float) -> float:
         """λ(w) = λ_max (1 − w/w₀) below the threshold w₀, else 0."""
         w0 = self.config.manipulability_threshold
         return self.config.damping_max * (1.0 - manipulability / w0) if manipulability < w0 else 0.0
 
-    def solve(self, q: np.ndarray, pose_error: np.ndarray, twist_ff: np.ndarray | None = None) -> np.ndarray:
-        """Joint velocity target (rad/s) closing ``pose_error`` (m, rad) on top of ``twist_ff``."""
-        self.jacobian = J = self.model.jacobian(q)
+    def solve(self, q: np.ndarray, pose_error: np.ndarray, twist_ff: np.ndarray | None = None) -> IKResult:
+        """The joint velocity target (rad/s) closing ``pose_error`` (m, rad) on top of ``twist_ff``."""
+        J = self.model.jacobian(q)
         rhs = self._rhs
         rhs[:, 0] = pose_error
         c = self.config
@@ -90,8 +100,8 @@ class DampedLeastSquaresIK:
                 rhs[rows, 0] *= reach / size
         rhs[:, 1] = 0.0 if twist_ff is None else twist_ff
         JJt = J @ J.T
-        self.manipulability = w = float(np.sqrt(max(np.linalg.det(JJt), 0.0)))
-        self.damping = lam = self.damping_for(w)
+        w = float(np.sqrt(max(np.linalg.det(JJt), 0.0)))
+        damping = lam = self.damping_for(w)
         steps = J.T @ np.linalg.solve(JJt + (lam * lam) * self._eye, rhs)
         dq = self._approach(steps[:, 0], steps[:, 1])
         weights = self._limit_weights(q, dq)
@@ -103,8 +113,7 @@ class DampedLeastSquaresIK:
             dq = self._approach(steps[:, 0], steps[:, 1])
         k = self.config.gain_1_s
         clipped = np.clip(dq, -k * (q - self.model.q_min), k * (self.model.q_max - q))
-        self.at_joint_limit = weights is not None or bool(np.any(clipped != dq))
-        return clipped
+        return IKResult(clipped, J, weights is not None or bool(np.any(clipped != dq)), damping, w)
 
     def _approach(self, dq_error: np.ndarray, dq_ff: np.ndarray) -> np.ndarray:
         """``dq_ff + k_p · δq``, scaled down (keeping its direction) onto the braking curve

@@ -5,7 +5,8 @@ of the robot TCP in the working space, scaled by ``K(d)``, a function of the dis
 between the end effector and the target that the EE camera measures. It is integrated as a
 displacement, so that every movement arrives whole: each sample moves the desired TCP pose by
 ``K`` times the step of the *filtered hand pose*, exactly, whatever the timing of the samples
-(and the controller keeps what the arm has not yet followed, :mod:`robot_site.mapping.lead`):
+(the virtual pose's owner integrates it, :mod:`robot_site.mapping.virtual_pose`, and keeps
+what the arm has not yet followed, :mod:`robot_site.mapping.lead`):
 
 * the filtered hand pose is the mean of the last ``n − 1`` samples (``n = velocity_window``):
   ``p̄_k = mean(p_{k−n+2} … p_k)``, and its orientation ``R̄_k = exp(mean_i log(R_i R̄_{k−1}ᵀ)) R̄_{k−1}``
@@ -157,10 +158,9 @@ class AdaptiveMultispaceTransform:
         """Forget the reference samples: the next sample gives a zero twist."""
         self._window.clear()
 
-    def update(self, sample: HandSample, distance_m: float | None, virtual_pose: np.ndarray | None = None) -> EETwist:
+    def update(self, sample: HandSample, distance_m: float | None) -> EETwist:
         """TCP twist (base frame) that moves the TCP by K times this sample's step of the filtered
-        hand pose over the sample's interval (module docstring); ``virtual_pose`` is not needed by
-        a velocity mapping (the position mapping's signature)."""
+        hand pose over the sample's interval (module docstring)."""
         c = self.config
         p = np.asarray(sample.position_m, float)
         R = matrix_from_quat(sample.orientation_wxyz)

@@ -12,68 +12,92 @@ gap between samples longer than ``max_sample_gap_s``. No dead band, no velocity 
 saturation: the site's IK, Ruckig and limits are the same as for the other mappings. With
 ``rotation_axes = "vertical"`` only the rotation about base z (the tool's yaw) is followed.
 
-The controller integrates twists into its desired (virtual) pose; so that the target stays an
-absolute pose, each sample first puts the virtual pose back on the previous sample's target and
-then gives the twist from it to the new target over the sample's interval,
-``v = (p_k − p_{k−1}) / Δt`` and ``ω = log(R_k R_{k−1}ᵀ) / Δt``, the hand's own velocity (the IK's
-feed-forward): when the virtual pose was held back (anti-wind-up, the table's floor), the next
-sample still asks for the whole of the hand's displacement, and the arm is never pushed faster
-than the hand moved.
+Each sample's target is the pose ``HandOffset`` from the virtual pose at the reference sample,
+which the virtual pose's owner holds (:class:`robot_site.mapping.virtual_pose.VirtualPose`). So
+that the target stays an absolute pose, the owner first puts the virtual pose back on the
+previous sample's target and then integrates the twist from it to the new target over the
+sample's interval, ``v = (p_k − p_{k−1}) / Δt`` and ``ω = log(R_k R_{k−1}ᵀ) / Δt``, the hand's own
+velocity (the IK's feed-forward): when the virtual pose was held back (anti-wind-up, the table's
+floor), the next sample still asks for the whole of the hand's displacement, and the arm is
+never pushed faster than the hand moved.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from robot_site.mapping.amt import EETwist
 from robot_site.config import AMTConfig
 from shared.geometry import matrix_from_quat, matrix_from_rotation_vector, rotation_vector
 from shared.messages import HandSample
 
 
+@dataclass(frozen=True, slots=True)
+class HandOffset:
+    """A TCP pose relative to the reference pose: ``translation_m`` added to its position,
+    ``rotation`` (3×3) turning its orientation, both in the base frame."""
+
+    translation_m: np.ndarray
+    rotation: np.ndarray
+
+    def applied_to(self, reference: np.ndarray) -> np.ndarray:
+        """The pose (4×4, base frame) this offset makes of ``reference``."""
+        T = reference.copy()
+        T[:3, 3] += self.translation_m
+        T[:3, :3] = self.rotation @ reference[:3, :3]
+        return T
+
+
+#: the reference sample's own offset
+NO_OFFSET = HandOffset(np.zeros(3), np.eye(3))
+
+
+@dataclass(frozen=True, slots=True)
+class PoseTarget:
+    """What one sample asks of the position mapping: the TCP at ``target``, reached from
+    ``start`` (the previous sample's target) over ``duration_s``; ``start`` None: this sample is
+    the reference, and the virtual pose now the reference pose."""
+
+    start: HandOffset | None
+    target: HandOffset
+    duration_s: float
+
+
 class PositionMapping:
-    """``update(sample, distance_m, virtual_pose) -> EETwist``; ``reset()`` re-references."""
+    """``update(sample, distance_m) -> PoseTarget | None``; ``reset()`` re-references."""
 
     def __init__(self, config: AMTConfig | None = None):
         self.config = config or AMTConfig()
         self.R_bc = np.asarray(self.config.console_to_base, float)
-        #: hand position and rotation of the reference sample, and the virtual pose then
+        #: hand position and rotation of the reference sample
         self._hand_ref: tuple[np.ndarray, np.ndarray] | None = None
-        self._pose_ref = np.eye(4)
-        self._target = np.eye(4)  # the last sample's target
+        self._previous = NO_OFFSET  # the last sample's target
         self._t_last: float | None = None
 
     def reset(self) -> None:
         """Forget the reference: the next sample becomes it (zero twist)."""
         self._hand_ref, self._t_last = None, None
 
-    def target(self, sample: HandSample) -> np.ndarray:
-        """The TCP target pose (4×4, base frame) for ``sample``; needs a reference."""
+    def offset(self, sample: HandSample) -> HandOffset:
+        """The TCP target for ``sample``, relative to the reference pose; needs a reference."""
         p_ref, R_ref = self._hand_ref
-        T = self._pose_ref.copy()
-        T[:3, 3] += self.R_bc @ (np.asarray(sample.position_m, float) - p_ref)
         turn = rotation_vector(self.R_bc @ matrix_from_quat(sample.orientation_wxyz) @ R_ref.T @ self.R_bc.T)
         if self.config.rotation_axes == "vertical":
             turn = np.array([0.0, 0.0, turn[2]])
-        T[:3, :3] = matrix_from_rotation_vector(turn) @ self._pose_ref[:3, :3]
-        return T
+        return HandOffset(self.R_bc @ (np.asarray(sample.position_m, float) - p_ref), matrix_from_rotation_vector(turn))
 
-    def update(self, sample: HandSample, distance_m: float | None, virtual_pose: np.ndarray) -> EETwist:
-        """The twist from the previous target to this sample's over its interval; ``virtual_pose``
-        (the controller's, 4×4) is set to the previous target in place (module docstring)."""
+    def update(self, sample: HandSample, distance_m: float | None) -> PoseTarget | None:
+        """This sample's target (module docstring); None for a duplicate or out-of-order sample
+        (the reference is kept). ``distance_m`` is not used: the baseline has no scale."""
         t = sample.t_capture
         dt = None if self._t_last is None else t - self._t_last
-        if dt is not None and dt <= 0.0:  # duplicate or out of order: keep the reference
-            return EETwist(np.zeros(3), np.zeros(3), 0.0, 1.0, 1.0)
+        if dt is not None and dt <= 0.0:
+            return None
         self._t_last = t
         if dt is None or dt > self.config.max_sample_gap_s:
             self._hand_ref = (np.asarray(sample.position_m, float).copy(), matrix_from_quat(sample.orientation_wxyz))
-            self._pose_ref = np.array(virtual_pose, float)
-            self._target = self._pose_ref.copy()
-            return EETwist(np.zeros(3), np.zeros(3), 0.0, 1.0, 1.0)
-        T = self.target(sample)
-        virtual_pose[:] = self._target
-        v = (T[:3, 3] - self._target[:3, 3]) / dt
-        w = rotation_vector(T[:3, :3] @ self._target[:3, :3].T) / dt
-        self._target = T
-        return EETwist(v, w, dt, 1.0, 1.0)
+            self._previous = NO_OFFSET
+            return PoseTarget(None, NO_OFFSET, 0.0)
+        start, self._previous = self._previous, self.offset(sample)
+        return PoseTarget(start, self._previous, dt)

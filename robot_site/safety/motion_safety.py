@@ -2,8 +2,9 @@
 
 :class:`MotionSafety` is the stage between the IK and Ruckig. Once per cycle,
 :meth:`MotionSafety.filter` takes the IK's joint velocity target ``q̇_d`` and returns the target
-the arm may follow; :meth:`MotionSafety.clamp_target` keeps the desired TCP inside the cell's
-box. The margins and thresholds are :class:`~robot_site.config.SafetyConfig`, in the manner of
+the arm may follow, with why it slowed the arm and the nearest pair (:class:`SafetyResult`);
+:func:`workspace_box` is the cell's box the virtual pose is kept in
+(:class:`robot_site.mapping.virtual_pose.VirtualPose`). The margins and thresholds are :class:`~robot_site.config.SafetyConfig`, in the manner of
 MoveIt Servo's safety parameters. Ruckig's velocity, acceleration and jerk limits and the limit
 check stay downstream (:mod:`robot_site.motion.trajectory`).
 
@@ -47,13 +48,14 @@ table and back off. Bounds that contradict each other (pinched between two obsta
 
 **Workspace box**: the desired TCP position is clipped to ``safety.workspace_*`` (default: the
 cell's region widened by :data:`WORKSPACE_MARGIN_M`, from ``control.floor_clearance_m`` above
-the table to :data:`WORKSPACE_HEIGHT_M`), applied to the target as the floor clearance was:
-HOLD's rules are unchanged.
+the table to :data:`WORKSPACE_HEIGHT_M`), by the virtual pose's owner, applied to the target as
+the floor clearance was: HOLD's rules are unchanged.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 import quadprog
@@ -157,67 +159,65 @@ class VelocityDamper:
             return self._zero
 
 
-class MotionSafety:
-    """The safety stage between IK and Ruckig: ``filter`` once per cycle, ``clamp_target`` on the
-    desired pose (module docstring). After a ``filter``: ``slowed`` (the :class:`SlowDown`
-    reasons of this cycle), ``min_distance_m`` and ``closest_pair`` (None, "" with collision
+@dataclass(frozen=True, slots=True)
+class SafetyResult:
+    """What the safety stage gives for one cycle: the joint velocity target the arm may follow
+    (``dq_rad_s``), why it slowed the arm (``slowed``: :data:`SlowDown.SINGULARITY`,
+    :data:`SlowDown.COLLISION`), the nearest pair's distance and name (None, "" with collision
     checking off)."""
 
-    def __init__(self, model: RobotModel, config: SafetyConfig, control: ControlConfig, ik: IKConfig):
+    dq_rad_s: np.ndarray
+    slowed: tuple[SlowDown, ...]
+    min_distance_m: float | None
+    closest_pair: str
+
+    @property
+    def holds_back(self) -> bool:
+        """The velocity damper held the motion asked for back."""
+        return SlowDown.COLLISION in self.slowed
+
+
+class MotionSafety:
+    """The safety stage between IK and Ruckig: ``filter`` once per cycle while tracking,
+    ``observe`` otherwise, each a :class:`SafetyResult` (module docstring)."""
+
+    def __init__(self, model: RobotModel, config: SafetyConfig, ik: IKConfig):
         self.config = config
         self.collision = CollisionModel(model, config) if config.collision else None
         self.singularity = SingularitySlowDown(model, config)
         self.damper = VelocityDamper(model, ik)
-        self.box_low, self.box_high = workspace_box(model, config, control)
-        self.slowed: tuple[SlowDown, ...] = ()
-        self.min_distance_m: float | None = None
-        self.closest_pair = ""
-        self._clamped = False
+        self._zero = np.zeros(model.n)
         self._warned_infeasible = False
 
-    @property
-    def holds_back(self) -> bool:
-        """The last ``filter``'s velocity damper held the motion asked for back."""
-        return SlowDown.COLLISION in self.slowed
+    def observe(self, q: np.ndarray, holding: bool) -> SafetyResult:
+        """The collision model's distances at ``q`` without filtering (HOLD, ESTOP): the target
+        is rest."""
+        near = self._distances(q, holding)
+        return SafetyResult(self._zero, (), *near)
 
-    def clamp_target(self, position_m: np.ndarray) -> None:
-        """Clip the desired TCP position (m, base frame; in place) to the workspace box."""
-        clipped = np.clip(position_m, self.box_low, self.box_high)
-        self._clamped = bool(np.any(clipped != position_m))
-        position_m[:] = clipped
-
-    def observe(self, q: np.ndarray, holding: bool) -> None:
-        """Update the collision model's distances at ``q`` without filtering (HOLD, ESTOP)."""
-        self._clamped = False
-        self.slowed = ()
-        if self.collision is not None:
-            self._distances(q, holding)
-
-    def filter(self, q: np.ndarray, J: np.ndarray, dq_d: np.ndarray, holding: bool,
-               at_joint_limit: bool = False) -> np.ndarray:
+    def filter(self, q: np.ndarray, J: np.ndarray, dq_d: np.ndarray, holding: bool) -> SafetyResult:
         """The joint velocity target (rad/s) the arm may follow at ``q`` toward the IK's ``dq_d``
         (``J``: the TCP Jacobian at ``q``; ``holding``: the gripper is closed)."""
         slowed = []
+        min_distance_m, closest_pair = None, ""
         s = self.singularity.scale(q, J, dq_d)
         if s < 1.0:
             dq_d = dq_d * s
             slowed.append(SlowDown.SINGULARITY)
         if self.collision is not None:
-            near = self._distances(q, holding)
+            near = self.collision.update(q, holding, self.config.slowdown_margin_m)
+            min_distance_m, closest_pair = near.min_distance_m, near.closest_pair
             dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows)
             if self.damper.active:
                 slowed.append(SlowDown.COLLISION)
             if self.damper.infeasible and not self._warned_infeasible:
                 self._warned_infeasible = True
-                log.warning("the collision bounds contradict each other near %s: the arm stops", self.closest_pair)
-        if at_joint_limit:
-            slowed.append(SlowDown.JOINT_LIMIT)
-        if self._clamped:
-            slowed.append(SlowDown.WORKSPACE)
-        self.slowed = tuple(slowed)
-        return dq_d
+                log.warning("the collision bounds contradict each other near %s: the arm stops", closest_pair)
+        return SafetyResult(dq_d, tuple(slowed), min_distance_m, closest_pair)
 
-    def _distances(self, q: np.ndarray, holding: bool):
+    def _distances(self, q: np.ndarray, holding: bool) -> tuple[float | None, str]:
+        """The nearest pair's distance (m) and name at ``q`` (None, "" with collision checking off)."""
+        if self.collision is None:
+            return None, ""
         near = self.collision.update(q, holding, self.config.slowdown_margin_m)
-        self.min_distance_m, self.closest_pair = near.min_distance_m, near.closest_pair
-        return near
+        return near.min_distance_m, near.closest_pair
