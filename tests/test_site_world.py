@@ -12,7 +12,8 @@ from robot_site.worlds.kinematic import KinematicWorld
 from robot_site.config import EECameraConfig
 from robot_site.camera.ee_camera import SimulatedEECamera, TargetDistanceDetector
 from robot_site.kinematics.loader import load_robot
-from robot_site.motion.trajectory import CommandGuard, VelocityTrajectory
+from robot_site.motion.limits import LimitGuard
+from robot_site.motion.trajectory import GUARD_RTOL, VelocityTrajectory
 from shared.geometry import rpy_matrix
 from shared.messages import SceneState, decode
 from site_support import example_urdf
@@ -155,7 +156,7 @@ def test_trajectory_brakes_before_position_limits_for_any_velocity_target(arm):
     """Also for an arm with joints whose range excludes 0 (the Panda's 4th and 6th)."""
     model = load_robot(example_urdf(arm) if arm.endswith(".urdf") else arm)
     dt = 0.002
-    traj, guard = VelocityTrajectory(model, dt), CommandGuard(model, dt)
+    traj, guard = VelocityTrajectory(model, dt), LimitGuard(model, dt, GUARD_RTOL)
     traj.reset(model.q_home)
     rng = np.random.default_rng(3)
     closest, fastest = np.inf, 0.0
@@ -172,7 +173,7 @@ def test_trajectory_brakes_before_position_limits_for_any_velocity_target(arm):
 
 
 def test_guard_refuses_nan_and_jumps(grb):
-    guard = CommandGuard(grb, 0.002)
+    guard = LimitGuard(grb, 0.002, GUARD_RTOL)
     q, z = grb.q_home, np.zeros(grb.n)
     assert guard.check(q, z, z) is None
     assert "not finite" in guard.check(q + np.nan, z, z)

@@ -24,7 +24,8 @@ the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
    obstacle as soon as the hand turns away (the feed-forward twist still carries the motion
    along the obstacle).
 5. :class:`~robot_site.motion.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
-   jerk-limited command and brakes before position limits; :class:`CommandGuard` checks it.
+   jerk-limited command and brakes before position limits;
+   :class:`~robot_site.motion.limits.LimitGuard` checks it.
 6. ``driver.command(q, q̇, gripper_closed)``; the gripper follows the newest sample's
    ``grip_closed`` while tracking and keeps its state in HOLD/ESTOP.
 
@@ -51,7 +52,8 @@ from robot_site.kinematics.model import RobotModel
 from robot_site.mapping.position import PositionMapping
 from robot_site.mapping.virtual_pose import VirtualPose
 from robot_site.safety.motion_safety import MotionSafety, SafetyResult, workspace_box
-from robot_site.motion.trajectory import CommandGuard, VelocityTrajectory
+from robot_site.motion.limits import LimitGuard
+from robot_site.motion.trajectory import GUARD_RTOL, VelocityTrajectory
 from robot_site.intake.modes import ModeMachine
 from robot_site.worlds.base import World
 from shared.geometry import quat_from_matrix
@@ -90,7 +92,7 @@ class SiteController:
                         else AdaptiveMultispaceTransform(config.amt))
         self.ik = DampedLeastSquaresIK(model, config.ik)
         self.trajectory = VelocityTrajectory(model, self.dt_s)
-        self.guard = CommandGuard(model, self.dt_s)
+        self.guard = LimitGuard(model, self.dt_s, GUARD_RTOL)
         self._camera_every = max(1, round(c.rate_hz / config.camera.rate_hz))
         self.safety = MotionSafety(model, config.safety, config.ik)
         lead = lead_bound(model, c.catch_up_s)
@@ -99,6 +101,7 @@ class SiteController:
         box = workspace_box(model, config.safety, c)
         q, _ = driver.read_joints()
         self.trajectory.reset(q)  # raises ValueError outside the limits
+        self.guard.reset(q)
         self._q_cmd = self.trajectory.output.position
         self.virtual = VirtualPose(model.fk(q), lead, box, self.dt_s)
         #: the safety stage's last report, and why the arm was slowed

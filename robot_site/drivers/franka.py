@@ -16,8 +16,9 @@ driver reads and writes its shared memory and never waits for the arm.
   refuse an arm in an error state (``recover = true`` or ``hmi-site --recover`` runs libfranka's
   ``automatic_error_recovery`` first: an explicit operator request, never automatic) or with its
   joints outside the model's limits; the site then starts from the measured joints (no jump).
-* ``command``: every set-point is checked against the model's limits (position, velocity, and the
-  step from the previous one) before it goes out; one that fails is refused, counted in
+* ``command``: every set-point is checked against the model's limits by the limit guard
+  (:mod:`robot_site.motion.limits`: position, velocity, and the step from the previous one)
+  before it goes out; one that fails is refused, counted in
   ``violations`` and latches a fault. After a fault nothing more is sent.
 * ``fault``: libfranka's reason (a control exception, a reflex, a lost connection, an aborted
   motion), or the arm's state not refreshed for ``state_timeout_s`` (default 80 ms: libfranka
@@ -44,6 +45,7 @@ from robot_site.config import FrankaConfig, check_host
 from robot_site.drivers.base import ArmUnavailable
 from robot_site.drivers.franka_bridge import N_JOINTS, SharedState, Slot
 from robot_site.kinematics.model import RobotModel
+from robot_site.motion.limits import LimitGuard
 
 log = logging.getLogger(__name__)
 
@@ -100,8 +102,7 @@ class FrankaDriver:
             raise ValueError(f"the Franka driver drives the FR3's 7 joints; model {model.name} has {model.n}: "
                              "give --model fr3 (robot.model)")
         self.model, self.host, self.config = model, check_host(host), config
-        self._step_lim = model.dq_max / rate_hz * (1.0 + self.RTOL) + 1e-12
-        self._dq_lim = model.dq_max * (1.0 + self.RTOL)
+        self._guard = LimitGuard(model, 1.0 / rate_hz, self.RTOL, differences=1)
         self.commands = 0
         self.violations = 0
         #: the longest the arm's state went without a refresh, seen by ``fault()`` (s)
@@ -120,13 +121,14 @@ class FrankaDriver:
         self.gripper_width_m: float | None = None
         self._hand_busy = False
         try:
-            self._last = self._start_arm()
+            q0 = self._start_arm()
+            self._guard.reset(q0)
             if self._hand is not None:
                 self._start_hand()
         except BaseException:
             self.close(grace_s=0.0)  # an arm that never started has nothing to finish
             raise
-        log.info("FR3 at %s: control running, joints %s deg%s", host, np.round(np.degrees(self._last), 2).tolist(),
+        log.info("FR3 at %s: control running, joints %s deg%s", host, np.round(np.degrees(q0), 2).tolist(),
                  ", Franka Hand connected" if c.hand else "")
 
     # -- start-up ---------------------------------------------------------------------------
@@ -179,13 +181,12 @@ class FrankaDriver:
         if self.fault() is not None:
             return
         q, dq = np.asarray(q_rad, float), np.asarray(dq_rad_s, float)
-        problem = self._check(q, dq)
+        problem = self._guard.check(q, dq)
         if problem is not None:
             self.violations += 1
             self._latch(f"command {self.commands} refused: {problem}")
             return
         self._send_target(q)
-        self._last = q
         self.commands += 1
         if bool(gripper_closed) != self.gripper_closed:
             self.gripper_closed = bool(gripper_closed)
@@ -208,19 +209,6 @@ class FrankaDriver:
             pass
 
     # -- internals ------------------------------------------------------------------------------
-    def _check(self, q: np.ndarray, dq: np.ndarray) -> str | None:
-        """None if the set-point is within the limits (one ``<=`` conjunction: NaN fails it)."""
-        m = self.model
-        ok = ((q >= m.q_min) & (q <= m.q_max) & (np.abs(dq) <= self._dq_lim)
-              & (np.abs(q - self._last) <= self._step_lim))
-        if ok.all():
-            return None
-        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
-            return "not finite"
-        if not m.within_limits(q):
-            return f"position {np.round(q, 5).tolist()} outside the limits"
-        return "velocity beyond the limit"
-
     def _send_target(self, q: np.ndarray) -> None:
         self._shared.write(Slot.TARGET_SEQ, {Slot.TARGET: q})
 

@@ -1,11 +1,11 @@
 """``driver.kind = "sim"``: the simulated arm, in the simulated world of ``[world]``.
 
 :class:`SimDriver` is a kinematic arm: it follows each command exactly, and it checks each one
-on its own against the model's limits, from the positions alone (finite differences over the
-cycle ``Δt``: ``|Δq| ≤ q̇_max Δt``, ``|Δ²q| ≤ q̈_max Δt²``, ``|Δ³q| ≤ j_max Δt³``, which hold
-for every sampled trajectory within those limits). A command that breaks one is refused (the
-arm stays), counted in ``violations`` and reported by ``fault()``. ``fault_after_s`` (a drill)
-makes the simulated drive report a fault after that much commanded time, as a real drive's
+on its own against the model's limits with the limit guard (:mod:`robot_site.motion.limits`),
+from the positions alone (three finite differences over the cycle ``Δt``, which hold for every
+sampled trajectory within those limits). A command that breaks one is refused (the arm stays),
+counted in ``violations`` and reported by ``fault()``. ``fault_after_s`` (a drill) makes the
+simulated drive report a fault after that much commanded time, as a real drive's
 over-temperature or lost encoder would.
 
 :class:`MujocoDriver` is the same driver (the same checks) whose arm is MuJoCo's
@@ -26,6 +26,7 @@ from robot_site.config import WORLD_KINDS, SiteConfig
 from robot_site.drivers.base import Backend
 from robot_site.camera.ee_camera import SimulatedEECamera
 from robot_site.kinematics.model import RobotModel
+from robot_site.motion.limits import LimitGuard
 from robot_site.worlds.kinematic import KinematicWorld
 
 if TYPE_CHECKING:
@@ -46,12 +47,8 @@ class SimDriver:
         if not model.within_limits(q0):
             raise ValueError("SimDriver: start position outside the joint limits")
         self.q, self.dq = q0, np.zeros(model.n)
-        self._q1, self._q2 = q0.copy(), q0.copy()  # the two set-points before q (at rest before)
-        dt = self.dt_s
-        tol = 1.0 + self.RTOL
-        self._bounds = (model.dq_max * dt * tol + 1e-12, model.ddq_max * dt**2 * tol + 1e-12,
-                        model.dddq_max * dt**3 * tol + 1e-12)
-        self._dq_lim = model.dq_max * tol
+        self._guard = LimitGuard(model, self.dt_s, self.RTOL, differences=3)
+        self._guard.reset(q0)  # at rest before
         self.commands = 0
         self.violations = 0
         self._fault: str | None = None
@@ -75,39 +72,17 @@ class SimDriver:
 
     def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None:
         q = np.array(q_rad, float)
-        problem = self._check(q, np.asarray(dq_rad_s, float))
+        problem = self._guard.check(q, np.asarray(dq_rad_s, float))
         if problem is not None:
             self.violations += 1
             self._fault = f"command {self.commands} refused: {problem}"
             return
         self.commands += 1
-        self._q2, self._q1 = self._q1, self.q
         self.q, self.dq = q, np.array(dq_rad_s, float)
         self.gripper_closed = bool(gripper_closed)
         self._follow(self.q, self.dq, self.gripper_closed)
         if self.commands == self._fault_after_commands and self._fault is None:
             self._fault = f"simulated drive fault (drill) after {self._fault_after_s:g} s of commands"
-
-    def _check(self, q: np.ndarray, dq: np.ndarray) -> str | None:
-        """None if the set-point is within the limits (one ``<=`` conjunction: NaN fails it)."""
-        m = self.model
-        d1 = q - self.q
-        d2 = d1 - (self.q - self._q1)
-        d3 = d2 - ((self.q - self._q1) - (self._q1 - self._q2))
-        v_lim, a_lim, j_lim = self._bounds
-        ok = ((q >= m.q_min) & (q <= m.q_max) & (np.abs(dq) <= self._dq_lim)
-              & (np.abs(d1) <= v_lim) & (np.abs(d2) <= a_lim) & (np.abs(d3) <= j_lim))
-        if ok.all():
-            return None
-        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
-            return "not finite"
-        if not m.within_limits(q):
-            return f"position {np.round(q, 5).tolist()} outside the limits"
-        if (np.abs(dq) > self._dq_lim).any():
-            return "velocity beyond the limit"
-        name, d = next((n, d) for n, d, b in zip(("velocity", "acceleration", "jerk"), (d1, d2, d3), self._bounds)
-                       if (np.abs(d) > b).any())
-        return f"{name} beyond the limit (finite difference {np.abs(d).max():.3g} rad)"
 
     def fault(self) -> str | None:
         return self._fault

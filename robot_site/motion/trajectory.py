@@ -1,5 +1,5 @@
 """Jerk-limited joint commands: Ruckig in velocity-control mode, plus the loop's own position-
-limit braking and a final limit check.
+limit braking; every command is then checked by the limit guard (:mod:`robot_site.motion.limits`).
 
 Each control cycle :meth:`VelocityTrajectory.update` takes a joint velocity target (from the IK)
 and returns the next command ``(q, q̇, q̈)`` one cycle ahead, following the Ruckig style: one
@@ -22,8 +22,9 @@ Why each limit holds, whatever the target:
   already proved safe (Bellman: the rest of a time-optimal brake is the time-optimal brake).
   Synchronisation is off, so each joint's profile is independently time-optimal.
 
-:class:`CommandGuard` re-checks every command (finite numbers, position, velocity, acceleration,
-jerk as ``Δq̈ / Δt``) before it goes to the driver.
+The controller re-checks every command with :class:`~robot_site.motion.limits.LimitGuard`
+(finite numbers, position, velocity, acceleration, jerk as ``Δq̈ / Δt``, at :data:`GUARD_RTOL`)
+before it goes to the driver.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from robot_site.kinematics.model import RobotModel
 
 #: Positions are kept this far inside the joint limits (rad): room for rounding.
 LIMIT_EPS_RAD = 1e-6
-#: Relative tolerance of :class:`CommandGuard` for floating-point rounding of Ruckig's output.
+#: Relative tolerance of the limit guard on Ruckig's output (floating-point rounding).
 GUARD_RTOL = 1e-9
 
 
@@ -158,40 +159,3 @@ class VelocityTrajectory:
         lo = start + np.array([e.min for e in extrema])
         hi = start + np.array([e.max for e in extrema])
         return (lo < self.q_lo - slack) | (hi > self.q_hi + slack)
-
-
-class CommandGuard:
-    """Last check of every joint command before the driver: finite, and inside the position,
-    velocity, acceleration and jerk limits (jerk as the change of acceleration per cycle)."""
-
-    def __init__(self, model: RobotModel, dt_s: float):
-        self.model, self.dt_s = model, dt_s
-        self._ddq_prev = np.zeros(model.n)
-        tol = 1.0 + GUARD_RTOL
-        self._dq_lim = model.dq_max * tol
-        self._ddq_lim = model.ddq_max * tol
-        self._jerk_lim = model.dddq_max * tol + 1e-9
-
-    def reset(self) -> None:
-        self._ddq_prev[:] = 0.0
-
-    def check(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> str | None:
-        """None if the command is within every limit, else what is wrong (and the state is kept).
-
-        Written as one conjunction of ``<=`` tests, so a NaN anywhere fails it."""
-        m = self.model
-        jerk = np.abs(ddq - self._ddq_prev) / self.dt_s
-        ok = ((q >= m.q_min) & (q <= m.q_max) & (np.abs(dq) <= self._dq_lim)
-              & (np.abs(ddq) <= self._ddq_lim) & (jerk <= self._jerk_lim))
-        if ok.all():
-            self._ddq_prev[:] = ddq
-            return None
-        if not (np.isfinite(q).all() and np.isfinite(dq).all() and np.isfinite(ddq).all()):
-            return "command is not finite"
-        if (q < m.q_min).any() or (q > m.q_max).any():
-            return f"position {np.round(q, 5).tolist()} rad outside the joint limits"
-        if (np.abs(dq) > self._dq_lim).any():
-            return f"velocity {np.round(dq, 5).tolist()} rad/s beyond the limits"
-        if (np.abs(ddq) > self._ddq_lim).any():
-            return f"acceleration {np.round(ddq, 5).tolist()} rad/s² beyond the limits"
-        return f"jerk {np.round(jerk, 3).tolist()} rad/s³ beyond the limits"
