@@ -22,7 +22,8 @@ from operator_station.sim.operator import SimulatedOperator
 from operator_station.sim.renderer import GloveRenderer
 from operator_station.sim.source import FPS
 from robot_site.config import SiteConfig
-from robot_site.control.controller import build_site
+from robot_site.control.controller import SiteController
+from robot_site.site import open_site
 from shared import config as shared_config
 
 log = logging.getLogger("hmi.lockstep")
@@ -42,7 +43,9 @@ def run_trial(mapping: str, seed: int, max_time_s: float = trial.MAX_TRIAL_S,
     """Run one trial on the simulated clock in the ``world`` kind of world and return its result;
     ``settings``: dotted site settings applied under the experiment's own."""
     cfg = site_config(mapping, seed, world=world, settings=settings)
-    site, world = build_site(cfg)
+    opened = open_site(cfg)
+    site = SiteController(cfg, opened.model, opened.driver, opened.camera)
+    world = opened.world
     station_cfg = StationConfig()
     renderer = GloveRenderer(station_cfg.camera.color, seed=seed)
     station = StationPipeline(station_cfg)

@@ -36,12 +36,13 @@ from pathlib import Path
 
 from robot_site.camera.stream import open_ee_stream
 from robot_site.config import DRIVER_KINDS, MAPPINGS, WORLD_KINDS, SiteConfig
-from robot_site.control.controller import build_site
+from robot_site.control.controller import SiteController
 from robot_site.control.cycle import SiteCycle
 from robot_site.drivers import ArmUnavailable
 from robot_site.intake.link import HandLink
 from robot_site.kinematics.loader import available_robots
 from robot_site.model_server import ModelServer, describe
+from robot_site.site import open_site
 from robot_site.control.runtime import FixedRateLoop, SlewedClock
 from shared import config as cfg
 from shared import keys
@@ -151,8 +152,9 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     try:
-        controller, world = build_site(config)
-        description = describe(controller.model, config.robot.id, config.camera,
+        site = open_site(config)
+        controller = SiteController(config, site.model, site.driver, site.camera)
+        description = describe(site.model, config.robot.id, config.camera,
                                config.robot.model if Path(config.robot.model).suffix == ".urdf" else None)
         jsonl = open(args.jsonl, "w", buffering=1) if args.jsonl else None  # line-buffered: readable while running
     except (cfg.ConfigError, ValueError, OSError) as exc:
@@ -161,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     except ArmUnavailable as exc:  # a real arm: unreachable, in an error state or outside its limits
         log.error("%s", exc)
         return 1
-    model, driver, camera = controller.model, controller.driver, controller.ee_camera
+    model, world = site.model, site.world
     robot = config.robot.id
     log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s", robot, model.name,
              " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping, config.control.rate_hz,
@@ -180,10 +182,10 @@ def main(argv: list[str] | None = None) -> int:
     pub_state = zsession.declare_publisher(zs, keys.state(robot), RobotState)
     pub_scene = zsession.declare_publisher(zs, keys.scene(robot), SceneState)
     model_server = ModelServer(zs, description)
-    stream, sim_frames = open_ee_stream(zs, robot, config.stream, config.camera, camera)
+    stream, sim_frames = open_ee_stream(zs, robot, config.stream, config.camera, site.camera)
     loop = FixedRateLoop(config.control.rate_hz, config.control.rt_priority)
     telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
-    cycle = SiteCycle(controller, link, loop, SlewedClock(), world, pub_state, pub_scene, telemetry_every,
+    cycle = SiteCycle(controller, site, link, loop, SlewedClock(), pub_state, pub_scene, telemetry_every,
                       sim_frames, jsonl)
     try:
         loop.run(cycle.step, stop, args.duration)
@@ -199,9 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         pub_state.undeclare()
         pub_scene.undeclare()
         zs.close()
-        if camera is not None:
-            camera.close()
-        driver.close()
+        site.close()
         cycle.close()
     return 0
 

@@ -8,7 +8,8 @@ import numpy as np
 
 from experiment.arms import EXAMPLE_URDFS, example_urdf  # noqa: F401 (the tests import them from here)
 from robot_site.config import SiteConfig
-from robot_site.control.controller import build_site
+from robot_site.control.controller import SiteController
+from robot_site.site import open_site
 from shared import keys, messages
 from shared.messages import HandSample
 
@@ -30,10 +31,9 @@ class Rig:
                  config: SiteConfig | None = None):
         self.config = config or SiteConfig()
         self.config.robot.model, self.config.amt.mapping, self.config.world.seed = robot, mapping, seed
-        self.controller, self.world = build_site(self.config)
-        self.model, self.driver = self.controller.model, self.controller.driver
-        if not camera:
-            self.controller.ee_camera = None
+        site = open_site(self.config)
+        self.model, self.driver, self.world = site.model, site.driver, site.world
+        self.controller = SiteController(self.config, self.model, self.driver, site.camera if camera else None)
         self.dt = 1.0 / self.config.control.rate_hz
         self.now = T0
         self.seq = 0

@@ -59,12 +59,12 @@ def _site(args: argparse.Namespace) -> SimulatedSite:
 
 
 def _compute_time(args) -> dict:
-    controller, _ = simulated_site(_site(args), 500.0)
+    site, controller = simulated_site(_site(args), 500.0)
     every = max(1, round(500.0 / controller.config.camera.rate_hz))
     times = timed_steps(controller, args.cycles)
     camera = np.arange(args.cycles) % every == 0
     warm = np.arange(args.cycles) >= 100
-    ik, traj, model = controller.ik, controller.trajectory, controller.model
+    ik, traj, model = controller.ik, controller.trajectory, site.model
     q = controller.out.q.copy()
     err = np.array([1e-3, -1e-3, 5e-4, 1e-3, 0.0, -1e-3])
     target = 0.1 * model.dq_max
@@ -82,7 +82,7 @@ def _compute_time(args) -> dict:
         "step_with_camera": stats_us(times[warm & camera], "max_us", "n"),
         "stages": stage,
         "mode_at_end": controller.mode,
-        "driver_violations": controller.driver.violations,
+        "driver_violations": site.driver.violations,
     }
 
 

@@ -52,7 +52,7 @@ def compare(arms: list[str], cycles: int) -> dict:
         log.info("collision checking on %s: %d cycles on and off", name, cycles)
         runs = {}
         for collision in (True, False):
-            controller, _ = simulated_site(SimulatedSite(arm_model(name), "direct", "kinematic", collision), 500.0)
+            _, controller = simulated_site(SimulatedSite(arm_model(name), "direct", "kinematic", collision), 500.0)
             times = timed_steps(controller, cycles)[100:]
             runs[collision] = (controller, stats_us(times, "max_us", "n"))
         (on, step_on), (_, step_off) = runs[True], runs[False]

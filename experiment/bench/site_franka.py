@@ -52,11 +52,12 @@ def _latency_ms(seconds: list[float]) -> dict:
             "max_ms": percentile(ms, 100, 1), "n": len(ms)}
 
 
-def _drive(controller, seconds: float) -> dict:
-    """The real-time loop on ``controller`` with the resting/moving hand (module docstring)."""
+def _drive(controller, driver, seconds: float) -> dict:
+    """The real-time loop on ``controller`` stepping ``driver`` with the resting/moving hand
+    (module docstring)."""
     from robot_site.control.runtime import FixedRateLoop
 
-    model, driver = controller.model, controller.driver
+    model = controller.model
     loop = FixedRateLoop(RATE_HZ)
     telemetry_every = round(RATE_HZ / 50.0)
     period = REST_S + MOVE_S
@@ -123,14 +124,15 @@ def run(args) -> dict:
         try:
             log.info("site on the FR3 (franky-sim at %s) for %.0f s", sim.host, args.seconds)
             t_robot, t_wall = driver.robot_time_s(), time.perf_counter()
-            franka = _drive(SiteController(config, model, driver), args.seconds)
+            franka = _drive(SiteController(config, model, driver), driver, args.seconds)
             franka["simulator_real_time_factor"] = round(
                 (driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall), 3)
             franka["max_state_age_ms"] = round(driver.max_state_age_s * 1e3, 1)
         finally:
             driver.close()
     log.info("site on the kinematic sim driver (fr3 model) for %.0f s", args.seconds)
-    kinematic = _drive(SiteController(config, model, SimDriver(model, None, RATE_HZ)), args.seconds)
+    sim_driver = SimDriver(model, None, RATE_HZ)
+    kinematic = _drive(SiteController(config, model, sim_driver), sim_driver, args.seconds)
 
     def ratio(key: str, stat: str) -> float | None:
         a, b = franka[key][stat], kinematic[key][stat]

@@ -27,9 +27,11 @@ class SimulatedSite:
 
 
 def simulated_site(site: SimulatedSite, rate_hz: float):
-    """``(SiteController, world)`` of ``robot_site.control.controller.build_site`` at ``rate_hz`` (Hz)."""
+    """``(Site, SiteController)``: the site :func:`robot_site.site.open_site` opens at ``rate_hz``
+    (Hz) and its controller."""
     from robot_site.config import SiteConfig
-    from robot_site.control.controller import build_site
+    from robot_site.control.controller import SiteController
+    from robot_site.site import open_site
 
     config = SiteConfig()
     config.robot.model = site.model
@@ -37,7 +39,8 @@ def simulated_site(site: SimulatedSite, rate_hz: float):
     config.world.kind = site.world
     config.control.rate_hz = rate_hz
     config.safety.collision = site.collision
-    return build_site(config)
+    opened = open_site(config)
+    return opened, SiteController(config, opened.model, opened.driver, opened.camera)
 
 
 def timed_steps(controller, cycles: int) -> np.ndarray:
@@ -66,7 +69,8 @@ def deadline_misses(site: SimulatedSite, rate_hz: float, seconds: float, on_tele
     camera snapshot does). A miss is a cycle that ends after the next cycle's release."""
     from robot_site.control.runtime import FixedRateLoop
 
-    controller, world = simulated_site(site, rate_hz)
+    opened, controller = simulated_site(site, rate_hz)
+    world = opened.world
     loop = FixedRateLoop(rate_hz)
     telemetry_every = max(1, round(rate_hz / 50.0))
     compute = []

@@ -43,11 +43,10 @@ import numpy as np
 
 from robot_site.mapping.amt import AdaptiveMultispaceTransform, amt_scale
 from robot_site.config import SiteConfig
-from robot_site.drivers import RobotDriver, open_driver
-from robot_site.camera.ee_camera import EECamera, VideoCaptureCamera
+from robot_site.drivers.base import RobotDriver
+from robot_site.camera.ee_camera import EECamera
 from robot_site.kinematics.ik import DampedLeastSquaresIK, pose_error
 from robot_site.mapping.lead import lead_bound
-from robot_site.kinematics.loader import load_robot
 from robot_site.kinematics.model import RobotModel
 from robot_site.mapping.position import PositionMapping
 from robot_site.mapping.virtual_pose import VirtualPose
@@ -55,7 +54,6 @@ from robot_site.safety.motion_safety import MotionSafety, SafetyResult, workspac
 from robot_site.motion.limits import LimitGuard
 from robot_site.motion.trajectory import GUARD_RTOL, VelocityTrajectory
 from robot_site.intake.modes import ModeMachine
-from robot_site.worlds.base import World
 from shared.geometry import quat_from_matrix
 from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState, SlowDown
 
@@ -80,11 +78,13 @@ class CycleOutput:
 
 
 class SiteController:
-    """``step(now_s, sample, station_alive, estop) -> CycleOutput`` (module docstring)."""
+    """``step(now_s, sample, station_alive, estop) -> CycleOutput`` (module docstring). It holds
+    the step's state; the ``driver`` and the ``ee_camera`` are handed to it and closed by whoever
+    opened them (:class:`robot_site.site.Site`)."""
 
     def __init__(self, config: SiteConfig, model: RobotModel, driver: RobotDriver,
                  ee_camera: EECamera | None = None):
-        self.config, self.model, self.driver, self.ee_camera = config, model, driver, ee_camera
+        self.config, self.model, self._driver, self._camera = config, model, driver, ee_camera
         c = config.control
         self.dt_s = 1.0 / c.rate_hz
         self.modes = ModeMachine(config.link)
@@ -135,13 +135,13 @@ class SiteController:
              estop: EStop | None = None) -> CycleOutput:
         out, wd = self.out, self.modes
         was_tracking = wd.mode == Mode.TRACK
-        mode = wd.update(now_s, sample, station_alive, estop, self.driver.fault())
+        mode = wd.update(now_s, sample, station_alive, estop, self._driver.fault())
         out.mode, out.reason, out.commanded = mode, wd.reason, False
         if mode == Mode.FAULT:
             return out
         pose = self.model.fk(self._q_cmd)
-        if self.ee_camera is not None and self._cycle % self._camera_every == 0:
-            self.distance_m = self.ee_camera.distance(pose)
+        if self._camera is not None and self._cycle % self._camera_every == 0:
+            self.distance_m = self._camera.distance(pose)
         self._cycle += 1
         resuming = mode == Mode.TRACK and not was_tracking
         if resuming:  # re-reference the hand: no twist from motion before the resume
@@ -182,7 +182,7 @@ class SiteController:
             wd.fault(problem)
             out.mode, out.reason = wd.mode, wd.reason
             return out
-        self.driver.command(traj.position, traj.velocity, self.gripper_closed)
+        self._driver.command(traj.position, traj.velocity, self.gripper_closed)
         out.q[:] = traj.position
         out.dq[:] = traj.velocity
         out.gripper_closed, out.commanded, out.distance_m = self.gripper_closed, True, self.distance_m
@@ -193,7 +193,7 @@ class SiteController:
     def state_message(self, seq: int, t: float, overruns: int = 0, rejected: int = 0) -> RobotState:
         """Telemetry (paper's robot side, in the base frame) at time ``t`` (UNIX s), with the
         real-time loop's ``overruns`` and the payloads the link ``rejected`` so far."""
-        q, dq = self.driver.read_joints()
+        q, dq = self._driver.read_joints()
         pose = self.model.fk(q)
         sample = self.last_sample
         return RobotState(
@@ -210,7 +210,7 @@ class SiteController:
             hand_age_s=None if sample is None else max(0.0, t - sample.t_capture),
             overruns=overruns,
             rejected=rejected,
-            violations=self.driver.violations,
+            violations=self._driver.violations,
             hand_seq=self.hand_seq,
             hand_latency_s=self.hand_latency_s,
             min_distance_m=self._safety.min_distance_m,
@@ -223,18 +223,3 @@ class SiteController:
         """The desired TCP pose (4×4, base frame): the paper's virtual position."""
         return self.virtual.pose.copy()
 
-
-def build_site(config: SiteConfig) -> tuple[SiteController, World | None]:
-    """The site on the arm of ``config.driver`` (:func:`robot_site.drivers.open_driver`): the
-    ``config.robot`` model, its driver at the control rate and the EE camera of
-    ``config.camera.source`` (None: a real arm and ``source = "sim"``); with the world the driver
-    moves (None for a real arm). Raises ``ConfigError``/``ValueError`` for unusable settings,
-    :class:`~robot_site.drivers.ArmUnavailable` for a real arm that cannot be driven."""
-    r = config.robot
-    model = load_robot(r.model, r.limits or None, r.tcp_frame, r.tcp_offset_m)
-    backend = open_driver(config, model)
-    camera = backend.sim_camera if config.camera.source == "sim" else VideoCaptureCamera(config.camera)
-    if camera is None:
-        log.warning("no EE camera: camera.source = 'sim' renders the simulated world, which a real arm has none "
-                    "of (camera.source = 'video' uses a wrist camera); AMT runs at its neutral scale")
-    return SiteController(config, model, backend.driver, camera), backend.world

@@ -23,8 +23,8 @@ from typing import Callable, TextIO
 from robot_site.camera.stream import SimulatedFrames
 from robot_site.control.controller import SiteController
 from robot_site.intake.link import HandLink
+from robot_site.site import Site
 from robot_site.control.runtime import FixedRateLoop
-from robot_site.worlds.base import World
 from shared.messages import Mode, RobotState, SceneState, to_dict
 
 log = logging.getLogger("hmi.site")
@@ -43,15 +43,16 @@ class SiteCycle:
     """``step()`` once per control period (module docstring).
 
     ``clock()`` is the controller's time (UNIX s, :class:`~robot_site.control.runtime.SlewedClock`);
-    ``loop`` the loop that runs the cycle (its counters are reported); ``world`` the simulated
-    world (None: no scene); ``state_out`` / ``scene_out`` publishers (``put(bytes)``);
+    ``site`` what the controller steps (its driver's counters and its simulated world's scene are
+    reported; no world: no scene); ``loop`` the loop that runs the cycle (its counters are reported); ``state_out`` / ``scene_out`` publishers (``put(bytes)``);
     ``sim_frames`` the simulated camera's stream (None: none); ``jsonl`` the telemetry log.
     """
 
-    def __init__(self, controller: SiteController, link: HandLink, loop: FixedRateLoop,
-                 clock: Callable[[], float], world: World | None, state_out, scene_out,
+    def __init__(self, controller: SiteController, site: Site, link: HandLink, loop: FixedRateLoop,
+                 clock: Callable[[], float], state_out, scene_out,
                  telemetry_every: int, sim_frames: SimulatedFrames | None = None, jsonl: TextIO | None = None):
-        self.controller, self.link, self.loop, self.world = controller, link, loop, world
+        self.controller, self.link, self.loop, self.world = controller, link, loop, site.world
+        self._driver = site.driver
         self._clock = clock
         self._state_out, self._scene_out, self._sim_frames = state_out, scene_out, sim_frames
         self._telemetry_every = telemetry_every
@@ -93,7 +94,7 @@ class SiteCycle:
     def counters(self) -> dict:
         """The site's own counters: loop cycles, overruns and skipped cycles, the link's
         (:meth:`HandLink.counters`), driver commands and limit violations."""
-        loop, driver = self.loop, self.controller.driver
+        loop, driver = self.loop, self._driver
         return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped, **self.link.counters(),
                 "commands": driver.commands, "violations": driver.violations}
 
