@@ -35,7 +35,7 @@ import threading
 from pathlib import Path
 
 from robot_site.camera.stream import open_ee_stream
-from robot_site.config import DRIVER_KINDS, MAPPINGS, WORLD_KINDS, SiteConfig
+from robot_site.config import DRIVERS, MAPPINGS, WORLD_KINDS, SiteConfig
 from robot_site.control.controller import SiteController
 from robot_site.control.cycle import SiteCycle
 from robot_site.drivers import ArmUnavailable
@@ -110,8 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _driver_spec(text: str) -> tuple[str, str | None]:
     """``--driver KIND[:HOST]`` as (kind, host or None); an unknown kind is refused here."""
     kind, colon, host = text.partition(":")
-    if kind not in DRIVER_KINDS:
-        raise argparse.ArgumentTypeError(f"unknown driver {kind!r}: expected {' or '.join(DRIVER_KINDS)}[:HOST]")
+    if kind not in DRIVERS:
+        raise argparse.ArgumentTypeError(f"unknown driver {kind!r}: expected {' or '.join(DRIVERS)}[:HOST]")
     return kind, host if colon else None
 
 

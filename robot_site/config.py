@@ -3,8 +3,8 @@ each key with its default and unit), read by :func:`shared.config.load` into :cl
 
 Each section is a dataclass whose ``validate()`` refuses unusable values (the loader turns the
 ``ValueError`` into a ``ConfigError`` naming the file and key). The choices a key may take
-(:data:`DRIVER_KINDS`, :data:`WORLD_KINDS`, :data:`MAPPINGS`, ...) are defined here, next to
-their check, and imported by the stages that act on them. This module imports nothing of the
+(:data:`DRIVERS`, :data:`WORLD_KINDS`, :data:`MAPPINGS`, ...) are defined here, next to
+their check, and imported by the stages that act on them; a choice is checked here only. This module imports nothing of the
 site's, so every stage may import its section from here.
 """
 
@@ -20,8 +20,28 @@ from shared import keys
 from shared.config import require_positive
 from shared.geometry import CONSOLE_TO_BASE
 
-#: ``driver.kind``: the drivers :func:`robot_site.drivers.open_driver` opens
-DRIVER_KINDS = ("sim", "franka")
+
+
+@dataclass(frozen=True)
+class DriverKind:
+    """One ``driver.kind``: ``module`` opens it (its ``open_driver(settings, config, model)``, see
+    :func:`robot_site.drivers.open_driver`), ``settings`` is the dotted section of its own
+    settings, ``arm`` how messages name it, ``address`` what its ``driver.host`` is (None: it has
+    no address)."""
+
+    module: str
+    settings: str
+    arm: str
+    address: str | None
+
+
+#: ``driver.kind``: the registry of the arms' drivers. A new arm is a module of
+#: ``robot_site.drivers`` with its ``open_driver`` and one entry here (its settings, if any, a
+#: section dataclass below)
+DRIVERS = {
+    "sim": DriverKind("robot_site.drivers.sim", "world", "the simulated arm", None),
+    "franka": DriverKind("robot_site.drivers.franka", "driver.franka", "the Franka driver", "the arm's FCI address"),
+}
 #: ``driver.franka.realtime``: libfranka's realtime check (enforce needs a PREEMPT_RT kernel)
 FRANKA_REALTIME = ("enforce", "ignore")
 #: ``world.kind``: the simulated world of the sim driver, kinematic (default, faster) or MuJoCo physics
@@ -112,7 +132,7 @@ class FrankaConfig:
 @dataclass
 class DriverConfig:
     """Which driver moves the arm (:func:`robot_site.drivers.open_driver`): ``kind`` is one of
-    :data:`DRIVER_KINDS`; ``sim`` (the default) is the simulated arm in the ``[world]`` section's
+    :data:`DRIVERS`; ``sim`` (the default) is the simulated arm in the ``[world]`` section's
     world, ``franka`` a Franka Research 3 at ``host`` (its FCI address), set up by ``franka``."""
 
     kind: str = "sim"
@@ -120,14 +140,16 @@ class DriverConfig:
     franka: FrankaConfig = field(default_factory=FrankaConfig)
 
     def validate(self) -> None:
-        if self.kind not in DRIVER_KINDS:
-            raise ValueError(f"kind: unknown driver {self.kind!r}, expected one of {', '.join(DRIVER_KINDS)}")
-        if self.kind == "sim" and self.host:
-            raise ValueError(f"host: the simulated arm has no address (host = {self.host!r} is for a real arm)")
-        if self.kind == "franka":
-            if not self.host:
-                raise ValueError("host: the Franka driver needs the arm's FCI address (--driver franka:HOST)")
-            check_host(self.host)
+        kind = DRIVERS.get(self.kind)
+        if kind is None:
+            raise ValueError(f"kind: unknown driver {self.kind!r}, expected one of {', '.join(DRIVERS)}")
+        if kind.address is None:
+            if self.host:
+                raise ValueError(f"host: {kind.arm} has no address (host = {self.host!r} is for a real arm)")
+            return
+        if not self.host:
+            raise ValueError(f"host: {kind.arm} needs {kind.address} (--driver {self.kind}:HOST)")
+        check_host(self.host)
 
 
 @dataclass
@@ -270,9 +292,10 @@ class EECameraConfig:
 
 @dataclass
 class WorldConfig:
-    """The simulated world (sim driver): ``kind`` is ``kinematic`` (the default, faster) or
-    ``mujoco`` (physics, :mod:`robot_site.worlds`). ``drive_fault_after_s`` > 0: a drill, the
-    simulated drive reports a fault after that many seconds of commands (0: never)."""
+    """The sim driver's settings, ``[world]``: the simulated world it moves. ``kind`` is
+    ``kinematic`` (the default, faster) or ``mujoco`` (physics, :mod:`robot_site.worlds`).
+    ``drive_fault_after_s`` > 0: a drill, the simulated drive reports a fault after that many
+    seconds of commands (0: never)."""
 
     kind: str = "kinematic"
     seed: int = 0
@@ -415,3 +438,11 @@ class SiteConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def driver_settings(self):
+        """The chosen driver kind's own settings (its section, :data:`DRIVERS`): ``[world]`` for
+        the sim driver, ``[driver.franka]`` for the FR3."""
+        node = self
+        for part in DRIVERS[self.driver.kind].settings.split("."):
+            node = getattr(node, part)
+        return node

@@ -41,8 +41,8 @@ import time
 
 import numpy as np
 
-from robot_site.config import FrankaConfig, check_host
-from robot_site.drivers.base import ArmUnavailable
+from robot_site.config import FrankaConfig, SiteConfig, check_host
+from robot_site.drivers.base import ArmUnavailable, Backend
 from robot_site.drivers.franka_bridge import N_JOINTS, SharedState, Slot
 from robot_site.kinematics.model import RobotModel
 from robot_site.motion.limits import LimitGuard
@@ -251,3 +251,9 @@ class FrankaDriver:
         except OSError as exc:  # its process ended (logged when its answer was collected)
             log.error("Franka Hand: no longer commanded (%s)", exc)
             self._hand = None
+
+
+def open_driver(franka: FrankaConfig, config: SiteConfig, model: RobotModel) -> Backend:
+    """``driver.kind = "franka"``: the FR3 at ``driver.host`` set up by ``franka``
+    (``[driver.franka]``), commanded at ``control.rate_hz``; no world, no simulated camera."""
+    return Backend(FrankaDriver(model, config.driver.host, franka, config.control.rate_hz))

@@ -12,7 +12,7 @@ over-temperature or lost encoder would.
 (:class:`~robot_site.worlds.mujoco_world.MujocoWorld`): an accepted command goes to the servos,
 and ``read_joints`` gives MuJoCo's measured joints.
 
-:func:`open_simulated` opens the world of ``world.kind`` (:mod:`robot_site.worlds`), its driver
+:func:`open_driver` opens the world of ``world.kind`` (:mod:`robot_site.worlds`), its driver
 and the EE camera rendered from it.
 """
 
@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from robot_site.config import WORLD_KINDS, SiteConfig
+from robot_site.config import SiteConfig, WorldConfig
 from robot_site.drivers.base import Backend
 from robot_site.camera.ee_camera import SimulatedEECamera
 from robot_site.kinematics.model import RobotModel
@@ -108,19 +108,18 @@ class MujocoDriver(SimDriver):
         return self.world.joints()
 
 
-def open_simulated(config: SiteConfig, model: RobotModel) -> Backend:
-    """The world of ``config.world.kind`` for ``model`` (block and target placed from
-    ``world.seed``), its driver commanded at ``control.rate_hz`` and the EE camera rendered from
-    it: MuJoCo's offscreen renderer in the MuJoCo world if GL works (else, logged, the built-in
-    renderer, as in the kinematic world). ``ValueError`` if the world cannot be built."""
-    w, rate_hz, camera = config.world, config.control.rate_hz, config.camera
+def open_driver(w: WorldConfig, config: SiteConfig, model: RobotModel) -> Backend:
+    """The world of ``w.kind`` (the sim driver's settings, ``[world]``; checked when the
+    configuration was loaded) for ``model`` (block and target placed from ``w.seed``), its driver
+    commanded at ``control.rate_hz`` and the EE camera rendered from it: MuJoCo's offscreen
+    renderer in the MuJoCo world if GL works (else, logged, the built-in renderer, as in the
+    kinematic world). ``ValueError`` if the world cannot be built."""
+    rate_hz, camera = config.control.rate_hz, config.camera
     fault_after_s = w.drive_fault_after_s or None
     if w.kind == "kinematic":
         world = KinematicWorld(model.cell, seed=w.seed)
         return Backend(SimDriver(model, world, rate_hz, fault_after_s=fault_after_s), world,
                        SimulatedEECamera(world, camera))
-    if w.kind != "mujoco":
-        raise ValueError(f"world kind {w.kind!r}: expected one of {', '.join(WORLD_KINDS)}")
     try:  # imports mujoco (and sets MUJOCO_GL) only when used
         from robot_site.worlds import mujoco_world
     except (ImportError, RuntimeError) as exc:  # not installed, or a bad MUJOCO_GL
