@@ -38,12 +38,12 @@ from robot_site.camera.stream import open_ee_stream
 from robot_site.config import DRIVERS, MAPPINGS, WORLD_KINDS, SiteConfig
 from robot_site.control.controller import SiteController
 from robot_site.control.cycle import SiteCycle
+from robot_site.control.runtime import FixedRateLoop, SlewedClock
 from robot_site.drivers import ArmUnavailable
 from robot_site.intake.link import HandLink
 from robot_site.kinematics.loader import available_robots
 from robot_site.model_server import ModelServer, describe
 from robot_site.site import open_site
-from robot_site.control.runtime import FixedRateLoop, SlewedClock
 from shared import config as cfg
 from shared import keys
 from shared import session as zsession

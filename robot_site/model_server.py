@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from robot_site.worlds.base import BLOCK_SIZE_M
-from robot_site.config import EECameraConfig
 from robot_site.camera.ee_camera import mount_transform
+from robot_site.config import EECameraConfig
 from robot_site.kinematics.model import RobotModel
+from robot_site.worlds.base import BLOCK_SIZE_M
 from shared import keys
 from shared import robot_description as rd
 from shared.geometry import quat_from_matrix

@@ -24,9 +24,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial import ConvexHull
 
-from robot_site.safety.collision import HELD, PEDESTAL, TABLE, TOOL, TABLE_SIZE_M, Pair, PairKind
 from robot_site.config import SafetyConfig
 from robot_site.kinematics.model import RobotModel
+from robot_site.safety.collision import HELD, PEDESTAL, TABLE, TOOL, TABLE_SIZE_M, Pair, PairKind
 from shared.geometry import rpy_matrix
 
 #: every distance query: GJK to 1e-8 m, not Coal's default 1e-6 m (the site's), which lets a

@@ -21,8 +21,8 @@ from hypothesis import strategies as st
 from site_support import Rig
 
 from experiment.arms import arm_model
-from robot_site.safety.collision import PairKind
 from robot_site.config import SiteConfig
+from robot_site.safety.collision import PairKind
 from shared.geometry import quat_from_matrix
 from shared.messages import Mode, SlowDown
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from collision_support import pair_distances, smallest_per_kind
-from robot_site.safety.collision import HELD, TABLE, TOOL, CollisionModel, PairKind
 from robot_site.config import ObstacleConfig, SafetyConfig
 from robot_site.kinematics.loader import load_robot
 from robot_site.kinematics.workspace import solve_pose, tool_down
+from robot_site.safety.collision import HELD, TABLE, TOOL, CollisionModel, PairKind
 from site_support import example_urdf
 
 DH_ARMS = ("grb3016", "puma560", "fr3")

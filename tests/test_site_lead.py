@@ -8,8 +8,8 @@ import pytest
 from ruckig import InputParameter, Ruckig, Trajectory
 from site_support import Rig
 
-from robot_site.mapping.lead import cartesian_limits, lead_bound
 from robot_site.kinematics.loader import load_robot
+from robot_site.mapping.lead import cartesian_limits, lead_bound
 
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 

@@ -135,7 +135,7 @@ def test_bad_robot_files_are_refused_with_a_clear_error(tmp_path):
 # -- IK -------------------------------------------------------------------------------------
 def _converge(model, ik, q, T_goal, steps=400, dt=0.02):
     for _ in range(steps):
-        q = q + ik.solve(q, pose_error(model.fk(q), T_goal)).dq_rad_s * dt
+        q = q + ik.solve(q, model.fk(q), T_goal).dq_rad_s * dt
     return q
 
 
@@ -180,7 +180,7 @@ def _wrist_singular_path(model, ik, steps=500, dt=0.004):
     for k in range(1, steps + 1):
         T = T_a.copy()
         T[:3, 3] += dp * k / steps
-        dq = ik.solve(q, pose_error(model.fk(q), T), v_ff).dq_rad_s
+        dq = ik.solve(q, model.fk(q), T, v_ff).dq_rad_s
         peak = np.maximum(peak, np.abs(dq))
         q = q + dq * dt
         q5_min = min(q5_min, abs(q[4]))
@@ -205,6 +205,6 @@ def test_joint_limit_weighting_stops_a_joint_at_its_limit(grb):
     q[0] = grb.q_max[0] - np.radians(8)
     T_goal = grb.fk(np.array([grb.q_max[0] + 0.3, *q[1:]])).copy()
     for _ in range(300):
-        q = q + ik.solve(q, pose_error(grb.fk(q), T_goal)).dq_rad_s * 0.01
+        q = q + ik.solve(q, grb.fk(q), T_goal).dq_rad_s * 0.01
         assert q[0] <= grb.q_max[0] + 1e-9
     assert q[0] > grb.q_max[0] - np.radians(1.0)

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 from experiment import lockstep
-from robot_site.safety.collision import HELD, TABLE, TOOL, CollisionModel
 from robot_site.config import EECameraConfig, SiteConfig
 from robot_site.drivers.sim import MujocoDriver
 from robot_site.kinematics.loader import load_robot
+from robot_site.kinematics.workspace import solve_pose, tool_down
+from robot_site.safety.collision import HELD, TABLE, TOOL, CollisionModel
 from robot_site.worlds.base import BLOCK_SIZE_M, flat_pose
 from robot_site.worlds.mjcf import link_geom
 from robot_site.worlds.mujoco_world import MujocoWorld, open_camera
-from robot_site.kinematics.workspace import solve_pose, tool_down
 from shared.geometry import rpy_matrix
 from shared.messages import SlowDown
 from site_support import Rig, example_urdf

@@ -14,9 +14,9 @@ import pytest
 from site_support import write_urdf_arm
 
 from experiment.processes import Process
+from robot_site.camera.ee_camera import SimulatedEECamera
 from robot_site.camera.stream import CameraStreamer, SimulatedFrames
 from robot_site.config import EECameraConfig, StreamConfig
-from robot_site.camera.ee_camera import SimulatedEECamera
 from robot_site.kinematics.loader import load_robot
 from robot_site.model_server import describe
 from robot_site.worlds.kinematic import KinematicWorld

@@ -86,7 +86,7 @@ def test_home_is_tool_down_above_the_middle_of_a_reachable_cell(arm):
                 T[:3, 3] = (x, y, cell.table_z_m + 0.025)
                 q = model.q_home.copy()
                 for _ in range(600):
-                    q = q + ik.solve(q, pose_error(model.fk(q), T)).dq_rad_s * 0.02
+                    q = q + ik.solve(q, model.fk(q), T).dq_rad_s * 0.02
                 assert np.linalg.norm(pose_error(model.fk(q), T)) < 1e-5, (x, y, yaw)
                 assert model.within_limits(q)
 

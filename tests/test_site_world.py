@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from robot_site.worlds.base import BLOCK_SIZE_M, placement_error
-from robot_site.worlds.kinematic import KinematicWorld
-from robot_site.config import EECameraConfig
 from robot_site.camera.ee_camera import SimulatedEECamera, TargetDistanceDetector
+from robot_site.config import EECameraConfig
 from robot_site.kinematics.loader import load_robot
 from robot_site.motion.limits import LimitGuard
 from robot_site.motion.trajectory import GUARD_RTOL, VelocityTrajectory
+from robot_site.worlds.base import BLOCK_SIZE_M, placement_error
+from robot_site.worlds.kinematic import KinematicWorld
 from shared.geometry import rpy_matrix
 from shared.messages import SceneState, decode
 from site_support import example_urdf

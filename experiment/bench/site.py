@@ -35,6 +35,7 @@ from experiment.arms import ARMS
 from experiment.bench import site_collision
 from experiment.bench.site_loop import SimulatedSite, deadline_misses, simulated_site, timed_steps
 from experiment.bench.stats import stats_us
+from shared.geometry import matrix_from_rotation_vector
 
 log = logging.getLogger("hmi.bench.site")
 
@@ -66,10 +67,13 @@ def _compute_time(args) -> dict:
     warm = np.arange(args.cycles) >= 100
     ik, traj, model = controller.ik, controller.trajectory, site.model
     q = controller.out.q.copy()
-    err = np.array([1e-3, -1e-3, 5e-4, 1e-3, 0.0, -1e-3])
+    pose = model.fk(q).copy()
+    goal = pose.copy()  # 1 mm and 1 mrad off, about each axis
+    goal[:3, 3] += [1e-3, -1e-3, 5e-4]
+    goal[:3, :3] = matrix_from_rotation_vector([1e-3, 0.0, -1e-3]) @ pose[:3, :3]
     target = 0.1 * model.dq_max
     stage = {}
-    for name, call in (("ik_solve", lambda: ik.solve(q, err)), ("ruckig_update", lambda: traj.update(target))):
+    for name, call in (("ik_solve", lambda: ik.solve(q, pose, goal)), ("ruckig_update", lambda: traj.update(target))):
         samples = []
         for _ in range(5000):
             start = time.perf_counter()

@@ -35,8 +35,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from robot_site.config import EECameraConfig, StreamConfig
 from robot_site.camera.ee_camera import SimulatedEECamera
+from robot_site.config import EECameraConfig, StreamConfig
 from shared import keys
 from shared.messages import CameraFrame
 from shared.session import declare_publisher

@@ -24,7 +24,7 @@ the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
    obstacle as soon as the hand turns away (the feed-forward twist still carries the motion
    along the obstacle).
 5. :class:`~robot_site.motion.trajectory.VelocityTrajectory` (Ruckig, velocity interface) makes the
-   jerk-limited command and brakes before position limits;
+   jerk-limited command and brakes before position limits; its
    :class:`~robot_site.motion.limits.LimitGuard` checks it.
 6. ``driver.command(q, q̇, gripper_closed)``; the gripper follows the newest sample's
    ``grip_closed`` while tracking and keeps its state in HOLD/ESTOP.
@@ -41,19 +41,18 @@ import logging
 
 import numpy as np
 
-from robot_site.mapping.amt import AdaptiveMultispaceTransform, amt_scale
+from robot_site.camera.ee_camera import EECamera
 from robot_site.config import SiteConfig
 from robot_site.drivers.base import RobotDriver
-from robot_site.camera.ee_camera import EECamera
-from robot_site.kinematics.ik import DampedLeastSquaresIK, pose_error
-from robot_site.mapping.lead import lead_bound
+from robot_site.intake.modes import ModeMachine
+from robot_site.kinematics.ik import DampedLeastSquaresIK
 from robot_site.kinematics.model import RobotModel
+from robot_site.mapping.amt import AdaptiveMultispaceTransform, amt_scale
+from robot_site.mapping.lead import lead_bound
 from robot_site.mapping.position import PositionMapping
 from robot_site.mapping.virtual_pose import VirtualPose
+from robot_site.motion.trajectory import VelocityTrajectory
 from robot_site.safety.motion_safety import MotionSafety, SafetyResult, workspace_box
-from robot_site.motion.limits import LimitGuard
-from robot_site.motion.trajectory import GUARD_RTOL, VelocityTrajectory
-from robot_site.intake.modes import ModeMachine
 from shared.geometry import quat_from_matrix
 from shared.messages import MAX_TEXT, EStop, HandSample, Mode, RobotState, SlowDown
 
@@ -92,7 +91,6 @@ class SiteController:
                         else AdaptiveMultispaceTransform(config.amt))
         self.ik = DampedLeastSquaresIK(model, config.ik)
         self.trajectory = VelocityTrajectory(model, self.dt_s)
-        self.guard = LimitGuard(model, self.dt_s, GUARD_RTOL)
         self._camera_every = max(1, round(c.rate_hz / config.camera.rate_hz))
         self.safety = MotionSafety(model, config.safety, config.ik)
         lead = lead_bound(model, c.catch_up_s)
@@ -101,7 +99,6 @@ class SiteController:
         box = workspace_box(model, config.safety, c)
         q, _ = driver.read_joints()
         self.trajectory.reset(q)  # raises ValueError outside the limits
-        self.guard.reset(q)
         self._q_cmd = self.trajectory.output.position
         self.virtual = VirtualPose(model.fk(q), lead, box, self.dt_s)
         #: the safety stage's last report, and why the arm was slowed
@@ -154,12 +151,13 @@ class SiteController:
         if mode == Mode.TRACK:
             if resuming:  # start from where the arm is
                 virtual.restart(pose)
+            motion = None
             if sample is not None:
-                virtual.follow(self.mapping.update(sample, self.distance_m) if sample.tracking else None)
+                motion = self.mapping.update(sample, self.distance_m) if sample.tracking else None
                 self.gripper_closed = sample.grip_closed
                 self.hand_seq, self.hand_latency_s = sample.seq, max(0.0, now_s - sample.t_capture)
-            twist_ff, clamped = virtual.step(pose)
-            ik = self.ik.solve(self._q_cmd, pose_error(pose, virtual.pose), twist_ff)
+            target, twist_ff, clamped = virtual.step(pose, sample is not None, motion)
+            ik = self.ik.solve(self._q_cmd, pose, target, twist_ff)
             safety = self.safety.filter(self._q_cmd, ik.jacobian, ik.dq_rad_s, self.gripper_closed)
             if safety.holds_back:  # what the damper held back is dropped: no wind-up against an obstacle
                 virtual.drop_lead(pose)
@@ -177,9 +175,8 @@ class SiteController:
     def _command(self, dq_target: np.ndarray) -> CycleOutput:
         out, wd = self.out, self.modes
         traj = self.trajectory.update(dq_target)
-        problem = traj.error or self.guard.check(traj.position, traj.velocity, traj.acceleration)
-        if problem is not None:
-            wd.fault(problem)
+        if traj.error is not None:
+            wd.fault(traj.error)
             out.mode, out.reason = wd.mode, wd.reason
             return out
         self._driver.command(traj.position, traj.velocity, self.gripper_closed)

@@ -22,9 +22,9 @@ from typing import Callable, TextIO
 
 from robot_site.camera.stream import SimulatedFrames
 from robot_site.control.controller import SiteController
+from robot_site.control.runtime import FixedRateLoop
 from robot_site.intake.link import HandLink
 from robot_site.site import Site
-from robot_site.control.runtime import FixedRateLoop
 from shared.messages import Mode, RobotState, SceneState, to_dict
 
 log = logging.getLogger("hmi.site")

@@ -22,9 +22,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from robot_site.camera.ee_camera import SimulatedEECamera
 from robot_site.config import SiteConfig, WorldConfig
 from robot_site.drivers.base import Backend
-from robot_site.camera.ee_camera import SimulatedEECamera
 from robot_site.kinematics.model import RobotModel
 from robot_site.motion.limits import LimitGuard
 from robot_site.worlds.kinematic import KinematicWorld

@@ -73,7 +73,8 @@ class IKResult:
 
 
 class DampedLeastSquaresIK:
-    """``solve(q, pose_error) -> IKResult``: joint velocities (rad/s) that close ``pose_error``."""
+    """``solve(q, pose, target) -> IKResult``: joint velocities (rad/s) that take the TCP from
+    ``pose`` (at ``q``) to ``target``."""
 
     def __init__(self, model: RobotModel, config: IKConfig | None = None):
         self.model = model
@@ -88,14 +89,16 @@ class DampedLeastSquaresIK:
         w0 = self.config.manipulability_threshold
         return self.config.damping_max * (1.0 - manipulability / w0) if manipulability < w0 else 0.0
 
-    def solve(self, q: np.ndarray, pose_error: np.ndarray, twist_ff: np.ndarray | None = None) -> IKResult:
-        """The joint velocity target (rad/s) closing ``pose_error`` (m, rad) on top of ``twist_ff``."""
+    def solve(self, q: np.ndarray, pose: np.ndarray, target: np.ndarray,
+              twist_ff: np.ndarray | None = None) -> IKResult:
+        """The joint velocity target (rad/s) closing the error from the TCP ``pose`` at ``q`` to
+        ``target`` (4×4, base frame; :func:`pose_error`) on top of ``twist_ff``."""
         J = self.model.jacobian(q)
         rhs = self._rhs
-        rhs[:, 0] = pose_error
+        rhs[:, 0] = error = pose_error(pose, target)
         c = self.config
         for rows, reach in ((slice(0, 3), c.max_error_m), (slice(3, 6), c.max_error_rad)):
-            size = float(np.linalg.norm(pose_error[rows]))
+            size = float(np.linalg.norm(error[rows]))
             if size > reach:  # a goal further away: aim at the point on the way within reach
                 rhs[rows, 0] *= reach / size
         rhs[:, 1] = 0.0 if twist_ff is None else twist_ff

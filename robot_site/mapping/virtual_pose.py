@@ -10,16 +10,18 @@ Nothing else writes it. A mapping says what a hand sample asks for, and the owne
   at its reference sample, which the owner keeps: the pose is put back on the previous sample's
   target and the twist from it to the new one is integrated as above.
 
-Once per cycle (:meth:`VirtualPose.step`) what the arm has not followed yet is kept: the pose may
-lead the commanded TCP by what the arm closes in ``catch_up_s`` at its limits
-(:mod:`robot_site.mapping.lead`; a longer lead means the arm is held back, at a limit or the edge
-of its reach, and the excess is dropped: no wind-up), and its position stays inside the workspace
-box (:func:`robot_site.safety.motion_safety.workspace_box`). It restarts at the arm's pose when
+Once per cycle (:meth:`VirtualPose.step`, with the new sample's motion if one came) what the arm
+has not followed yet is kept: the pose may lead the commanded TCP by what the arm closes in
+``catch_up_s`` at its limits (:mod:`robot_site.mapping.lead`; a longer lead means the arm is held
+back, at a limit or the edge of its reach, and the excess is dropped: no wind-up), and its
+position stays inside the workspace box (:func:`robot_site.safety.motion_safety.workspace_box`). It restarts at the arm's pose when
 tracking stops or resumes (:meth:`VirtualPose.restart`), and drops its lead when the velocity
 damper held the arm back (:meth:`VirtualPose.drop_lead`).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -28,6 +30,15 @@ from robot_site.mapping.amt import EETwist
 from robot_site.mapping.lead import LeadBound
 from robot_site.mapping.position import PoseTarget
 from shared.geometry import rotation_vector
+
+
+class VirtualStep(NamedTuple):
+    """One cycle of the virtual pose: the ``pose`` now (4×4, read-only), the feed-forward twist
+    ``twist_ff`` (6: m/s then rad/s, base frame) and whether the box clipped the position."""
+
+    pose: np.ndarray
+    twist_ff: np.ndarray
+    clamped: bool
 
 
 class VirtualPose:
@@ -60,7 +71,7 @@ class VirtualPose:
         sample's motion goes on."""
         self._pose[:] = arm_pose
 
-    def follow(self, motion: EETwist | PoseTarget | None) -> None:
+    def _follow(self, motion: EETwist | PoseTarget | None) -> None:
         """Take a new sample's motion (None: the sample asks for none)."""
         if self._twist is not None and self._twist_left_s > 0.0:
             self._advance(self._twist, self._twist_left_s)
@@ -85,10 +96,13 @@ class VirtualPose:
         self._pose[:3, 3] += twist.linear_m_s * h
         self._pose[:3, :3] = pin.exp3(twist.angular_rad_s * h) @ self._pose[:3, :3]
 
-    def step(self, arm_pose: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Move one cycle along the current twist, then bound the lead over ``arm_pose`` and clip
-        the position to the box; return the feed-forward twist (6, linear first) and whether the
-        box clipped the position."""
+    def step(self, arm_pose: np.ndarray, sample: bool = False,
+             motion: EETwist | PoseTarget | None = None) -> VirtualStep:
+        """One cycle: take the ``motion`` of a new ``sample`` (if one came; None: it asks for
+        none), move along the current twist, then bound the lead over ``arm_pose`` and clip the
+        position to the box."""
+        if sample:
+            self._follow(motion)
         twist_ff = self._zero6
         if self._twist is not None and self._twist_left_s > 0.0:
             h = min(self.dt_s, self._twist_left_s)
@@ -107,4 +121,4 @@ class VirtualPose:
         angle = float(np.linalg.norm(rot))
         if angle > bound.angular_rad:
             v[:3, :3] = pin.exp3(rot * (bound.angular_rad / angle)) @ arm_pose[:3, :3]
-        return twist_ff, clamped
+        return VirtualStep(self._view, twist_ff, clamped)

@@ -1,5 +1,6 @@
 """Jerk-limited joint commands: Ruckig in velocity-control mode, plus the loop's own position-
-limit braking; every command is then checked by the limit guard (:mod:`robot_site.motion.limits`).
+limit braking; every command is then checked by the limit guard (:mod:`robot_site.motion.limits`)
+before it is handed out.
 
 Each control cycle :meth:`VelocityTrajectory.update` takes a joint velocity target (from the IK)
 and returns the next command ``(q, q̇, q̈)`` one cycle ahead, following the Ruckig style: one
@@ -22,9 +23,9 @@ Why each limit holds, whatever the target:
   already proved safe (Bellman: the rest of a time-optimal brake is the time-optimal brake).
   Synchronisation is off, so each joint's profile is independently time-optimal.
 
-The controller re-checks every command with :class:`~robot_site.motion.limits.LimitGuard`
-(finite numbers, position, velocity, acceleration, jerk as ``Δq̈ / Δt``, at :data:`GUARD_RTOL`)
-before it goes to the driver.
+Every command is re-checked by :class:`~robot_site.motion.limits.LimitGuard` (finite numbers,
+position, velocity, acceleration, jerk as ``Δq̈ / Δt``, at :data:`GUARD_RTOL`); one that fails
+is the output's ``error``, and the controller sends it to no driver.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from robot_site.kinematics.model import RobotModel
+from robot_site.motion.limits import LimitGuard
 
 #: Positions are kept this far inside the joint limits (rad): room for rounding.
 LIMIT_EPS_RAD = 1e-6
@@ -41,7 +43,8 @@ GUARD_RTOL = 1e-9
 
 
 class TrajectoryOutput:
-    """The next joint command (rad, rad/s, rad/s²) and what shaped it. Reused every cycle."""
+    """The next joint command (rad, rad/s, rad/s²) and what shaped it; ``error``: why there is
+    none (Ruckig failed, or the command failed the limit guard). Reused every cycle."""
 
     def __init__(self, n: int):
         self.position = np.zeros(n)
@@ -73,6 +76,7 @@ class VelocityTrajectory:
         self._brake_inp.target_velocity = [0.0] * n
         self._zero = [0.0] * n
         self._brake_traj = Trajectory(n)
+        self.guard = LimitGuard(model, dt_s, GUARD_RTOL)
         self.output = TrajectoryOutput(n)
 
     @staticmethod
@@ -100,6 +104,7 @@ class VelocityTrajectory:
         out.acceleration[:] = 0.0
         out.braking[:] = False
         out.error = None
+        self.guard.reset(q)
 
     def update(self, target_velocity: np.ndarray) -> TrajectoryOutput:
         """One cycle toward ``target_velocity`` (rad/s); the output holds the next command."""
@@ -132,6 +137,7 @@ class VelocityTrajectory:
         out.position[:] = self._out.new_position
         out.velocity[:] = self._out.new_velocity
         out.acceleration[:] = self._out.new_acceleration
+        out.error = self.guard.check(out.position, out.velocity, out.acceleration)
         return out
 
     def _step(self) -> bool:

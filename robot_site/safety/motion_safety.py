@@ -60,9 +60,9 @@ from dataclasses import dataclass
 import numpy as np
 import quadprog
 
-from robot_site.safety.collision import CollisionModel
 from robot_site.config import ControlConfig, IKConfig, SafetyConfig
 from robot_site.kinematics.model import RobotModel
+from robot_site.safety.collision import CollisionModel
 from shared.messages import SlowDown
 
 log = logging.getLogger(__name__)
@@ -170,11 +170,8 @@ class SafetyResult:
     slowed: tuple[SlowDown, ...]
     min_distance_m: float | None
     closest_pair: str
-
-    @property
-    def holds_back(self) -> bool:
-        """The velocity damper held the motion asked for back."""
-        return SlowDown.COLLISION in self.slowed
+    #: the velocity damper held the motion asked for back (``slowed`` has COLLISION)
+    holds_back: bool = False
 
 
 class MotionSafety:
@@ -199,7 +196,7 @@ class MotionSafety:
         """The joint velocity target (rad/s) the arm may follow at ``q`` toward the IK's ``dq_d``
         (``J``: the TCP Jacobian at ``q``; ``holding``: the gripper is closed)."""
         slowed = []
-        min_distance_m, closest_pair = None, ""
+        min_distance_m, closest_pair, holds_back = None, "", False
         s = self.singularity.scale(q, J, dq_d)
         if s < 1.0:
             dq_d = dq_d * s
@@ -210,10 +207,11 @@ class MotionSafety:
             dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows)
             if self.damper.active:
                 slowed.append(SlowDown.COLLISION)
+                holds_back = True
             if self.damper.infeasible and not self._warned_infeasible:
                 self._warned_infeasible = True
                 log.warning("the collision bounds contradict each other near %s: the arm stops", closest_pair)
-        return SafetyResult(dq_d, tuple(slowed), min_distance_m, closest_pair)
+        return SafetyResult(dq_d, tuple(slowed), min_distance_m, closest_pair, holds_back)
 
     def _distances(self, q: np.ndarray, holding: bool) -> tuple[float | None, str]:
         """The nearest pair's distance (m) and name at ``q`` (None, "" with collision checking off)."""

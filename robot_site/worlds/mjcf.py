@@ -50,10 +50,10 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from robot_site.safety.collision import arm_geometry
-from robot_site.config import EECameraConfig, SafetyConfig
 from robot_site.camera.ee_camera import mount_transform
+from robot_site.config import EECameraConfig, SafetyConfig
 from robot_site.kinematics.model import RobotModel
+from robot_site.safety.collision import arm_geometry
 from robot_site.worlds import base
 from shared.geometry import quat_from_matrix, rpy_matrix
 

@@ -28,8 +28,8 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from robot_site.config import EECameraConfig, SafetyConfig  # noqa: E402
 from robot_site.camera.ee_camera import TargetDistanceDetector  # noqa: E402
+from robot_site.config import EECameraConfig, SafetyConfig  # noqa: E402
 from robot_site.kinematics.model import RobotModel  # noqa: E402
 from robot_site.worlds import base, mjcf  # noqa: E402
 from shared.geometry import quat_from_matrix  # noqa: E402
