@@ -1,5 +1,5 @@
-"""The robot site's control cycle: modes → AMT → virtual pose → DLS IK →
-Ruckig → position-limit braking → limit check → driver.
+"""The robot site's control cycle: modes → mapping (AMT) → virtual pose → DLS IK → safety →
+motion (Ruckig, position-limit braking, the limit guard) → driver.
 
 :meth:`SiteController.step` is one cycle, deterministic: no threads, no Zenoh, no sleeping, no
 clock of its own. The real-time CLI calls it from its fixed-rate loop with the wall-clock time;
@@ -70,7 +70,7 @@ class CycleOutput:
         self.gripper_closed = False
         self.commanded = False
         self.distance_m: float | None = None
-        #: the safety stage's report (:class:`~robot_site.safety.motion_safety.MotionSafety`)
+        #: why the arm was slowed: the safety stage's reasons, the IK's joint limit, the workspace box
         self.slowed: tuple[SlowDown, ...] = ()
         self.min_distance_m: float | None = None
         self.closest_pair = ""
