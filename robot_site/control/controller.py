@@ -156,13 +156,13 @@ class SiteController:
                 motion = self.mapping.update(sample, self.distance_m) if sample.tracking else None
                 self.gripper_closed = sample.grip_closed
                 self.hand_seq, self.hand_latency_s = sample.seq, max(0.0, now_s - sample.t_capture)
-            target, twist_ff, clamped = virtual.step(pose, sample is not None, motion)
-            ik = self.ik.solve(self._q_cmd, pose, target, twist_ff)
+            step = virtual.step(pose, sample is not None, motion)
+            ik = self.ik.solve(self._q_cmd, pose, step.pose, step.twist_ff)
             safety = self.safety.filter(self._q_cmd, ik.jacobian, ik.dq_rad_s, self.gripper_closed)
             if safety.holds_back:  # what the damper held back is dropped: no wind-up against an obstacle
                 virtual.drop_lead(pose)
             self._slowed = (safety.slowed + ((SlowDown.JOINT_LIMIT,) if ik.at_joint_limit else ())
-                            + ((SlowDown.WORKSPACE,) if clamped else ()))
+                            + ((SlowDown.WORKSPACE,) if step.clamped else ()))
         else:
             if was_tracking:
                 self.mapping.reset()

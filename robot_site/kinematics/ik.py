@@ -58,7 +58,7 @@ def pose_error(T_current: np.ndarray, T_desired: np.ndarray) -> np.ndarray:
     return e
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class IKResult:
     """What one :meth:`DampedLeastSquaresIK.solve` gives: the joint velocity target
     ``dq_rad_s``, the TCP Jacobian at ``q`` it used (the safety stage's), whether a joint was

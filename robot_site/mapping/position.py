@@ -33,7 +33,7 @@ from shared.geometry import matrix_from_quat, matrix_from_rotation_vector, rotat
 from shared.messages import HandSample
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class HandOffset:
     """A TCP pose relative to the reference pose: ``translation_m`` added to its position,
     ``rotation`` (3×3) turning its orientation, both in the base frame."""
@@ -53,7 +53,7 @@ class HandOffset:
 NO_OFFSET = HandOffset(np.zeros(3), np.eye(3))
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class PoseTarget:
     """What one sample asks of the position mapping: the TCP at ``target``, reached from
     ``start`` (the previous sample's target) over ``duration_s``; ``start`` None: this sample is

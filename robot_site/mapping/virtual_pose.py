@@ -21,7 +21,7 @@ damper held the arm back (:meth:`VirtualPose.drop_lead`).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -32,7 +32,8 @@ from robot_site.mapping.position import PoseTarget
 from shared.geometry import rotation_vector
 
 
-class VirtualStep(NamedTuple):
+@dataclass(slots=True)
+class VirtualStep:
     """One cycle of the virtual pose: the ``pose`` now (4×4, read-only), the feed-forward twist
     ``twist_ff`` (6: m/s then rad/s, base frame) and whether the box clipped the position."""
 

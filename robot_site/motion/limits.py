@@ -44,12 +44,12 @@ class LimitGuard:
         self._jerk_lim = model.dddq_max * tol + JERK_SLACK
         limits = (model.dq_max * dt_s, model.ddq_max * dt_s**2, model.dddq_max * dt_s**3)
         self._difference_lim = [lim * tol + DIFFERENCE_SLACK_RAD for lim in limits[:differences]]
-        self._history = np.zeros((3, model.n))  # the last three set-points, newest first
+        self._history = [np.zeros(model.n)] * 3  # the last three set-points, newest first
         self._ddq_prev = np.zeros(model.n)
 
     def reset(self, q: np.ndarray) -> None:
         """The arm at rest at ``q``: the set-points before it were ``q``."""
-        self._history[:] = np.asarray(q, float)
+        self._history = [np.array(q, float)] * 3
         self._ddq_prev[:] = 0.0
 
     def _differences(self, q: np.ndarray) -> list[np.ndarray]:
@@ -75,8 +75,8 @@ class LimitGuard:
         for d, lim in zip(differences, self._difference_lim):
             ok &= np.abs(d) <= lim
         if ok.all():
-            self._history[1:] = self._history[:-1].copy()
-            self._history[0] = q
+            if self.differences:
+                self._history = [np.array(q, float), *self._history[:2]]
             if ddq is not None:
                 self._ddq_prev[:] = ddq
             return None

@@ -159,7 +159,7 @@ class VelocityDamper:
             return self._zero
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SafetyResult:
     """What the safety stage gives for one cycle: the joint velocity target the arm may follow
     (``dq_rad_s``), why it slowed the arm (``slowed``: :data:`SlowDown.SINGULARITY`,
