@@ -32,6 +32,17 @@ changes nothing and is not queued again, so a flood of releases cannot push an e
 bounded queue. The order of at most ``MAX_ESTOP_SOURCES`` sources is remembered (the ones
 accepted last; a rejected message from an unknown source adds nothing), so random source names
 cannot grow the site's memory.
+
+E-stop authority (:class:`EStopAuthority`; ISO 13850, IEC 60204-1 §9.2.5.4: the reset of an
+emergency stop is deliberate and made by whoever has the right): anyone may engage. An admitted
+release on ``hmi/<robot>/estop`` is taken only from a source that engaged, and clears that
+source's e-stop alone; the release that clears the last one is queued, so the mode machine sees
+only "latched" and "released". A release from a source that has not engaged while others have
+is refused: logged and counted (``refused_releases``), never queued. A release on
+``hmi/<robot>/estop/override`` clears every source's e-stop; the right to put there is the
+router's access control, granted in the shipped secure configs to the ``safety`` user alone
+(docs/protocol.md, "E-stop authority"). At most ``MAX_ESTOP_SOURCES`` engaged sources are kept
+by name; beyond that only an override releases.
 """
 
 from __future__ import annotations
@@ -84,6 +95,55 @@ class _Admission:
         return None
 
 
+class EStopAuthority:
+    """Which sources hold the e-stop engaged; whether a release may be queued (module docstring)."""
+
+    def __init__(self):
+        self.engaged: dict[str, None] = {}  # an ordered set of source names
+        #: more engaged sources than are kept by name: only an override releases
+        self.overflowed = False
+        self.refused_releases = 0
+        self.override_releases = 0
+
+    def holders(self) -> str:
+        """Who holds the e-stop, for the log: the first three names and how many more."""
+        names = list(self.engaged)
+        parts = names[:3] + ([f"{len(names) - 3} more"] if len(names) > 3 else [])
+        return ", ".join(parts + (["sources not named"] if self.overflowed else []))
+
+    def engage(self, source: str) -> None:
+        self.engaged.pop(source, None)
+        if len(self.engaged) < MAX_ESTOP_SOURCES:
+            self.engaged[source] = None
+        elif not self.overflowed:
+            self.overflowed = True
+            log.warning("e-stop engaged by more than %d sources: only an override releases it", MAX_ESTOP_SOURCES)
+
+    def release(self, estop: EStop, override: bool) -> bool:
+        """Record ``estop`` (a release); True if it leaves no e-stop engaged and so is queued."""
+        if override:
+            if self.engaged or self.overflowed:
+                self.override_releases += 1
+                log.warning("e-stop OVERRIDE release by %s clears %s", estop.source, self.holders())
+            self.engaged.clear()
+            self.overflowed = False
+            return True
+        if not self.engaged and not self.overflowed:
+            return True  # nothing engaged: it changes nothing (the mode machine ignores it)
+        if estop.source not in self.engaged:
+            self.refused_releases += 1
+            n = self.refused_releases
+            if n <= 3 or n % 100 == 0:
+                log.warning("e-stop release #%d by %s refused: engaged by %s, each must release its own (or an "
+                            "override)", n, estop.source, self.holders())
+            return False
+        del self.engaged[estop.source]
+        if self.engaged or self.overflowed:
+            log.warning("e-stop released by %s; still engaged by %s", estop.source, self.holders())
+            return False
+        return True
+
+
 class HandLink:
     """Newest valid hand sample, pending e-stops and the station's presence (module docstring).
 
@@ -102,6 +162,7 @@ class HandLink:
         self._hand_order = _Admission(self.config)
         self._estops: collections.deque[EStop] = collections.deque(maxlen=MAX_PENDING_ESTOPS)
         self._estop_order: dict[str, _Admission] = {}
+        self.authority = EStopAuthority()
         self.station_alive = False
         #: payloads taken out of the Zenoh channels (hand, e-stop)
         self.received = {"hand": 0, "estop": 0}
@@ -112,15 +173,17 @@ class HandLink:
         self.rejected_by_reason: collections.Counter[str] = collections.Counter()
         #: valid e-stop engages honoured although late, early or out of order (module docstring)
         self.late_engages = 0
-        self._hand_channel = self._estop_channel = None
+        self._hand_channel = self._estop_channel = self._override_channel = None
         self._declared = []
         if session is not None:
             import zenoh
 
             self._hand_channel = session.declare_subscriber(keys.hand(robot), zenoh.handlers.RingChannel(HAND_RING_CAPACITY))
             self._estop_channel = session.declare_subscriber(keys.estop(robot), zenoh.handlers.FifoChannel(ESTOP_FIFO_CAPACITY))
+            self._override_channel = session.declare_subscriber(keys.estop_override(robot),
+                                                                zenoh.handlers.FifoChannel(ESTOP_FIFO_CAPACITY))
             self._declared = [
-                self._hand_channel, self._estop_channel,
+                self._hand_channel, self._estop_channel, self._override_channel,
                 session.liveliness().declare_subscriber(keys.alive(robot, "station"), self._on_alive, history=True),
             ]
 
@@ -177,7 +240,11 @@ class HandLink:
         self._newest = sample
         self.accepted += 1
 
-    def _queue_estop(self, estop: EStop) -> None:
+    def _queue_estop(self, estop: EStop, override: bool = False) -> None:
+        if estop.engage:
+            self.authority.engage(estop.source)
+        elif not self.authority.release(estop, override):
+            return  # refused, or other sources still hold it (logged by the authority)
         if not estop.engage and self._estops and not self._estops[-1].engage:
             return  # behind a pending release, a release changes nothing
         self._estops.append(estop)
@@ -188,9 +255,11 @@ class HandLink:
         """Admit one hand payload; True if it became the newest sample."""
         return self._admit(payload, HandSample, self._set_newest)
 
-    def receive_estop(self, payload: bytes) -> bool:
-        """Admit one e-stop payload; True if it was queued."""
-        return self._admit(payload, EStop, self._queue_estop)
+    def receive_estop(self, payload: bytes, override: bool = False) -> bool:
+        """Admit one e-stop payload (``override``: from ``hmi/<robot>/estop/override``); True if it
+        was admitted (valid; a release fresh and in order). An admitted release is queued only as
+        :class:`EStopAuthority` allows."""
+        return self._admit(payload, EStop, lambda estop: self._queue_estop(estop, override))
 
     def _drain(self, channel, key: str, limit: int) -> list:
         """At most ``limit`` Zenoh samples waiting in ``channel``, oldest first (their payloads are
@@ -230,13 +299,17 @@ class HandLink:
         if self._estop_channel is not None:
             for sample in self._drain(self._estop_channel, "estop", MAX_PENDING_ESTOPS - len(self._estops)):
                 self.receive_estop(sample.payload.to_bytes())
+            for sample in self._drain(self._override_channel, "estop", MAX_PENDING_ESTOPS - len(self._estops)):
+                self.receive_estop(sample.payload.to_bytes(), override=True)
         return self._estops.popleft() if self._estops else None
 
     def counters(self) -> dict:
         """What the link has done since start (for the site's log and telemetry)."""
         return {"received": dict(self.received), "accepted": self.accepted, "superseded": self.superseded,
                 "unexamined": self.unexamined, "rejected": self.rejected,
-                "rejected_by_reason": dict(self.rejected_by_reason), "late_engages": self.late_engages}
+                "rejected_by_reason": dict(self.rejected_by_reason), "late_engages": self.late_engages,
+                "estop_engaged_by": list(self.authority.engaged), "refused_releases": self.authority.refused_releases,
+                "override_releases": self.authority.override_releases}
 
     def close(self) -> None:
         for entity in self._declared:

@@ -8,6 +8,11 @@ the e-stop reaches the site while the wide-area link is down), publishes an ``ES
 ``REAL_TIME``, express, never dropped) and a sequence number from the clock, so that it keeps
 rising across runs of the same ``--source`` (the site checks each source's order).
 
+E-stop authority (docs/protocol.md): anyone may engage; ``--release`` releases only the e-stop
+its ``--source`` engaged (the site stays in ESTOP while another source holds one);
+``--override`` releases every source's e-stop, put on ``hmi/<robot>/estop/override``, which the
+shipped secure router configs let only the ``safety`` user put.
+
 Exit status: 0 the e-stop was put while a subscriber of the key (the site) was known to the
 router; 1 no router within ``--timeout-s`` (nothing sent), or no subscriber seen within it (put
 anyway); 2 bad arguments or Zenoh config (checked before Zenoh is opened). One JSON line on
@@ -46,7 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--timeout-s; 2: bad arguments.")
     p.add_argument("--robot", required=True, metavar="ID", help="robot id (1-64 letters, digits, '_', '-')")
     p.add_argument("--release", action="store_true",
-                   help="release a latched e-stop instead of engaging (the site then holds until fresh hand samples)")
+                   help="release the e-stop this --source engaged instead of engaging (the site then holds until "
+                   "fresh hand samples; it stays in ESTOP while another source's e-stop is engaged)")
+    p.add_argument("--override", action="store_true",
+                   help="release every source's e-stop: put on hmi/<robot>/estop/override, which the router's access "
+                   "control grants only to override identities (the user safety in deploy/router-secure.json5)")
     p.add_argument("--source", default=f"estop@{socket.gethostname()}"[:messages.MAX_TEXT],
                    help="who sends it, logged by the site (default: estop@<host name>)")
     p.add_argument("--reason", default="", help="why (free text, optional)")
@@ -60,11 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     try:
-        key = keys.estop(args.robot)
+        key = keys.estop_override(args.robot) if args.override else keys.estop(args.robot)
         if not 0 < args.timeout_s <= 3600:
             raise ValueError(f"--timeout-s: expected 0 < seconds <= 3600, got {args.timeout_s}")
-        engage = not args.release
-        reason = args.reason or ("" if engage else "released with hmi-estop")
+        engage = not (args.release or args.override)
+        reason = args.reason or ("" if engage else "override release with hmi-estop" if args.override
+                                 else "released with hmi-estop")
         # Encoding validates every field (source and reason at most 256 characters).
         messages.EStop(seq=0, t=time.time(), engage=engage, source=args.source, reason=reason).encode()
         cfg = zsession.zenoh_config(zsession.settings_from_args(args))

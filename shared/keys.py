@@ -44,6 +44,12 @@ def estop(robot: str = DEFAULT_ROBOT) -> str:
     return f"{PREFIX}/{check_robot_id(robot)}/estop"
 
 
+def estop_override(robot: str = DEFAULT_ROBOT) -> str:
+    """``EStop`` release that clears every source's e-stop, override identities only → site. The
+    right to put here is the router's access control (``deploy/router-secure.json5``)."""
+    return f"{PREFIX}/{check_robot_id(robot)}/estop/override"
+
+
 def alive(robot: str = DEFAULT_ROBOT, role: str = "station") -> str:
     """Liveliness token of a ``station`` or ``site``."""
     if role not in ROLES:

@@ -87,6 +87,9 @@ def test_a_valid_engage_is_honoured_however_late_early_or_out_of_order():
     assert link.rejected_by_reason == {"stale": 1, "future": 1, "replayed or out of order": 1}
     # the late engages left the source's order alone: the operator's next release is taken
     assert link.receive_estop(EStop(seq=6, t=NOW + 0.002, engage=False, source="panel").encode())
+    # desk engaged too: its e-stop holds until desk releases it (each source releases its own)
+    assert link.authority.engaged == {"desk": None}
+    assert link.receive_estop(EStop(seq=2, t=NOW + 0.003, engage=False, source="desk").encode())
     assert [e.engage for e in iter(link.take_estop, None)] == [False, True, True, True, True, False]
     assert link.counters()["late_engages"] == 4
 
