@@ -7,7 +7,8 @@ for synthetic and replayed sources). ``--record DIR`` also writes the source's f
 fakenect directory, ``--record FILE.db3`` as a RealSense SDK recording (a live RealSense records
 its own streams), ``--jsonl FILE`` each frame's estimate. A RealSense source's colour intrinsics
 replace the configured ones unless ``[camera.color]`` differs from the built-in defaults. Exit status: 0 done, 2 bad
-arguments, configuration or source. A Kinect or RealSense that goes away mid-stream does not end the station:
+arguments, configuration or source, 1 no router answered within ``--router-timeout-s`` (default 30 s; logged
+every 5 s while waiting; SIGINT/SIGTERM end the wait at once, exit 0). A Kinect or RealSense that goes away mid-stream does not end the station:
 it is logged, ``tracking = false`` is published and the camera is reopened with back-off
 (:mod:`operator_station.cameras.retrying`). ``--calibrate OUT.toml`` learns the glove's and
 markers' colour thresholds from a few seconds of frames instead of publishing
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hmi-station",
         description="Operator station: tracks the glove in RGB-D frames and publishes the hand pose "
                     "and gripper command (HandSample) for a robot over Zenoh.")
-    zsession.add_arguments(p, config_flag="--zenoh-config")
+    zsession.add_arguments(p, config_flag="--zenoh-config", give_up_flag=True)
     p.add_argument("--source", default="kinect",
                    help=f"frame source: {', '.join(SPEC_FORMS)} (scenarios: wave, occlusion, and operator: "
                         "the simulated operator doing the pick-and-place task, watching hmi/<robot>/scene; "
@@ -194,9 +195,16 @@ def main(argv: list[str] | None = None) -> int:
             session = None
             if settings is not None:
                 try:
-                    session = runner.own(zsession.open_session(settings))
+                    session = zsession.open_session(settings, runner.stop)
+                except zsession.RouterUnreachable as exc:
+                    log.error("%s: giving up (--router-timeout-s)", exc)
+                    return 1
                 except Exception as exc:  # zenoh.ZError and config errors
                     return _fail(f"cannot open the Zenoh session: {exc}")
+                if session is None:
+                    log.info("stopped before a router answered")
+                    return 0
+                runner.own(session)
             if source is None:
                 source = runner.own(open_source(args.source, config, seed=args.seed, session=session,
                                                 operator_log=args.operator_log))

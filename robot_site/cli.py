@@ -23,11 +23,16 @@ after the next release is an *overrun*, and a loop a whole period behind skips t
 The controller's clock is UNIX time that never jumps. SIGINT/SIGTERM (or ``--duration``) end the
 loop cleanly; bad arguments or configuration exit 2 (before Zenoh opens), a real arm that cannot
 be driven (``--driver franka:HOST``: unreachable, in an error state, outside its limits) exits 1.
+No router at start: the site logs so every 5 s and keeps trying for ``--router-timeout-s``
+(default 30 s; the arm, already opened, is never commanded meanwhile), then exits 1; SIGINT or
+SIGTERM while it waits end it at once (exit 0). Every resource opened here (driver, cameras, the
+``--jsonl`` file, Zenoh entities and session) is closed on every way out, in reverse order.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
@@ -102,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-camera-stream", action="store_true",
                    help="do not stream the EE camera to the operator (stream.enabled = false)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
-    zsession.add_arguments(p, config_flag="--zenoh-config")
+    zsession.add_arguments(p, config_flag="--zenoh-config", give_up_flag=True)
     return p
 
 
@@ -150,59 +155,68 @@ def main(argv: list[str] | None = None) -> int:
     except (cfg.ConfigError, ValueError, OSError) as exc:
         log.error("%s", exc)
         return 2
-    try:
-        controller, world = build_site(config)
-        description = describe(controller.model, config.robot.id, config.camera,
-                               config.robot.model if Path(config.robot.model).suffix == ".urdf" else None)
-        jsonl = open(args.jsonl, "w", buffering=1) if args.jsonl else None  # line-buffered: readable while running
-    except (cfg.ConfigError, ValueError, OSError) as exc:
-        log.error("%s", exc)
-        return 2
-    except ArmUnavailable as exc:  # a real arm: unreachable, in an error state or outside its limits
-        log.error("%s", exc)
-        return 1
-    model, driver, camera = controller.model, controller.driver, controller.ee_camera
-    robot = config.robot.id
-    log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s", robot, model.name,
-             " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping, config.control.rate_hz,
-             f"{config.world.kind} world seed {config.world.seed}" if world is not None
-             else f"{config.driver.kind} driver at {config.driver.host}")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, frame: stop.set())
-    try:
-        zs = zsession.open_session(settings)
-    except Exception as exc:  # zenoh.ZError: says what is wrong with the endpoints
-        log.error("cannot open the zenoh session: %s", exc)
-        return 2
-    link = HandLink(zs, robot, config.link)
-    token = zs.liveliness().declare_token(keys.alive(robot, "site"))
-    pub_state = zsession.declare_publisher(zs, keys.state(robot), RobotState)
-    pub_scene = zsession.declare_publisher(zs, keys.scene(robot), SceneState)
-    model_server = ModelServer(zs, description)
-    stream, sim_frames = open_ee_stream(zs, robot, config.stream, config.camera, camera)
-    loop = FixedRateLoop(config.control.rate_hz, config.control.rt_priority)
-    telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
-    cycle = SiteCycle(controller, link, loop, SlewedClock(), world, pub_state, pub_scene, telemetry_every,
-                      sim_frames, jsonl)
-    try:
-        loop.run(cycle.step, stop, args.duration)
-    finally:
-        log.info("stopped after %d cycles: %d overruns (%d cycles skipped), %d samples accepted, "
-                 "%d rejected %s, mode %s", loop.cycles, loop.overruns, loop.skipped, link.accepted,
-                 link.rejected, dict(link.rejected_by_reason), controller.mode)
+    with contextlib.ExitStack() as resources:  # closed in reverse order on every way out
+        try:
+            controller, world = build_site(config)
+            resources.callback(controller.driver.close)
+            if controller.ee_camera is not None:
+                resources.callback(controller.ee_camera.close)
+            description = describe(controller.model, config.robot.id, config.camera,
+                                   config.robot.model if Path(config.robot.model).suffix == ".urdf" else None)
+            # line-buffered: readable while running
+            jsonl = resources.enter_context(open(args.jsonl, "w", buffering=1)) if args.jsonl else None
+        except (cfg.ConfigError, ValueError, OSError) as exc:
+            log.error("%s", exc)
+            return 2
+        except ArmUnavailable as exc:  # a real arm: unreachable, in an error state or outside its limits
+            log.error("%s", exc)
+            return 1
+        except KeyboardInterrupt:
+            log.warning("interrupted while starting; nothing was commanded")
+            return 1
+        model, camera, robot = controller.model, controller.ee_camera, config.robot.id
+        log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s", robot, model.name,
+                 " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping, config.control.rate_hz,
+                 f"{config.world.kind} world seed {config.world.seed}" if world is not None
+                 else f"{config.driver.kind} driver at {config.driver.host}")
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: stop.set())
+        try:
+            zs = zsession.open_session(settings, stop)
+        except zsession.RouterUnreachable as exc:
+            log.error("%s: giving up (--router-timeout-s); the arm was never commanded", exc)
+            return 1
+        except Exception as exc:  # zenoh.ZError: says what is wrong with the endpoints
+            log.error("cannot open the zenoh session: %s", exc)
+            return 2
+        if zs is None:
+            log.info("stopped before a router answered; the arm was never commanded")
+            return 0
+        resources.callback(zs.close)
+        link = HandLink(zs, robot, config.link)
+        resources.callback(link.close)
+        resources.callback(zs.liveliness().declare_token(keys.alive(robot, "site")).undeclare)
+        pub_state = zsession.declare_publisher(zs, keys.state(robot), RobotState)
+        resources.callback(pub_state.undeclare)
+        pub_scene = zsession.declare_publisher(zs, keys.scene(robot), SceneState)
+        resources.callback(pub_scene.undeclare)
+        resources.callback(ModelServer(zs, description).close)
+        stream, sim_frames = open_ee_stream(zs, robot, config.stream, config.camera, camera)
         if stream is not None:
-            stream.close()
-        model_server.close()
-        link.close()
-        token.undeclare()
-        pub_state.undeclare()
-        pub_scene.undeclare()
-        zs.close()
-        if camera is not None:
-            camera.close()
-        driver.close()
-        cycle.close()
+            resources.callback(stream.close)
+        loop = FixedRateLoop(config.control.rate_hz, config.control.rt_priority)
+        telemetry_every = max(1, round(config.control.rate_hz / config.control.telemetry_rate_hz))
+        cycle = SiteCycle(controller, link, loop, SlewedClock(), world, pub_state, pub_scene, telemetry_every,
+                          sim_frames, jsonl)
+        resources.callback(cycle.close)
+        try:
+            loop.run(cycle.step, stop, args.duration)
+        finally:
+            log.info("stopped after %d cycles: %d overruns (%d cycles skipped), %d samples accepted, "
+                     "%d rejected %s, %d reporting errors, mode %s", loop.cycles, loop.overruns, loop.skipped,
+                     link.accepted, link.rejected, dict(link.rejected_by_reason), cycle.report_errors,
+                     controller.mode)
     return 0
 
 

@@ -5,7 +5,10 @@ A cycle reads the controller's clock, takes what the link admitted since the las
 newest hand sample, the station's liveliness, the oldest pending e-stop) and runs
 :meth:`SiteController.step <robot_site.control.SiteController.step>` on it. A step that raises
 (a bug, a driver's I/O error) latches FAULT: no further command, the reason in the telemetry and
-the log; the site keeps running and reporting.
+the log; the site keeps running and reporting. The site never dies of its own reporting: a
+telemetry put, a scene snapshot or a ``--jsonl`` write that raises is logged (the first three,
+then every hundredth) and counted in ``report_errors`` (in the counters and the final log line),
+and the loop goes on; a ``--jsonl`` file that fails to write is given up.
 
 Telemetry goes out every ``rate_hz / telemetry_rate_hz`` cycles and at once on every mode change
 (an e-stop shows in the telemetry within one control period): ``RobotState`` and, with a
@@ -57,6 +60,8 @@ class SiteCycle:
         self._telemetry_every = telemetry_every
         self._jsonl = jsonl
         self._reported_mode: Mode | None = None
+        #: telemetry reports that raised (module docstring)
+        self.report_errors = 0
         #: sequence number of the next telemetry message
         self.seq = 0
 
@@ -71,31 +76,49 @@ class SiteCycle:
             controller.fault(f"control cycle failed: {type(exc).__name__}: {exc}")
         if self.loop.cycles % self._telemetry_every == 0 or controller.mode != self._reported_mode:
             self._reported_mode = controller.mode  # a mode change is reported at once
-            self._report(now)
+            try:
+                self._report(now)
+            except Exception as exc:  # a publisher, the world's snapshot, the camera's frames
+                self._report_failed(exc)
+
+    def _report_failed(self, exc: Exception) -> None:
+        self.report_errors += 1
+        if self.report_errors <= 3 or self.report_errors % 100 == 0:
+            log.error("telemetry report #%d failed: %s: %s; the loop goes on", self.report_errors,
+                      type(exc).__name__, exc)
 
     def _report(self, now: float) -> None:
+        """Send one report to every sink; a sink that raises is counted and the others still get it."""
         state = self.controller.state_message(self.seq, now, self.loop.overruns, self.link.rejected)
-        self._state_out.put(state.encode())
-        scene = None
-        if self.world is not None:
-            scene = self.world.scene(self.seq, now)
-            self._scene_out.put(scene.encode())
-        if self._sim_frames is not None:
-            self._sim_frames.offer(now, self.world)
-        if self._jsonl is not None:
-            try:
-                self._jsonl.write(telemetry_line(state, scene, self.counters()) + "\n")
-            except OSError as exc:
-                log.error("telemetry log %s: %s; no longer written", self._jsonl.name, exc)
-                self._jsonl = None
+        scene = self.world.scene(self.seq, now) if self.world is not None else None
         self.seq += 1
+        sinks = [(self._state_out.put, state.encode())]
+        if scene is not None:
+            sinks.append((self._scene_out.put, scene.encode()))
+        if self._sim_frames is not None:
+            sinks.append((lambda args: self._sim_frames.offer(*args), (now, self.world)))
+        if self._jsonl is not None:
+            sinks.append((self._write_jsonl, telemetry_line(state, scene, self.counters()) + "\n"))
+        for send, payload in sinks:
+            try:
+                send(payload)
+            except Exception as exc:  # a publisher, the camera's frames, the --jsonl file
+                self._report_failed(exc)
+
+    def _write_jsonl(self, line: str) -> None:
+        try:
+            self._jsonl.write(line)
+        except (OSError, ValueError):  # ValueError: the file was closed under it
+            log.error("telemetry log %s: no longer written", getattr(self._jsonl, "name", "--jsonl"))
+            self._jsonl = None
+            raise
 
     def counters(self) -> dict:
         """The site's own counters: loop cycles, overruns and skipped cycles, the link's
         (:meth:`HandLink.counters`), driver commands and limit violations."""
         loop, driver = self.loop, self.controller.driver
         return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped, **self.link.counters(),
-                "commands": driver.commands, "violations": driver.violations}
+                "commands": driver.commands, "violations": driver.violations, "report_errors": self.report_errors}
 
     def close(self) -> None:
         """Close the telemetry log (unless writing it failed: it was given up then)."""

@@ -10,14 +10,27 @@ Reconnection: unless the config file sets them, connecting retries for ever
 (``connect/timeout_ms = -1``, ``connect/exit_on_failure = false``) with a short
 back-off, so a client started before its router connects once the router appears,
 and a session whose router restarts reconnects by itself.
+
+Waiting for the router (:func:`open_session` with ``stop`` or ``settings.give_up_s``, what
+``hmi-site`` and ``hmi-station`` do): Zenoh's ``open`` blocks in native code, where no Python
+signal handler runs, so it runs in a thread of its own while the caller's thread waits: it logs
+every ``WAIT_LOG_EVERY_S`` that no router answers yet, returns None within ``WAIT_POLL_S`` of
+``stop`` being set (SIGINT and SIGTERM set it while it waits, in the main thread), and raises
+:class:`RouterUnreachable` after ``give_up_s`` (``--router-timeout-s``, default
+``DEFAULT_GIVE_UP_S``; 0: wait for ever). The session is opened once; after that Zenoh
+reconnects by itself as above.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import re
+import signal
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +45,14 @@ MODES = ("client", "peer", "router")
 
 #: Retry back-off while connecting and reconnecting.
 RETRY_JSON5 = "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
+#: how long hmi-site and hmi-station wait for their router at start before exit 1 (s)
+DEFAULT_GIVE_UP_S = 30.0
+WAIT_POLL_S = 0.05
+WAIT_LOG_EVERY_S = 5.0
+
+
+class RouterUnreachable(TimeoutError):
+    """No router answered within ``give_up_s`` (:func:`open_session`)."""
 
 
 @dataclass
@@ -42,12 +63,16 @@ class ZenohSettings:
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = field(default_factory=list)
     config_file: str | None = None
+    #: give up opening the session after this long (s); None: wait as Zenoh does, 0: for ever
+    give_up_s: float | None = None
 
     def validate(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
         if self.mode == "client" and not self.connect and self.config_file is None:
             raise ValueError("connect: a client needs at least one router endpoint")
+        if self.give_up_s is not None and not 0 <= self.give_up_s <= 86400:
+            raise ValueError(f"--router-timeout-s: expected 0 (for ever) to 86400 s, got {self.give_up_s}")
         for endpoint in [*self.connect, *self.listen]:
             if "/" not in endpoint:
                 raise ValueError(f"endpoint {endpoint!r}: expected <proto>/<address>, e.g. {DEFAULT_ROUTER}")
@@ -76,11 +101,13 @@ QOS: dict[str, QoS] = {
 
 
 def add_arguments(parser: argparse.ArgumentParser, default_mode: str = "client",
-                  config_flag: str = "--config") -> None:
+                  config_flag: str = "--config", give_up_flag: bool = False) -> None:
     """Add ``--mode``, ``--connect``, ``--listen``, ``--config`` to a CLI.
 
     ``config_flag`` renames the Zenoh config file flag (e.g. ``--zenoh-config``) for a CLI whose
-    ``--config`` is its own settings file; the value is ``args.zenoh_config`` either way."""
+    ``--config`` is its own settings file; the value is ``args.zenoh_config`` either way.
+    ``give_up_flag`` adds ``--router-timeout-s`` for a CLI that opens its session with a ``stop``
+    (:func:`open_session`)."""
     g = parser.add_argument_group("zenoh connection")
     g.add_argument("--mode", choices=MODES, default=None,
                    help=f"Zenoh mode of this process (default: {default_mode})")
@@ -90,6 +117,12 @@ def add_arguments(parser: argparse.ArgumentParser, default_mode: str = "client",
                    help="endpoint to listen on, repeatable (e.g. tcp/0.0.0.0:7447)")
     g.add_argument(config_flag, dest="zenoh_config", metavar="FILE", default=None,
                    help="Zenoh JSON5 config file (the format zenohd reads); flags override it")
+    if give_up_flag:
+        g.add_argument("--router-timeout-s", dest="give_up_s", type=float, default=DEFAULT_GIVE_UP_S, metavar="S",
+                       help="at start, wait at most S seconds for the router (logging every "
+                       f"{WAIT_LOG_EVERY_S:g} s that none answers), then exit with status 1; 0 = wait for ever "
+                       f"(default {DEFAULT_GIVE_UP_S:g}). SIGINT/SIGTERM end the wait at once. Once connected, a lost "
+                       "router is reconnected for ever")
     parser.set_defaults(_zenoh_default_mode=default_mode)
 
 
@@ -99,7 +132,8 @@ def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
     connect = args.connect
     if connect is None:
         connect = [DEFAULT_ROUTER] if mode == "client" and args.zenoh_config is None else []
-    s = ZenohSettings(mode=mode, connect=connect, listen=args.listen or [], config_file=args.zenoh_config)
+    s = ZenohSettings(mode=mode, connect=connect, listen=args.listen or [], config_file=args.zenoh_config,
+                      give_up_s=getattr(args, "give_up_s", None))
     s.validate()
     return s
 
@@ -178,15 +212,73 @@ def _refused_key(data: dict, prefix: str = "") -> str | None:
     return None
 
 
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a Zenoh session; a client blocks until its router answers (retrying)."""
+def open_session(settings: ZenohSettings, stop: threading.Event | None = None) -> zenoh.Session | None:
+    """Open a Zenoh session; a client blocks until its router answers (retrying).
+
+    With ``stop`` or ``settings.give_up_s`` (module docstring): None once ``stop`` is set (by
+    the caller, or SIGINT/SIGTERM while waiting in the main thread), :class:`RouterUnreachable`
+    after ``give_up_s``; Zenoh's errors (a bad endpoint, a refused login) are raised as they are."""
     cfg = zenoh_config(settings)
     where = ", ".join(settings.connect) or "(config file endpoints)"
     log.info("opening zenoh %s session (connect: %s; listen: %s)", settings.mode, where,
              ", ".join(settings.listen) or "-")
-    session = zenoh.open(cfg)
+    if stop is None and settings.give_up_s is None:
+        session = zenoh.open(cfg)
+    else:
+        session = _open_interruptibly(cfg, where, stop or threading.Event(), settings.give_up_s or 0.0)
+        if session is None:
+            return None
     log.info("zenoh session %s open", session.zid())
     return session
+
+
+def _open_interruptibly(cfg: zenoh.Config, where: str, stop: threading.Event, give_up_s: float):
+    """``zenoh.open(cfg)`` in a thread, waited for as :func:`open_session` says."""
+    done = threading.Event()
+    lock = threading.Lock()
+    outcome: list = []  # [session or exception], or [None] once the waiter gave up
+
+    def opener() -> None:
+        try:
+            result = zenoh.open(cfg)
+        except Exception as exc:  # zenoh.ZError: a bad endpoint, a refused login
+            result = exc
+        with lock:
+            abandoned = bool(outcome)
+            if not abandoned:
+                outcome.append(result)
+        if abandoned and isinstance(result, zenoh.Session):
+            result.close()  # the waiter has gone: nobody else would close it
+        done.set()
+
+    restore = contextlib.ExitStack()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            restore.callback(signal.signal, sig, signal.signal(sig, lambda signum, frame: stop.set()))
+    with restore:
+        threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
+        start = last_log = time.monotonic()
+        while not done.wait(WAIT_POLL_S):
+            now = time.monotonic()
+            give_up = bool(give_up_s) and now - start >= give_up_s
+            if stop.is_set() or give_up:
+                with lock:
+                    if not outcome:
+                        outcome.append(None)
+                if outcome[0] is not None:
+                    break  # opened meanwhile
+                if give_up:
+                    raise RouterUnreachable(f"no router answered at {where} within {give_up_s:g} s")
+                log.warning("stopped while waiting for a router at %s", where)
+                return None
+            if now - last_log >= WAIT_LOG_EVERY_S:
+                last_log = now
+                log.warning("no router answers at %s after %.0f s; retrying%s", where, now - start,
+                            f" (giving up after {give_up_s:g} s)" if give_up_s else "")
+    result = outcome[0]
+    if isinstance(result, Exception):
+        raise result
+    return result
 
 
 def declare_publisher(session: zenoh.Session, key: str, message_type: type[messages.Message]):
