@@ -42,7 +42,7 @@ import numpy as np
 
 from robot_site.config import FrankaConfig, check_host
 from robot_site.drivers.base import ArmUnavailable
-from robot_site.drivers.franka_bridge import N_JOINTS, SharedState, Slot
+from robot_site.drivers.franka_bridge import N_JOINTS, STATE_LEN, Kind, SharedState, Slot, machine_problem
 from robot_site.model import RobotModel
 
 log = logging.getLogger(__name__)
@@ -57,7 +57,7 @@ class _Bridge:
 
     def receive(self, timeout_s: float = 0.0) -> list | None:
         """The next message, waiting at most ``timeout_s``; None if none came. An ended process
-        gives ``["error", ...]``."""
+        gives ``[Kind.ERROR, ...]`` at once (its stdout closed)."""
         deadline = time.monotonic() + timeout_s
         while b"\n" not in self._buffer:
             left = deadline - time.monotonic()
@@ -65,7 +65,9 @@ class _Bridge:
                 return None
             chunk = os.read(self.process.stdout.fileno(), 65536)
             if not chunk:
-                return ["error", f"libfranka's process ended (exit code {self.process.wait()})"]
+                code = self.process.poll()  # never waits: the pipe may close just before the exit
+                return [Kind.ERROR, "libfranka's process ended" + (f" (exit code {code})" if code is not None
+                                                                   else " (its pipe closed)")]
             self._buffer += chunk
         line, self._buffer = self._buffer.split(b"\n", 1)
         return json.loads(line)
@@ -107,6 +109,11 @@ class FrankaDriver:
         #: the longest the arm's state went without a refresh, seen by ``fault()`` (s)
         self.max_state_age_s = 0.0
         self._fault: str | None = None
+        #: state reads that met a write under way every try (the last whole state was used)
+        self.torn_reads = 0
+        self._state_block = np.full(STATE_LEN, np.nan)
+        if (problem := machine_problem()) is not None:
+            raise ValueError(problem)
         shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None  # memory, not disk, where there is one
         fd, self._shm_path = tempfile.mkstemp(prefix="hmi-franka-", dir=shm_dir)
         os.close(fd)
@@ -137,11 +144,13 @@ class FrankaDriver:
             raise ArmUnavailable(f"the FR3 at {self.host} did not answer within {timeout:g} s: check the "
                                     "network (ping it), that FCI is enabled in Desk and the brakes are open")
         kind, detail = message
-        if kind == "refused":
+        if kind == Kind.REFUSED:
             raise ArmUnavailable(f"the FR3 at {self.host} cannot start: {detail}; clear it in Desk, or "
                                     "start with --recover (libfranka's automatic error recovery)")
-        if kind != "ready":
+        if kind != Kind.READY:
             raise ArmUnavailable(f"the FR3 at {self.host}: {detail}")
+        if self._read_state() is None:
+            raise ArmUnavailable(f"the FR3 at {self.host}: its state could not be read whole")
         q = np.array(detail, float)
         if not self.model.within_limits(q):
             out = [n for n, v, lo, hi in zip(self.model.joint_names, q, self.model.q_min, self.model.q_max)
@@ -158,22 +167,22 @@ class FrankaDriver:
             raise ArmUnavailable(f"the Franka Hand at {self.host} did not answer within "
                                     f"{self.config.connect_timeout_s:g} s (hand = false drives the arm alone)")
         kind, detail = message
-        if kind != "ready":
+        if kind != Kind.READY:
             raise ArmUnavailable(f"the Franka Hand at {self.host}: {detail}")
         self.gripper_width_m = float(detail)
 
     # -- RobotDriver --------------------------------------------------------------------------
     def read_joints(self) -> tuple[np.ndarray, np.ndarray]:
-        state = self._shared.read(Slot.STATE_SEQ, Slot.Q, 2 * N_JOINTS)
-        return state[:N_JOINTS], state[N_JOINTS:]
+        q_dq = self._state(Slot.Q, 2 * N_JOINTS)  # one snapshot: Q then DQ
+        return q_dq[:N_JOINTS], q_dq[N_JOINTS:]
 
     def commanded_joints(self) -> np.ndarray:
         """The joint positions libfranka last commanded the arm (its ``q_d``, rad)."""
-        return self._shared.read(Slot.STATE_SEQ, Slot.Q_D, N_JOINTS)
+        return self._state(Slot.Q_D, N_JOINTS)
 
     def robot_time_s(self) -> float:
         """The arm's own clock (s): the simulator's simulated time."""
-        return float(self._shared.read(Slot.STATE_SEQ, Slot.ROBOT_TIME, 1)[0])
+        return float(self._state(Slot.ROBOT_TIME, 1)[0])
 
     def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None:
         if self.fault() is not None:
@@ -221,6 +230,22 @@ class FrankaDriver:
             return f"position {np.round(q, 5).tolist()} outside the limits"
         return "velocity beyond the limit"
 
+    def _read_state(self) -> np.ndarray | None:
+        """Read the arm's state half whole (None: a write was under way each try; the last whole
+        one is kept, and its heartbeat ages: franka_bridge's docstring)."""
+        block = self._shared.read(Slot.STATE_SEQ, Slot.Q, STATE_LEN)
+        if block is None:
+            self.torn_reads += 1
+        else:
+            self._state_block = block
+        return block
+
+    def _state(self, first: Slot, n: int) -> np.ndarray:
+        """``n`` slots from ``first`` of the newest whole state."""
+        self._read_state()
+        i = int(first) - int(Slot.Q)
+        return self._state_block[i:i + n].copy()
+
     def _send_target(self, q: np.ndarray) -> None:
         self._shared.write(Slot.TARGET_SEQ, {Slot.TARGET: q})
 
@@ -235,21 +260,21 @@ class FrankaDriver:
         if message is not None:
             self._latch(str(message[-1]))
             return
-        age_s = time.monotonic() - self._shared.read(Slot.STATE_SEQ, Slot.HEARTBEAT, 1)[0]
+        age_s = time.monotonic() - self._state(Slot.HEARTBEAT, 1)[0]
         self.max_state_age_s = max(self.max_state_age_s, age_s)
-        if age_s > self.config.state_timeout_s:
+        if not age_s <= self.config.state_timeout_s:  # NaN too
             self._latch(f"no state from the FR3 for {age_s * 1e3:.0f} ms (limit {self.config.state_timeout_s * 1e3:.0f}"
                         " ms): connection lost or the arm does not answer")
         if self._hand_busy and (answer := self._hand.receive()) is not None:
             self._hand_busy = False
             kind, *detail = answer
-            if kind == "error":
+            if kind == Kind.ERROR:
                 log.error("Franka Hand: %s", detail[0])
                 return
             ok, self.gripper_width_m = detail
             log.info("Franka Hand: %s %s, width %.4f m", kind, "done" if ok else "missed (no object?)",
                      self.gripper_width_m)
-            if (kind == "grasp") != self.gripper_closed:  # the glove changed its mind meanwhile
+            if (kind == Kind.GRASP) != self.gripper_closed:  # the glove changed its mind meanwhile
                 self._request_hand()
 
     def _request_hand(self) -> None:
@@ -257,8 +282,8 @@ class FrankaDriver:
             return
         c = self.config
         try:
-            self._hand.send(*(("grasp", c.grasp_width_m, c.gripper_speed_m_s, c.grasp_force_n, c.grasp_epsilon_m)
-                              if self.gripper_closed else ("move", c.open_width_m, c.gripper_speed_m_s)))
+            self._hand.send(*((Kind.GRASP, c.grasp_width_m, c.gripper_speed_m_s, c.grasp_force_n, c.grasp_epsilon_m)
+                              if self.gripper_closed else (Kind.MOVE, c.open_width_m, c.gripper_speed_m_s)))
             self._hand_busy = True
         except OSError as exc:  # its process ended (logged when its answer was collected)
             log.error("Franka Hand: no longer commanded (%s)", exc)

@@ -12,6 +12,23 @@ The 1 kHz loop libfranka needs is libfranka's own: ``AsyncPositionControlHandler
 position control in libfranka's C++ thread and moves the arm toward the newest target with its
 trajectory generator, within ``maximum_joint_velocities``. The arm process only hands it the
 site's newest set-point (the site's Ruckig output) every ``period_s`` and publishes the state.
+
+This module is the link's one contract, imported by both processes: the shared block's layout
+(:class:`Slot`), the kinds of the JSON lines on the pipes (:class:`Kind`), and the bounded
+seqlock (:meth:`SharedState.read`). No read waits: a reader tries ``MAX_READ_TRIES`` times (a
+few µs; a write takes about as long) and otherwise gets None, and the driver keeps the last
+whole state, whose heartbeat then ages, so a bridge that stops in the middle of a write (killed,
+or descheduled) is a stale state: FAULT within ``state_timeout_s``. A bridge that ends closes
+its stdout: the driver sees end of file at its next poll, a FAULT at once.
+
+Memory ordering, stated: the seqlock is correct when (1) each float64 slot is written and read
+whole (8-byte aligned stores and loads are single-copy atomic on x86-64 and AArch64; numpy
+copies aligned doubles with such moves), and (2) the writer's stores become visible in program
+order and the reader's loads are not reordered with each other: x86-64's TSO model guarantees
+both. CPython issues each numpy assignment as a separate C call, so the compiler cannot reorder
+them either. On a weakly ordered CPU (AArch64, e.g. a Jetson) (2) does not hold without fences,
+which Python cannot issue: there a torn read could pass the check. The site runs on x86-64 (the
+FCI's real-time PC); the driver refuses another machine architecture (:data:`ORDERED_MACHINES`).
 """
 
 from __future__ import annotations
@@ -21,12 +38,27 @@ import enum
 import json
 import mmap
 import os
+import platform
 import sys
 import time
 
 import numpy as np
 
 N_JOINTS = 7
+#: attempts of one seqlock read before it gives up (module docstring)
+MAX_READ_TRIES = 64
+#: machines whose memory model the seqlock relies on (module docstring)
+ORDERED_MACHINES = ("x86_64", "amd64", "AMD64")
+
+
+class Kind(enum.StrEnum):
+    """The first element of every JSON line between the driver and a bridge."""
+
+    READY = "ready"  #: bridge → driver: connected; the arm's joints (rad) or the hand's width (m)
+    REFUSED = "refused"  #: bridge → driver: the arm is in a state it cannot be commanded from
+    ERROR = "error"  #: bridge → driver: libfranka's exception, at start or later; the bridge ends
+    GRASP = "grasp"  #: driver → hand and its answer: width_m, speed_m_s, force_n, epsilon_m
+    MOVE = "move"  #: driver → hand and its answer: width_m, speed_m_s
 
 
 class Slot(enum.IntEnum):
@@ -43,6 +75,19 @@ class Slot(enum.IntEnum):
     HEARTBEAT = 31  # time.monotonic() of the last state read (s)
     ROBOT_TIME = 32  # the arm's own clock (s)
     SIZE = 33
+
+
+#: the arm → site half, read whole: Q, DQ, Q_D, HEARTBEAT, ROBOT_TIME
+STATE_LEN = int(Slot.SIZE) - int(Slot.Q)
+
+
+def machine_problem(machine: str | None = None) -> str | None:
+    """Why the seqlock's ordering assumption fails on ``machine`` (default this one), or None."""
+    machine = machine or platform.machine()
+    if machine in ORDERED_MACHINES:
+        return None
+    return (f"the FR3 driver's shared memory relies on x86-64's store and load order; this machine is {machine} "
+            "(robot_site/drivers/franka_bridge.py, memory ordering)")
 
 
 class SharedState:
@@ -63,13 +108,16 @@ class SharedState:
             v[slot:slot + np.size(value)] = value
         v[seq] += 1.0
 
-    def read(self, seq: Slot, first: Slot, n: int) -> np.ndarray:
+    def read(self, seq: Slot, first: Slot, n: int) -> np.ndarray | None:
+        """A whole copy of ``n`` slots from ``first`` guarded by ``seq``, or None if every one of
+        ``MAX_READ_TRIES`` attempts met a write under way (never waits longer)."""
         v = self.values
-        while True:
+        for _ in range(MAX_READ_TRIES):
             before = v[seq]
             out = v[first:first + n].copy()
             if before == v[seq] and before % 2.0 == 0.0:
                 return out
+        return None
 
 
 def _errors(state) -> list[str]:
@@ -92,8 +140,8 @@ def _state_problem(franka, state) -> str | None:
     return None
 
 
-def _say(*message) -> None:
-    print(json.dumps(message), flush=True)
+def _say(kind: Kind, *detail) -> None:
+    print(json.dumps([kind, *detail]), flush=True)
 
 
 def _publish(shared: SharedState, state) -> None:
@@ -120,16 +168,16 @@ def serve_arm(args: argparse.Namespace) -> None:
             state = robot.read_once()
             problem = _state_problem(franka, state)
         if problem is not None:
-            return _say("refused", problem)
+            return _say(Kind.REFUSED, problem)
         configured = franka.AsyncPositionControlHandler.configure(
             robot, franka.AsyncPositionControlHandler.Configuration(args.max_dq, 10.0))
         if configured.error_message:
-            return _say("error", f"libfranka: {configured.error_message}")
+            return _say(Kind.ERROR, f"libfranka: {configured.error_message}")
         _publish(shared, state)
-        _say("ready", list(state.q))
+        _say(Kind.READY, list(state.q))
         _control(franka, robot, configured.handler, args.period, shared)
     except Exception as exc:  # libfranka's NetworkException, ControlException, ...: reported
-        _say("error", f"libfranka: {type(exc).__name__}: {exc}")
+        _say(Kind.ERROR, f"libfranka: {type(exc).__name__}: {exc}")
 
 
 def _control(franka, robot, handler, period_s: float, shared: SharedState) -> None:
@@ -141,11 +189,11 @@ def _control(franka, robot, handler, period_s: float, shared: SharedState) -> No
     try:
         while shared.values[Slot.STOP] == 0.0 and os.getppid() == site:  # a killed site ends control too
             seq = shared.values[Slot.TARGET_SEQ]
-            if seq != sent_seq:
-                target = shared.read(Slot.TARGET_SEQ, Slot.TARGET, N_JOINTS)
+            target = shared.read(Slot.TARGET_SEQ, Slot.TARGET, N_JOINTS) if seq != sent_seq else None
+            if target is not None:  # None: the site is writing it; taken next period
                 result = handler.set_joint_position_target(Target(target.tolist()))
                 if not result.was_successful:
-                    return _say("error", f"libfranka: {result.error_message}")
+                    return _say(Kind.ERROR, f"libfranka: {result.error_message}")
                 sent_seq = seq
             state = robot.read_once()
             _publish(shared, state)
@@ -154,34 +202,34 @@ def _control(franka, robot, handler, period_s: float, shared: SharedState) -> No
             if problem is None and feedback.status.name == "kAborted":
                 problem = feedback.error_message or "position control aborted"
             if problem is not None:
-                return _say("error", f"libfranka: {problem}")
+                return _say(Kind.ERROR, f"libfranka: {problem}")
             time.sleep(period_s)
     finally:
         handler.stop_control()
 
 
 def serve_hand(args: argparse.Namespace) -> None:
-    """The Franka Hand: ``["grasp", width_m, speed_m_s, force_n, epsilon_m]`` and
-    ``["move", width_m, speed_m_s]`` lines on stdin, each answered ``[kind, ok, width_m]`` or
-    ``["error", text]``; end of input ends the process."""
+    """The Franka Hand: ``[Kind.GRASP, width_m, speed_m_s, force_n, epsilon_m]`` and
+    ``[Kind.MOVE, width_m, speed_m_s]`` lines on stdin, each answered ``[kind, ok, width_m]`` or
+    ``[Kind.ERROR, text]``; end of input ends the process."""
     import pylibfranka as franka
 
     try:
         gripper = franka.Gripper(args.host)
-        _say("ready", gripper.read_once().width)
+        _say(Kind.READY, gripper.read_once().width)
     except Exception as exc:
-        return _say("error", f"libfranka gripper: {type(exc).__name__}: {exc}")
+        return _say(Kind.ERROR, f"libfranka gripper: {type(exc).__name__}: {exc}")
     for line in sys.stdin:
         kind, *values = json.loads(line)
         try:
-            if kind == "grasp":
+            if kind == Kind.GRASP:
                 width, speed, force, epsilon = values
                 ok = gripper.grasp(width, speed, force, epsilon, epsilon)
             else:
                 ok = gripper.move(*values)
             _say(kind, bool(ok), gripper.read_once().width)
         except Exception as exc:
-            _say("error", f"libfranka gripper: {type(exc).__name__}: {exc}")
+            _say(Kind.ERROR, f"libfranka gripper: {type(exc).__name__}: {exc}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,106 @@
+"""The FR3 driver's link to its bridge process cannot hang the control loop
+(``robot_site/drivers/franka_bridge.py``: the bounded seqlock, the message kinds, the memory
+ordering it relies on).
+
+In-process: the shared block's bounded read. Against franky-sim (a separate process), with the
+real bridge: a bridge stopped in the middle of a write (SIGSTOP with its sequence count odd) is a
+FAULT within ``state_timeout_s`` while the loop keeps stepping; a bridge killed (SIGKILL) is a
+FAULT at once, from its pipe closing, not from the age of its state.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from robot_site.drivers.franka_bridge import MAX_READ_TRIES, STATE_LEN, Kind, SharedState, Slot, machine_problem
+from shared.messages import Mode
+
+
+def test_a_read_under_a_write_that_never_ends_gives_up_at_once(tmp_path):
+    shared = SharedState(str(tmp_path / "shm"), create=True)
+    shared.write(Slot.STATE_SEQ, {Slot.Q: np.arange(7.0)})
+    assert shared.read(Slot.STATE_SEQ, Slot.Q, 7).tolist() == list(range(7))
+    shared.values[Slot.STATE_SEQ] += 1.0  # a writer stopped half way
+    start = time.perf_counter()
+    assert shared.read(Slot.STATE_SEQ, Slot.Q, STATE_LEN) is None
+    assert time.perf_counter() - start < 0.01  # MAX_READ_TRIES copies of 23 doubles, not a spin
+    assert MAX_READ_TRIES <= 1000
+
+
+def test_the_link_names_its_message_kinds_and_its_memory_model():
+    assert json.loads(json.dumps([Kind.READY, 1.0])) == ["ready", 1.0]  # the JSON lines carry the values
+    assert machine_problem("x86_64") is None
+    assert "this machine is aarch64" in machine_problem("aarch64")  # refused: its loads and stores reorder
+
+
+needs_sim = pytest.mark.skipif(importlib.util.find_spec("franky_sim") is None
+                               or importlib.util.find_spec("pylibfranka") is None,
+                               reason="franky-sim and pylibfranka (the test and franka extras) are needed")
+
+
+@pytest.fixture
+def site(tmp_path):
+    from experiment.franka_sim import FrankySim
+    from tests.franka_support import RealTimeSite
+
+    with FrankySim(log_file=tmp_path / "sim.log") as sim:
+        rig = RealTimeSite(sim)
+        try:
+            yield rig
+        finally:
+            if rig.driver._arm.alive():
+                os.kill(rig.driver._arm.process.pid, signal.SIGCONT)  # a stopped bridge cannot end
+            rig.close()
+
+
+def _track(site) -> None:
+    from tests.franka_support import circle
+
+    site.run(1.5, circle(0.03, 4.0))
+    assert site.log[-1][1] == Mode.TRACK
+
+
+@pytest.mark.slow
+@needs_sim
+def test_a_bridge_stopped_in_the_middle_of_a_write_faults_within_the_state_timeout_and_the_loop_goes_on(site):
+    from tests.franka_support import circle
+
+    _track(site)
+    timeout_s = site.driver.config.state_timeout_s
+    bridge = site.driver._arm.process.pid
+    os.kill(bridge, signal.SIGSTOP)
+    time.sleep(0.01)  # its last write is over
+    site.driver._shared.values[Slot.STATE_SEQ] += 1.0  # ... and it stopped inside the next one
+    stopped = time.perf_counter()
+    before = len(site.log)
+    site.run(0.5, circle(0.03, 4.0))
+    after = site.log[before:]
+    faulted = next(t for t, mode, *_ in after if mode == Mode.FAULT)
+    assert faulted - stopped <= timeout_s + 0.01, faulted - stopped  # one control period of slack
+    assert site.driver.torn_reads > 0 and "no state from the FR3" in site.controller.watchdog.reason
+    steps = np.diff([t for t, *_ in after])
+    assert len(after) >= 0.5 * 500 * 0.8 and steps.max() < 0.05, (len(after), steps.max())  # no hang
+    assert site.controller.state_message(0, time.time()).mode == Mode.FAULT  # what the telemetry says
+
+
+@pytest.mark.slow
+@needs_sim
+def test_a_killed_bridge_faults_at_once_from_its_pipe(site):
+    from tests.franka_support import circle
+
+    _track(site)
+    site.driver._arm.process.kill()
+    killed = time.perf_counter()
+    site.run(1.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.FAULT)
+    assert site.log[-1][1] == Mode.FAULT
+    latency_s = site.log[-1][0] - killed
+    print(json.dumps({"fault_after_bridge_sigkill_ms": round(1e3 * latency_s, 2)}))
+    assert "libfranka's process ended" in site.controller.watchdog.reason
+    assert latency_s < site.driver.config.state_timeout_s / 2, latency_s  # not the state's age
