@@ -60,33 +60,40 @@ def _site(endpoint: str, tmp_path: Path, *args: str) -> subprocess.Popen:
                   "--jsonl", str(tmp_path / "site.jsonl"), *args)
 
 
-def test_a_site_without_a_router_says_so_and_stops_within_1_s_of_sigterm(tmp_path):
-    log = tmp_path / "site.log"
-    proc = _site(f"tcp/127.0.0.1:{free_port()}", tmp_path)
-    try:
-        _wait_log(proc, log, WAITING, START_S)
-        _wait_log(proc, log, "no router answers at", 10)  # every 5 s
-        took_s, code = _stop_time_s(proc, signal.SIGTERM)
-    finally:
-        proc.kill()
+def _check_stop(took_s: float, code: int, log: Path) -> str:
+    """The process ended within the bound, status 0, without a traceback; its log."""
     text = log.read_text()
     assert took_s <= STOP_BOUND_S and code == 0, (took_s, code, text[-2000:])
-    assert "(giving up after 30 s)" in text and "stopped before a router answered" in text
     assert "Traceback" not in text
+    return text
+
+
+def _stopped_while_waiting(proc: subprocess.Popen, log: Path, sig: int, logged: str | None = None) -> str:
+    """Once ``proc`` waits for its router (and has logged ``logged``), ``sig`` stops it in time; its log."""
+    try:
+        _wait_log(proc, log, WAITING, START_S)
+        if logged is None:
+            time.sleep(0.5)
+        else:
+            _wait_log(proc, log, logged, 10)
+        took_s, code = _stop_time_s(proc, sig)
+    finally:
+        proc.kill()
+    text = _check_stop(took_s, code, log)
+    assert "stopped before a router answered" in text
+    return text
+
+
+def test_a_site_without_a_router_says_so_and_stops_within_1_s_of_sigterm(tmp_path):
+    proc = _site(f"tcp/127.0.0.1:{free_port()}", tmp_path)
+    text = _stopped_while_waiting(proc, tmp_path / "site.log", signal.SIGTERM, logged="no router answers at")
+    assert "(giving up after 30 s)" in text  # logged every 5 s
 
 
 def test_a_station_without_a_router_stops_within_1_s_of_sigint(tmp_path):
     log = tmp_path / "station.log"
     proc = _start("hmi-station", f"tcp/127.0.0.1:{free_port()}", log, "--source", "synthetic:wave", "--no-view")
-    try:
-        _wait_log(proc, log, WAITING, START_S)
-        time.sleep(0.5)
-        took_s, code = _stop_time_s(proc, signal.SIGINT)
-    finally:
-        proc.kill()
-    text = log.read_text()
-    assert took_s <= STOP_BOUND_S and code == 0, (took_s, code, text[-2000:])
-    assert "stopped before a router answered" in text and "Traceback" not in text
+    _stopped_while_waiting(proc, log, signal.SIGINT)
 
 
 def test_a_site_gives_up_after_its_router_timeout_with_exit_1(tmp_path):
@@ -117,7 +124,6 @@ def test_a_site_started_before_its_router_connects_when_it_comes_and_still_stops
             took_s, code = _stop_time_s(proc, signal.SIGINT)
     finally:
         proc.kill()
-    text = log.read_text()
-    assert took_s <= STOP_BOUND_S and code == 0, (took_s, code, text[-2000:])
+    text = _check_stop(took_s, code, log)
     assert json.loads(telemetry.read_text().splitlines()[0])["state"]["mode"] == "HOLD"
-    assert "stopped after" in text and "Traceback" not in text
+    assert "stopped after" in text
