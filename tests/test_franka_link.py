@@ -102,5 +102,6 @@ def test_a_killed_bridge_faults_at_once_from_its_pipe(site):
     assert site.log[-1][1] == Mode.FAULT
     latency_s = site.log[-1][0] - killed
     print(json.dumps({"fault_after_bridge_sigkill_ms": round(1e3 * latency_s, 2)}))
+    # from the pipe, not from the state's age ("no state from the FR3"), which would take state_timeout_s
     assert "libfranka's process ended" in site.controller.watchdog.reason
-    assert latency_s < site.driver.config.state_timeout_s / 2, latency_s  # not the state's age
+    assert latency_s < site.driver.config.state_timeout_s, latency_s

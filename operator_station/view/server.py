@@ -19,8 +19,9 @@ is doing:
   ``RobotState``, with block and target from ``hmi/<robot>/scene``, and the EE camera's JPEG
   frames from ``hmi/<robot>/camera/ee`` with their age;
 * an E-STOP button (also the Esc key) that publishes ``EStop(engage=True,
-  source="station-view")`` on ``hmi/<robot>/estop``, and a RELEASE button (``engage=False``;
-  the site then goes to HOLD and resumes TRACK on fresh samples).
+  source="station-view@<host>")`` on ``hmi/<robot>/estop``, and a RELEASE button (``engage=False``;
+  it releases this station's own e-stop: the site then goes to HOLD, unless another source's
+  holds, and resumes TRACK on fresh samples; docs/protocol.md, "E-stop authority").
 
 Threads. :class:`OperatorView` is a pipeline consumer: ``view(frame, estimate)``, on the
 pipeline's thread, only stores the pair as the newest one (the previous one, if not taken
@@ -47,6 +48,7 @@ import collections
 import json
 import logging
 import math
+import socket
 import threading
 import time
 from pathlib import Path
@@ -70,7 +72,8 @@ log = logging.getLogger("hmi.station.view")
 
 STATIC_DIR = Path(__file__).with_name("static")
 KINDS = ("color", "depth")
-ESTOP_SOURCE = "station-view"
+#: this station's name as an e-stop source: its RELEASE releases only what it engaged
+ESTOP_SOURCE = f"station-view@{socket.gethostname()}"[:messages.MAX_TEXT]
 
 
 def _num(x, digits: int = 4) -> float | None:
