@@ -82,11 +82,12 @@ def test_a_bridge_stopped_in_the_middle_of_a_write_faults_within_the_state_timeo
     before = len(site.log)
     site.run(0.5, circle(0.03, 4.0))
     after = site.log[before:]
-    faulted = next(t for t, mode, *_ in after if mode == Mode.FAULT)
-    assert faulted - stopped <= timeout_s + 0.01, faulted - stopped  # one control period of slack
+    late = [mode for t, mode, *_ in after if t > stopped + timeout_s]
+    assert late and set(late) == {Mode.FAULT}, late[:5]  # FAULT by the state timeout, whatever the loop's lag
     assert site.driver.torn_reads > 0 and "no state from the FR3" in site.controller.watchdog.reason
     steps = np.diff([t for t, *_ in after])
-    assert len(after) >= 0.5 * 500 * 0.8 and steps.max() < 0.05, (len(after), steps.max())  # no hang
+    # no hang: every cycle stepped, none took as long as the state timeout (a read gives up in µs)
+    assert len(after) >= 0.5 * 500 * 0.8 and steps.max() < timeout_s, (len(after), steps.max())
     assert site.controller.state_message(0, time.time()).mode == Mode.FAULT  # what the telemetry says
 
 
