@@ -32,6 +32,7 @@ class Rig:
         self.config = config or SiteConfig()
         self.config.robot.model, self.config.amt.mapping, self.config.world.seed = robot, mapping, seed
         site = open_site(self.config)
+        self.site = site
         self.model, self.driver, self.world = site.model, site.driver, site.world
         self.controller = SiteController(self.config, self.model, self.driver, site.camera if camera else None)
         self.dt = 1.0 / self.config.control.rate_hz
