@@ -24,6 +24,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "station": ("experiment.bench.station", "station per-stage time per 640x480 frame"),
     "site": ("experiment.bench.site", "site control-cycle compute time and deadline misses"),
     "e2e": ("experiment.bench.e2e", "frame capture to first joint command through the router"),
+    "latency": ("experiment.bench.latency",
+                "hand onset to arm moving, stage by stage, against the arm's physical limit (kinematic and FR3)"),
     "soak": ("experiment.bench.soak", "station, router and site for N minutes with link dropouts"),
     "fuzz": ("experiment.bench.fuzz", "100,000 random and mutated payloads at a running site, a station interleaved"),
     "flood": ("experiment.bench.flood",

@@ -1,0 +1,261 @@
+"""``hmi-bench latency``: how late the arm follows the hand, stage by stage, against the arm's
+physical limit, on the kinematic driver and on the FR3 (franky-sim) in the same run.
+
+A router (``hmi-router``, the shipped capped config) and a scripted station
+(:mod:`experiment.bench.latency_hand`, a process of its own: one ``HandSample`` per 30 Hz frame)
+run as processes; the site runs here, as ``hmi-site`` runs it: its link on a Zenoh session
+through the router (:class:`~robot_site.link.HandLink`), :class:`~robot_site.cycle.SiteCycle`
+(the control step and the 50 Hz telemetry) in :class:`~robot_site.runtime.FixedRateLoop` at
+500 Hz, on the ``fr3`` model, without an EE camera (AMT at its neutral scale). The hand rests,
+then starts moving image-up (the robot's +x) with a step in velocity, ``--speed`` for
+``STEP_S``, rests, comes back; and the same with a brisk reach (``--reach-speed`` for
+``REACH_S``); ``--moves`` of each kind per driver, every onset at a random phase of the camera's
+frame (so the onset waits half a frame for its capture on average), ``REST_S`` of rest before.
+
+Each move is stamped stage by stage on this machine's clock (the stages are
+:mod:`experiment.bench.latency_budget`'s): the first frame after the onset captured, published,
+taken by the site's intake, the mapping's virtual pose moving, the Ruckig command moving and
+``d`` along, libfranka's commanded position ``d`` along (the FR3), the measured arm ``d`` along.
+The site's stages are stamped at the end of its control cycles (2 ms apart); the FR3's measured
+joints are libfranka's newest state (1 kHz). The latency is the last stage; the limit is
+Ruckig's earliest time for the TCP to be ``d`` along at the arm's limits plus half a frame.
+
+JSON: per driver (``kinematic``, ``franka``) ``median_ms``, ``p95_ms``, ``limit_ms``,
+``latency_over_limit``, ``stages`` (``{stage: {median_ms, p95_ms}}``, ms after the onset), the
+moves measured and missed, and ``reach`` (the same for the brisk reach); the FR3's
+``simulator_real_time_factor`` (franky-sim's clock against the wall clock) beside it; at the top
+``franka_over_kinematic`` (the ratio of the step's medians) and the load average. ``--picture``
+writes the waterfall (one bar per stage, median and p95, the drivers side by side).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from experiment.bench import latency_budget
+from experiment.bench.latency_hand import UP_IN_IMAGE
+from experiment.processes import Router, free_port
+
+log = logging.getLogger("hmi.bench.latency")
+
+RATE_HZ, CAMERA_HZ = 500.0, 30.0
+MODEL = "fr3"
+#: rest before each move (s): the arm settles, the mapping's velocity window holds only rest
+REST_S = 1.5
+#: how long the step and the reach move (s)
+STEP_S, REACH_S = 0.4, 0.15
+#: from the publisher's start to the first move (s): sessions, the site's TRACK, rest
+FIRST_ONSET_S = 3.0
+#: a move whose arm is not ``d`` along this long after the onset is missed (s)
+GIVE_UP_S = 1.0
+DRIVERS = ("kinematic", "franka")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--moves", type=int, default=8, help="moves of each kind (step, reach) per driver (default 8)")
+    parser.add_argument("--speed", type=float, default=0.1, help="the step's hand speed (m/s, default 0.1)")
+    parser.add_argument("--reach-speed", type=float, default=0.5, help="the brisk reach's hand speed (m/s, default 0.5)")
+    parser.add_argument("--distance-mm", type=float, default=0.5,
+                        help="how far along the arm must be to count as moving (mm, default 0.5)")
+    parser.add_argument("--mapping", default="amt", choices=["amt", "direct"], help="hand mapping (default amt)")
+    parser.add_argument("--drivers", default=",".join(DRIVERS), metavar="D,...",
+                        help="drivers to run (default kinematic,franka; franka needs franky-sim)")
+    parser.add_argument("--picture", default="latency.png", metavar="PNG",
+                        help="where to write the waterfall picture (default latency.png; '' writes none)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the onsets' phases (default 0)")
+
+
+class _Move:
+    """One move of the hand: its onset (UNIX s), base-frame direction, kind, and stamps."""
+
+    def __init__(self, onset: float, direction: np.ndarray, kind: str):
+        self.onset, self.direction, self.kind = onset, direction, kind
+        self.stamps: dict[str, float] = {}
+        self.rest: dict[str, np.ndarray] = {}
+        self.q_rest: np.ndarray | None = None
+
+    def stamp(self, stage: str, t: float) -> None:
+        self.stamps.setdefault(stage, t - self.onset)
+
+
+def _schedule(args, rng: np.random.Generator) -> list[tuple[float, float, float, str]]:
+    """``(onset_s, speed_m_s, duration_s, kind)`` after the publisher's start: step forth, step
+    back, reach forth, reach back, ... each after ``REST_S`` and a random phase of a frame."""
+    kinds = [("step", args.speed, STEP_S), ("reach", args.reach_speed, REACH_S)]
+    out, t = [], FIRST_ONSET_S
+    for k in range(2 * args.moves):
+        kind, speed, duration = kinds[(k // 2) % 2]
+        onset = t + rng.uniform(0.0, 1.0 / CAMERA_HZ)
+        out.append((round(onset, 6), speed, duration, kind))
+        t = onset + duration + REST_S
+    return out
+
+
+def _site_link(session, config):
+    """The site's :class:`HandLink` with the intake stamp: when the first sample captured after
+    the current move's onset is taken (its capture and publish stamps with it)."""
+    from robot_site.link import HandLink
+
+    class StampedLink(HandLink):
+        move: _Move | None = None
+
+        def take(self):
+            sample = super().take()
+            move = self.move
+            if sample is not None and move is not None and sample.t_capture >= move.onset and "intake" not in move.stamps:
+                move.stamp("capture", sample.t_capture)
+                move.stamp("published", sample.t)
+                move.stamp("intake", time.time())
+            return sample
+
+    return StampedLink(session, config.robot.id, config.link)
+
+
+def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict:
+    """The site on ``driver`` while the scripted hand makes its moves (module docstring)."""
+    from robot_site.control import SiteController
+    from robot_site.cycle import SiteCycle
+    from robot_site.runtime import FixedRateLoop, SlewedClock
+    from shared import keys, session
+    from shared.messages import RobotState
+
+    schedule = _schedule(args, np.random.default_rng(args.seed))
+    start = time.time() + 2.0  # the publisher's import and session
+    R_bc = np.asarray(config.amt.console_to_base, float)
+    moves = [_Move(start + onset, (1.0 if k % 2 == 0 else -1.0) * (R_bc @ UP_IN_IMAGE), kind)
+             for k, (onset, _, _, kind) in enumerate(schedule)]
+    hand = subprocess.Popen([sys.executable, "-m", "experiment.bench.latency_hand", "--connect", endpoint,
+                             "--start", str(start), "--moves", json.dumps([list(m[:3]) for m in schedule])],
+                            stdout=subprocess.PIPE, start_new_session=True)
+    zs = session.open_session(session.ZenohSettings(connect=[endpoint]))
+    controller = SiteController(config, model, driver)
+    link = _site_link(zs, config)
+    state_out = session.declare_publisher(zs, keys.state(config.robot.id), RobotState)
+    loop = FixedRateLoop(RATE_HZ)
+    cycle = SiteCycle(controller, link, loop, SlewedClock(), None, state_out, None, round(RATE_HZ / 50.0))
+    distance_m = args.distance_mm * 1e-3
+    pending = list(moves)
+    has_qd = hasattr(driver, "commanded_joints")
+
+    def tcp(q) -> np.ndarray:
+        return model.fk(q)[:3, 3].copy()
+
+    def positions() -> dict[str, np.ndarray]:
+        p = {"mapping": controller.virtual_pose[:3, 3], "command": tcp(controller.out.q),
+             "arm": tcp(driver.read_joints()[0])}
+        if has_qd:
+            p["libfranka"] = tcp(driver.commanded_joints())
+        return p
+
+    def body() -> None:
+        cycle.step()
+        now = time.time()
+        if not pending:
+            return
+        move = link.move = pending[0]
+        if now < move.onset:  # still at rest: the references of the next move
+            move.rest, move.q_rest = positions(), controller.out.q.copy()
+            return
+        p = positions()
+        moved = {k: float(np.linalg.norm(p[k] - move.rest[k])) for k in p}
+        if "intake" in move.stamps:
+            if moved["mapping"] > latency_budget.MOVED_M:
+                move.stamp("mapping", now)
+            if moved["command"] > latency_budget.MOVED_M:
+                move.stamp("ruckig_start", now)
+            if moved["command"] >= distance_m:
+                move.stamp("command_at_d", now)
+            if has_qd and moved["libfranka"] >= distance_m:
+                move.stamp("libfranka_at_d", now)
+            if moved["arm"] >= distance_m:
+                move.stamp("arm_at_d", now)
+        if "arm_at_d" in move.stamps or now - move.onset > GIVE_UP_S:
+            pending.pop(0)
+            link.move = None
+
+    t_robot, t_wall = (driver.robot_time_s(), time.perf_counter()) if has_qd else (None, None)
+    seconds = moves[-1].onset + GIVE_UP_S - time.time()
+    log.info("%s: %d moves over %.0f s", driver_name, len(moves), seconds)
+    try:
+        loop.run(body, threading.Event(), seconds)
+    finally:
+        hand.terminate()
+        hand.wait(5.0)
+        link.close()
+        state_out.undeclare()
+        zs.close()
+    limits = {id(m): latency_budget.limit_s(model, m.q_rest, m.direction, distance_m, CAMERA_HZ)
+              for m in moves if m.q_rest is not None}
+    by_kind = {kind: [{"stamps": m.stamps, "limit_s": limits[id(m)]} for m in moves
+                      if m.kind == kind and id(m) in limits] for kind in ("step", "reach")}
+    out = latency_budget.summary(by_kind["step"])
+    out["reach"] = latency_budget.summary(by_kind["reach"])
+    out.update({"cycles": loop.cycles, "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 3),
+                "mode_at_end": controller.watchdog.mode, "fault": driver.fault(), "violations": driver.violations})
+    if has_qd:
+        out["simulator_real_time_factor"] = round((driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall), 3)
+    return out
+
+
+def run(args: argparse.Namespace) -> dict:
+    drivers = [d for d in args.drivers.split(",") if d]
+    if not drivers or set(drivers) - set(DRIVERS):
+        raise SystemExit(f"hmi-bench latency: --drivers: expected some of {', '.join(DRIVERS)}, got {args.drivers!r}")
+    if not 1 <= args.moves <= 200 or not 0.0 < args.speed <= 2.0 or not 0.0 < args.reach_speed <= 2.0:
+        raise SystemExit("hmi-bench latency: --moves within 1..200, --speed and --reach-speed within (0, 2] m/s")
+    if not 0.0 < args.distance_mm <= 20.0:
+        raise SystemExit("hmi-bench latency: --distance-mm within (0, 20]")
+    from robot_site.config import FrankaConfig, SiteConfig
+    from robot_site.drivers.sim import SimDriver
+    from robot_site.loader import load_robot
+
+    config = SiteConfig()
+    config.robot.model, config.amt.mapping, config.control.rate_hz = MODEL, args.mapping, RATE_HZ
+    model = load_robot(MODEL)
+    load_before = os.getloadavg()[0]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    results = {}
+    with Router(listen=[endpoint]):
+        for name in drivers:
+            if name == "kinematic":
+                results[name] = _drive(name, SimDriver(model, None, RATE_HZ), model, config, endpoint, args)
+                continue
+            from experiment.franka_sim import FrankySim
+            from robot_site.drivers import ArmUnavailable
+            from robot_site.drivers.franka import FrankaDriver
+
+            with FrankySim() as sim:
+                try:
+                    driver = FrankaDriver(model, sim.host, FrankaConfig(realtime="ignore"), RATE_HZ)
+                except ArmUnavailable as exc:
+                    raise SystemExit(f"hmi-bench latency: {exc}") from None
+                try:
+                    results[name] = _drive(name, driver, model, config, endpoint, args)
+                finally:
+                    driver.close()
+    out = {"benchmark": "latency", "model": MODEL, "mapping": args.mapping, "rate_hz": RATE_HZ,
+           "camera_hz": CAMERA_HZ, "distance_mm": args.distance_mm, "speed_m_s": args.speed,
+           "reach_speed_m_s": args.reach_speed, "load_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+           **results}
+    k, f = results.get("kinematic"), results.get("franka")
+    out["franka_over_kinematic"] = (round(f["median_ms"] / k["median_ms"], 2)
+                                    if k and f and k["median_ms"] and f["median_ms"] is not None else None)
+    out["targets"] = {"kinematic_latency_over_limit": 1.5, "franka_over_kinematic": 1.3}
+    out["met"] = {
+        "kinematic": None if not k or k["latency_over_limit"] is None else k["latency_over_limit"] <= 1.5,
+        "franka": None if out["franka_over_kinematic"] is None else out["franka_over_kinematic"] <= 1.3,
+    }
+    if args.picture and all(r["stages"] for r in results.values()):
+        latency_budget.waterfall(results, f"hand to arm, {MODEL}, {args.mapping} mapping, step at {args.speed} m/s, "
+                                 f"d = {args.distance_mm} mm, load {out['load_1min'][0]}", args.picture)
+        out["picture"] = args.picture
+    return out
