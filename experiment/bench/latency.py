@@ -9,7 +9,7 @@ through the router (:class:`~robot_site.link.HandLink`), :class:`~robot_site.cyc
 500 Hz, on the ``fr3`` model, without an EE camera (AMT at its neutral scale). The hand rests,
 then starts moving image-up (the robot's +x) with a step in velocity, ``--speed`` for
 ``STEP_S``, rests, comes back; and the same with a brisk reach (``--reach-speed`` for
-``REACH_S``); ``--moves`` of each kind per driver, every onset at a random phase of the camera's
+``REACH_S``); ``--pairs`` of each kind per driver, every onset at a random phase of the camera's
 frame (so the onset waits half a frame for its capture on average), ``REST_S`` of rest before.
 
 Each move is stamped stage by stage on this machine's clock (the stages are
@@ -61,7 +61,8 @@ DRIVERS = ("kinematic", "franka")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--moves", type=int, default=8, help="moves of each kind (step, reach) per driver (default 8)")
+    parser.add_argument("--pairs", type=int, default=4,
+                        help="forth-and-back pairs of each kind (step, reach) per driver (default 4: 8 moves each)")
     parser.add_argument("--speed", type=float, default=0.1, help="the step's hand speed (m/s, default 0.1)")
     parser.add_argument("--reach-speed", type=float, default=0.5, help="the brisk reach's hand speed (m/s, default 0.5)")
     parser.add_argument("--distance-mm", type=float, default=0.5,
@@ -92,7 +93,7 @@ def _schedule(args, rng: np.random.Generator) -> list[tuple[float, float, float,
     back, reach forth, reach back, ... each after ``REST_S`` and a random phase of a frame."""
     kinds = [("step", args.speed, STEP_S), ("reach", args.reach_speed, REACH_S)]
     out, t = [], FIRST_ONSET_S
-    for k in range(2 * args.moves):
+    for k in range(4 * args.pairs):
         kind, speed, duration = kinds[(k // 2) % 2]
         onset = t + rng.uniform(0.0, 1.0 / CAMERA_HZ)
         out.append((round(onset, 6), speed, duration, kind))
@@ -126,12 +127,13 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     from robot_site.cycle import SiteCycle
     from robot_site.runtime import FixedRateLoop, SlewedClock
     from shared import keys, session
-    from shared.messages import RobotState
+    from shared.messages import Mode, RobotState
 
     schedule = _schedule(args, np.random.default_rng(args.seed))
     start = time.time() + 2.0  # the publisher's import and session
     R_bc = np.asarray(config.amt.console_to_base, float)
-    moves = [_Move(start + onset, (1.0 if k % 2 == 0 else -1.0) * (R_bc @ UP_IN_IMAGE), kind)
+    forward = R_bc @ UP_IN_IMAGE / np.linalg.norm(UP_IN_IMAGE)
+    moves = [_Move(start + onset, (1.0 if k % 2 == 0 else -1.0) * forward, kind)
              for k, (onset, _, _, kind) in enumerate(schedule)]
     hand = subprocess.Popen([sys.executable, "-m", "experiment.bench.latency_hand", "--connect", endpoint,
                              "--start", str(start), "--moves", json.dumps([list(m[:3]) for m in schedule])],
@@ -145,6 +147,14 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     distance_m = args.distance_mm * 1e-3
     pending = list(moves)
     has_qd = hasattr(driver, "commanded_joints")
+    #: (stage, position it watches, how far along the move's direction it must be, m)
+    site_stages = [("mapping", "mapping", latency_budget.MOVED_M), ("ruckig_start", "command", latency_budget.MOVED_M),
+                   ("command_at_d", "command", distance_m)]
+    site_stages += [("libfranka_at_d", "libfranka", distance_m)] if has_qd else []
+    site_stages += [("arm_at_d", "arm", distance_m)]
+    names = ["intake", *(stage for stage, _, _ in site_stages)]
+    fault_at: list[float] = []
+    previous = dict(zip(names[1:], names))
 
     def tcp(q) -> np.ndarray:
         return model.fk(q)[:3, 3].copy()
@@ -161,23 +171,20 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
         now = time.time()
         if not pending:
             return
+        if controller.mode == Mode.FAULT:  # nothing moves any more: the moves ahead are not run
+            fault_at.append(now)
+            pending.clear()
+            return
         move = link.move = pending[0]
         if now < move.onset:  # still at rest: the references of the next move
             move.rest, move.q_rest = positions(), controller.out.q.copy()
             return
         p = positions()
-        moved = {k: float(np.linalg.norm(p[k] - move.rest[k])) for k in p}
-        if "intake" in move.stamps:
-            if moved["mapping"] > latency_budget.MOVED_M:
-                move.stamp("mapping", now)
-            if moved["command"] > latency_budget.MOVED_M:
-                move.stamp("ruckig_start", now)
-            if moved["command"] >= distance_m:
-                move.stamp("command_at_d", now)
-            if has_qd and moved["libfranka"] >= distance_m:
-                move.stamp("libfranka_at_d", now)
-            if moved["arm"] >= distance_m:
-                move.stamp("arm_at_d", now)
+        along = {k: float(np.dot(p[k] - move.rest[k], move.direction)) for k in p}
+        # each of the site's stages is looked for once the stage ahead of it is stamped
+        for stage, key, bar in site_stages:
+            if stage not in move.stamps and previous[stage] in move.stamps and along[key] >= bar:
+                move.stamp(stage, now)
         if "arm_at_d" in move.stamps or now - move.onset > GIVE_UP_S:
             pending.pop(0)
             link.move = None
@@ -193,13 +200,13 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
         link.close()
         state_out.undeclare()
         zs.close()
-    limits = {id(m): latency_budget.limit_s(model, m.q_rest, m.direction, distance_m, CAMERA_HZ)
-              for m in moves if m.q_rest is not None}
+    run_moves = [m for m in moves if m.q_rest is not None and not (fault_at and m.onset >= fault_at[0])]
+    limits = {id(m): latency_budget.limit_s(model, m.q_rest, m.direction, distance_m, CAMERA_HZ) for m in run_moves}
     by_kind = {kind: [{"stamps": m.stamps, "limit_s": limits[id(m)]} for m in moves
                       if m.kind == kind and id(m) in limits] for kind in ("step", "reach")}
     out = latency_budget.summary(by_kind["step"])
     out["reach"] = latency_budget.summary(by_kind["reach"])
-    out.update({"cycles": loop.cycles, "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 3),
+    out.update({"moves_not_run": len(moves) - len(run_moves), "cycles": loop.cycles, "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 3),
                 "mode_at_end": controller.watchdog.mode, "fault": driver.fault(), "violations": driver.violations})
     if has_qd:
         out["simulator_real_time_factor"] = round((driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall), 3)
@@ -210,8 +217,8 @@ def run(args: argparse.Namespace) -> dict:
     drivers = [d for d in args.drivers.split(",") if d]
     if not drivers or set(drivers) - set(DRIVERS):
         raise SystemExit(f"hmi-bench latency: --drivers: expected some of {', '.join(DRIVERS)}, got {args.drivers!r}")
-    if not 1 <= args.moves <= 200 or not 0.0 < args.speed <= 2.0 or not 0.0 < args.reach_speed <= 2.0:
-        raise SystemExit("hmi-bench latency: --moves within 1..200, --speed and --reach-speed within (0, 2] m/s")
+    if not 1 <= args.pairs <= 100 or not 0.0 < args.speed <= 2.0 or not 0.0 < args.reach_speed <= 2.0:
+        raise SystemExit("hmi-bench latency: --pairs within 1..100, --speed and --reach-speed within (0, 2] m/s")
     if not 0.0 < args.distance_mm <= 20.0:
         raise SystemExit("hmi-bench latency: --distance-mm within (0, 20]")
     from robot_site.config import FrankaConfig, SiteConfig

@@ -7,11 +7,17 @@ clock: this machine's UNIX time) are when the first frame captured after the ons
 * ``capture``: captured (its ``t_capture``); ``published``: stamped by the station as it is sent
   (its ``t``); ``intake``: taken by the site's link (:meth:`robot_site.link.HandLink.take`);
 * ``mapping``: the first control cycle whose virtual pose (the mapping's integrated output)
-  moved; ``ruckig_start``: the first whose Ruckig command (the set-point the driver is given)
-  moved the TCP; ``command_at_d``: the first whose command puts the TCP ``d`` along;
+  moved (:data:`MOVED_M`); ``ruckig_start``: the first whose Ruckig command (the set-point the
+  driver is given) moved the TCP; ``command_at_d``: the first whose command puts the TCP ``d``
+  along;
 * ``libfranka_at_d`` (the FR3 only): the first cycle at which the position libfranka commands
   the arm (its ``q_d``) puts the TCP ``d`` along; ``arm_at_d``: the first at which the arm's
   *measured* joints do (the kinematic driver's are its command).
+
+"Along" is along the move's direction in the base frame, from where the pose was in the last
+cycle before the onset; a site stage is looked for from the cycle its stage ahead was stamped on
+(so the IK's null-space drift of a 7-joint arm at rest is not taken for the start). The first
+three come from two processes' clocks and the link: nothing orders them but the path itself.
 
 The physical limit (:func:`earliest_time_s`): the earliest the TCP can be ``d`` along from rest,
 moving in the move's direction with the orientation held, at the arm's joint velocity,
@@ -112,13 +118,13 @@ def waterfall(results: dict[str, dict], title: str, path: str) -> None:
                     height=0.25)
             ax.text(s["p95_ms"] + 0.01 * top, row, f"{s['median_ms']:.1f} ms", va="center", fontsize=8)
             start = s["median_ms"]
-        ax.axvline(r["limit_ms"], color="tab:red", linestyle="--", label=f"physical limit {r['limit_ms']:.1f} ms")
+        ax.axvline(r["limit_ms"], color="tab:red", linestyle="--")
+        ax.text(r["limit_ms"], -0.6, f" physical limit {r['limit_ms']:.1f} ms", color="tab:red", fontsize=8)
         ax.set_yticks(range(len(names)), names)
-        ax.invert_yaxis()
+        ax.set_ylim(len(names) - 0.5, -0.9)
         ax.set_xlim(0.0, 1.15 * top)
         ax.set_xlabel("time after the hand starts moving (ms): median, light to p95")
         ax.set_title(f"{driver}: {r['median_ms']:.0f} ms, {r['latency_over_limit']:.2f}x the limit")
-        ax.legend(loc="lower right", fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
