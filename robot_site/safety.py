@@ -124,7 +124,7 @@ class VelocityDamper:
 
     def __init__(self, model: RobotModel, ik: IKConfig):
         self.gain_1_s = ik.gain_1_s
-        self._half_decel = 0.5 * model.ddq_max
+        self._inv_half_decel = 1.0 / (0.5 * model.ddq_max)
         self._eye = QP_JOINT_WEIGHT * np.eye(model.n)
         self._zero = np.zeros(model.n)
         #: the last call's outcome: the QP changed q̇, or the bounds contradicted each other
@@ -132,14 +132,15 @@ class VelocityDamper:
         self.infeasible = False
 
     def closing_speed_bound(self, clearance_m: np.ndarray, rate_rows: np.ndarray) -> np.ndarray:
-        """v(c) (m/s) per pair: the fastest it may close (negative: it must open)."""
-        norm = np.linalg.norm(rate_rows, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            unit = np.abs(rate_rows) / norm[:, None]
-            decel = norm * np.min(self._half_decel / unit, axis=1)  # m/s²
-        braking = np.sqrt(2.0 * np.nan_to_num(decel, nan=0.0, posinf=0.0) * np.maximum(clearance_m, 0.0))
-        linear = self.gain_1_s * clearance_m
-        return np.where(clearance_m >= 0.0, np.minimum(linear, braking), linear)
+        """v(c) (m/s) per pair: the fastest it may close (negative: it must open).
+
+        ``A = ‖J_d‖ · min_i h_i / |ĵ_i| = ‖J_d‖² / max_i (|J_d,i| / h_i)`` (``h``: half the
+        deceleration limits; a pair no joint moves has ``A = 0``); below the stop margin
+        (``c < 0``) the braking curve is 0 and the linear bound, negative, is the smaller."""
+        worst = (np.abs(rate_rows) * self._inv_half_decel).max(axis=1)
+        square = np.einsum("ij,ij->i", rate_rows, rate_rows)
+        decel = np.divide(square, worst, out=np.zeros_like(square), where=worst > 0.0)  # m/s²
+        return np.minimum(self.gain_1_s * clearance_m, np.sqrt(2.0 * decel * np.maximum(clearance_m, 0.0)))
 
     def limit(self, J: np.ndarray, dq_d: np.ndarray, clearance_m: np.ndarray, rate_rows: np.ndarray) -> np.ndarray:
         self.active = self.infeasible = False
