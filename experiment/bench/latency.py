@@ -23,9 +23,14 @@ Ruckig's earliest time for the TCP to be ``d`` along at the arm's limits plus ha
 JSON: per driver (``kinematic``, ``franka``) ``median_ms``, ``p95_ms``, ``limit_ms``,
 ``latency_over_limit``, ``stages`` (``{stage: {median_ms, p95_ms}}``, ms after the onset), the
 moves measured and missed, and ``reach`` (the same for the brisk reach); the FR3's
-``simulator_real_time_factor`` (franky-sim's clock against the wall clock) beside it; at the top
-``franka_over_kinematic`` (the ratio of the step's medians) and the load average. ``--picture``
-writes the waterfall (one bar per stage, median and p95, the drivers side by side).
+``simulator_real_time_factor`` (franky-sim's clock against the wall clock) beside it, and
+``arm_after_libfranka_simulated_ms``, the median over all its moves of the time from libfranka's ``q_d``
+to the measured arm ``d`` along, in the simulator's own time (wall time × the factor); at the top
+``franka_over_kinematic`` (the ratio of the step's medians) and the 1-minute load average
+before and after. A driver that faults (franky-sim starved past ``state_timeout_s``) says so in
+``fault``; its moves after the fault are ``moves_not_run``. ``--picture`` writes the waterfall
+(one bar per stage, median and p95, the drivers side by side). Stage and key names are stable
+(``docs/latency.md``).
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ import numpy as np
 
 from experiment.bench import latency_budget
 from experiment.bench.latency_hand import UP_IN_IMAGE
+from experiment.bench.stats import percentile
 from experiment.processes import Router, free_port
 
 log = logging.getLogger("hmi.bench.latency")
@@ -209,7 +215,12 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     out.update({"moves_not_run": len(moves) - len(run_moves), "cycles": loop.cycles, "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 3),
                 "mode_at_end": controller.watchdog.mode, "fault": driver.fault(), "violations": driver.violations})
     if has_qd:
-        out["simulator_real_time_factor"] = round((driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall), 3)
+        factor = (driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall)
+        out["simulator_real_time_factor"] = round(factor, 3)
+        # the simulated arm's own lag behind libfranka's command, in the simulator's time
+        lag = [factor * 1e3 * (m.stamps["arm_at_d"] - m.stamps["libfranka_at_d"]) for m in run_moves
+               if "arm_at_d" in m.stamps]
+        out["arm_after_libfranka_simulated_ms"] = percentile(lag, 50, 1)
     return out
 
 

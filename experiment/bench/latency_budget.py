@@ -124,7 +124,9 @@ def waterfall(results: dict[str, dict], title: str, path: str) -> None:
         ax.set_ylim(len(names) - 0.5, -0.9)
         ax.set_xlim(0.0, 1.15 * top)
         ax.set_xlabel("time after the hand starts moving (ms): median, light to p95")
-        ax.set_title(f"{driver}: {r['median_ms']:.0f} ms, {r['latency_over_limit']:.2f}x the limit")
+        factor = r.get("simulator_real_time_factor")
+        ax.set_title(f"{driver}: {r['median_ms']:.0f} ms, {r['latency_over_limit']:.2f}x the limit"
+                     + ("" if factor is None else f" (franky-sim at {factor:.2f}x real time)"), fontsize=10)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
