@@ -288,6 +288,8 @@ class CollisionModel:
         self._distance, self._clearance = np.zeros(len(pairs)), np.zeros(len(pairs))
         self._near = np.zeros((3, len(pairs)))  # clearance, distance, stop margin of the near pairs
         self._rows = np.zeros((len(pairs), robot.n))
+        self._witness = np.zeros((2 * len(pairs), 6))  # the near pairs' witness rows (update's scratch)
+        self._rates = np.zeros((2 * len(pairs), robot.n))
         self._out = Proximity()
         self._holding = True
         self._set_holding(False)
@@ -395,15 +397,15 @@ class CollisionModel:
             J = pin.computeJointJacobians(self._model, self._data)  # world frame, at computeDistances' q
             if self._reorder:
                 J = J[:, self._v_index]
-            results, w_a, w_b = self._results, [], []  # [n̂; p × n̂] of each witness point
-            for i in near_list:
+            results, w = self._results, self._witness  # [n̂; p × n̂] of each witness point: b's rows, then a's
+            for row, i in enumerate(near_list):
                 r = results[i]
                 nx, ny, nz = r.normal.tolist()
-                x, y, z = r.getNearestPoint1().tolist()
-                w_a.append((nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx))
                 x, y, z = r.getNearestPoint2().tolist()
-                w_b.append((nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx))
-            rates = np.dot(w_b + w_a, J).reshape(2, k, -1)
+                w[row] = (nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx)
+                x, y, z = r.getNearestPoint1().tolist()
+                w[k + row] = (nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx)
+            rates = np.matmul(w[:2 * k], J, out=self._rates[:2 * k]).reshape(2, k, -1)
             rates *= self._moved[:, near]
             np.subtract(rates[0], rates[1], out=out.rate_rows)
         return out
