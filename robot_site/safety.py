@@ -183,8 +183,8 @@ class MotionSafety:
 
     def clamp_target(self, position_m: np.ndarray) -> None:
         """Clip the desired TCP position (m, base frame; in place) to the workspace box."""
-        clipped = np.clip(position_m, self.box_low, self.box_high)
-        self._clamped = bool(np.any(clipped != position_m))
+        clipped = np.minimum(np.maximum(position_m, self.box_low), self.box_high)  # np.clip, without its wrapper
+        self._clamped = bool((clipped != position_m).any())
         position_m[:] = clipped
 
     def observe(self, q: np.ndarray, holding: bool) -> None:
