@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> dict:
         raise SystemExit("hmi-bench latency: --pairs within 1..100, --speed and --reach-speed within (0, 2] m/s")
     if not 0.0 < args.distance_mm <= 20.0:
         raise SystemExit("hmi-bench latency: --distance-mm within (0, 20]")
-    from robot_site.config import FrankaConfig, SiteConfig
+    from robot_site.config import SiteConfig
     from robot_site.drivers.sim import SimDriver
     from robot_site.loader import load_robot
 
@@ -247,19 +247,10 @@ def run(args: argparse.Namespace) -> dict:
             if name == "kinematic":
                 results[name] = _drive(name, SimDriver(model, None, RATE_HZ), model, config, endpoint, args)
                 continue
-            from experiment.franka_sim import FrankySim
-            from robot_site.drivers import ArmUnavailable
-            from robot_site.drivers.franka import FrankaDriver
+            from experiment.bench.site_franka import simulated_fr3
 
-            with FrankySim() as sim:
-                try:
-                    driver = FrankaDriver(model, sim.host, FrankaConfig(realtime="ignore"), RATE_HZ)
-                except ArmUnavailable as exc:
-                    raise SystemExit(f"hmi-bench latency: {exc}") from None
-                try:
-                    results[name] = _drive(name, driver, model, config, endpoint, args)
-                finally:
-                    driver.close()
+            with simulated_fr3(model, "hmi-bench latency") as driver:
+                results[name] = _drive(name, driver, model, config, endpoint, args)
     out = {"benchmark": "latency", "model": MODEL, "mapping": args.mapping, "rate_hz": RATE_HZ,
            "camera_hz": CAMERA_HZ, "distance_mm": args.distance_mm, "speed_m_s": args.speed,
            "reach_speed_m_s": args.reach_speed, "load_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],

@@ -23,6 +23,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from contextlib import contextmanager
+from typing import Iterator
 
 import numpy as np
 
@@ -102,33 +104,43 @@ def _drive(controller, seconds: float) -> dict:
     }
 
 
-def run(args) -> dict:
-    """The FR3 on franky-sim, then the kinematic sim driver, on the ``fr3`` model (module docstring)."""
+@contextmanager
+def simulated_fr3(model, who: str) -> Iterator:
+    """The Franka driver at ``RATE_HZ`` on a franky-sim of its own; on exit the driver is closed and
+    the simulator stopped. ``SystemExit("<who>: why")`` when the arm cannot be driven."""
     from experiment.franka_sim import FrankySim
-    from robot_site.config import FrankaConfig, SiteConfig
-    from robot_site.control import SiteController
+    from robot_site.config import FrankaConfig
     from robot_site.drivers import ArmUnavailable
     from robot_site.drivers.franka import FrankaDriver
+
+    with FrankySim() as sim:
+        try:
+            driver = FrankaDriver(model, sim.host, FrankaConfig(realtime="ignore"), RATE_HZ)
+        except ArmUnavailable as exc:
+            raise SystemExit(f"{who}: {exc}") from None
+        try:
+            yield driver
+        finally:
+            driver.close()
+
+
+def run(args) -> dict:
+    """The FR3 on franky-sim, then the kinematic sim driver, on the ``fr3`` model (module docstring)."""
+    from robot_site.config import SiteConfig
+    from robot_site.control import SiteController
     from robot_site.drivers.sim import SimDriver
     from robot_site.loader import load_robot
 
     config = SiteConfig()
     config.robot.model, config.amt.mapping = "fr3", args.mapping
     model = load_robot("fr3")
-    with FrankySim() as sim:
-        try:
-            driver = FrankaDriver(model, sim.host, FrankaConfig(realtime="ignore"), RATE_HZ)
-        except ArmUnavailable as exc:
-            raise SystemExit(f"hmi-bench site --driver franka: {exc}") from None
-        try:
-            log.info("site on the FR3 (franky-sim at %s) for %.0f s", sim.host, args.seconds)
-            t_robot, t_wall = driver.robot_time_s(), time.perf_counter()
-            franka = _drive(SiteController(config, model, driver), args.seconds)
-            franka["simulator_real_time_factor"] = round(
-                (driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall), 3)
-            franka["max_state_age_ms"] = round(driver.max_state_age_s * 1e3, 1)
-        finally:
-            driver.close()
+    with simulated_fr3(model, "hmi-bench site --driver franka") as driver:
+        log.info("site on the FR3 (franky-sim at %s) for %.0f s", driver.host, args.seconds)
+        t_robot, t_wall = driver.robot_time_s(), time.perf_counter()
+        franka = _drive(SiteController(config, model, driver), args.seconds)
+        franka["simulator_real_time_factor"] = round(
+            (driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall), 3)
+        franka["max_state_age_ms"] = round(driver.max_state_age_s * 1e3, 1)
     log.info("site on the kinematic sim driver (fr3 model) for %.0f s", args.seconds)
     kinematic = _drive(SiteController(config, model, SimDriver(model, None, RATE_HZ)), args.seconds)
 
