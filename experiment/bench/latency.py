@@ -143,7 +143,7 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
              for k, (onset, _, _, kind) in enumerate(schedule)]
     hand = subprocess.Popen([sys.executable, "-m", "experiment.bench.latency_hand", "--connect", endpoint,
                              "--start", str(start), "--moves", json.dumps([list(m[:3]) for m in schedule])],
-                            stdout=subprocess.PIPE, start_new_session=True)
+                            stdout=subprocess.DEVNULL, start_new_session=True)
     zs = session.open_session(session.ZenohSettings(connect=[endpoint]))
     controller = SiteController(config, model, driver)
     link = _site_link(zs, config)
@@ -160,6 +160,7 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     site_stages += [("arm_at_d", "arm", distance_m)]
     names = ["intake", *(stage for stage, _, _ in site_stages)]
     fault_at: list[float] = []
+    done = threading.Event()
     previous = dict(zip(names[1:], names))
 
     def tcp(q) -> np.ndarray:
@@ -175,11 +176,11 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     def body() -> None:
         cycle.step()
         now = time.time()
-        if not pending:
-            return
         if controller.mode == Mode.FAULT:  # nothing moves any more: the moves ahead are not run
             fault_at.append(now)
             pending.clear()
+        if not pending:
+            done.set()
             return
         move = link.move = pending[0]
         if now < move.onset:  # still at rest: the references of the next move
@@ -199,7 +200,7 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     seconds = moves[-1].onset + GIVE_UP_S - time.time()
     log.info("%s: %d moves over %.0f s", driver_name, len(moves), seconds)
     try:
-        loop.run(body, threading.Event(), seconds)
+        loop.run(body, done, seconds)
     finally:
         hand.terminate()
         hand.wait(5.0)
@@ -212,6 +213,10 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
                       if m.kind == kind and id(m) in limits] for kind in ("step", "reach")}
     out = latency_budget.summary(by_kind["step"])
     out["reach"] = latency_budget.summary(by_kind["reach"])
+    if not out["moves"] and not out["reach"]["moves"]:
+        raise SystemExit(f"hmi-bench latency: {driver_name}: no move reached the arm (mode {controller.watchdog.mode}: "
+                         f"{controller.watchdog.reason or driver.fault() or 'no reason given'}; the hand's process "
+                         f"exited with {hand.returncode})")
     out.update({"moves_not_run": len(moves) - len(run_moves), "cycles": loop.cycles, "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 3),
                 "mode_at_end": controller.watchdog.mode, "fault": driver.fault(), "violations": driver.violations})
     if has_qd:
