@@ -115,7 +115,7 @@ class VirtualPose:
         dist = float(np.linalg.norm(lead))
         if dist > bound.linear_m:
             v[:3, 3] = arm_pose[:3, 3] + lead * (bound.linear_m / dist)
-        clipped = np.clip(v[:3, 3], self.box_low, self.box_high)
+        clipped = np.minimum(np.maximum(v[:3, 3], self.box_low), self.box_high)  # np.clip, without its wrapper
         clamped = bool(np.any(clipped != v[:3, 3]))
         v[:3, 3] = clipped
         rot = pin.log3(v[:3, :3] @ arm_pose[:3, :3].T)
