@@ -216,11 +216,11 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     out = latency_budget.summary(by_kind["step"])
     out["reach"] = latency_budget.summary(by_kind["reach"])
     if not out["moves"] and not out["reach"]["moves"]:
-        raise SystemExit(f"hmi-bench latency: {driver_name}: no move reached the arm (mode {controller.watchdog.mode}: "
-                         f"{controller.watchdog.reason or driver.fault() or 'no reason given'}; the hand's process "
+        raise SystemExit(f"hmi-bench latency: {driver_name}: no move reached the arm (mode {controller.mode}: "
+                         f"{controller.reason or driver.fault() or 'no reason given'}; the hand's process "
                          f"exited with {hand.returncode})")
     out.update({"moves_not_run": len(moves) - len(run_moves), "cycles": loop.cycles, "miss_pct": round(100.0 * loop.overruns / max(loop.cycles, 1), 3),
-                "mode_at_end": controller.watchdog.mode, "fault": driver.fault(), "violations": driver.violations})
+                "mode_at_end": controller.mode, "fault": driver.fault(), "violations": driver.violations})
     if has_qd:
         factor = (driver.robot_time_s() - t_robot) / (time.perf_counter() - t_wall)
         out["simulator_real_time_factor"] = round(factor, 3)
