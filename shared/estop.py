@@ -11,7 +11,10 @@ rising across runs of the same ``--source`` (the site checks each source's order
 E-stop authority (docs/protocol.md): anyone may engage; ``--release`` releases only the e-stop
 its ``--source`` engaged (the site stays in ESTOP while another source holds one);
 ``--override`` releases every source's e-stop, put on ``hmi/<robot>/estop/override``, which the
-shipped secure router configs let only the ``safety`` user put.
+shipped secure router configs let only the ``safety`` user put. ``--recover`` asks the site to
+clear its FAULT where the cause is gone (a release on ``hmi/<robot>/estop/recover``, the same
+right as the override); the site answers in its telemetry (HOLD, or FAULT with the reason it
+refused).
 
 Exit status: 0 the e-stop was put while a subscriber of the key (the site) was known to the
 router; 1 no router within ``--timeout-s`` (nothing sent), or no subscriber seen within it (put
@@ -46,16 +49,23 @@ def next_seq(last_seq: int = -1) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hmi-estop",
-        description="Publish one e-stop (or a release) on hmi/<robot>/estop and exit. "
+        description="Publish one e-stop (or a release, an override release, a recovery request) on "
+        "hmi/<robot>/estop (/override, /recover) and exit. "
         "Exit status 0: sent with the site subscribed; 1: no router or no subscriber within "
         "--timeout-s; 2: bad arguments.")
     p.add_argument("--robot", required=True, metavar="ID", help="robot id (1-64 letters, digits, '_', '-')")
-    p.add_argument("--release", action="store_true",
+    action = p.add_mutually_exclusive_group()
+    action.add_argument("--release", action="store_true",
                    help="release the e-stop this --source engaged instead of engaging (the site then holds until "
                    "fresh hand samples; it stays in ESTOP while another source's e-stop is engaged)")
-    p.add_argument("--override", action="store_true",
+    action.add_argument("--override", action="store_true",
                    help="release every source's e-stop: put on hmi/<robot>/estop/override, which the router's access "
                    "control grants only to override identities (the user safety in deploy/router-secure.json5)")
+    action.add_argument("--recover", action="store_true",
+                   help="ask the site to clear its FAULT where the cause is gone (the FR3: libfranka's automatic "
+                   "error recovery, the arm's process restarted if it ended), then hold from the measured joints: "
+                   "put on hmi/<robot>/estop/recover, granted like --override; the telemetry's mode and reason "
+                   "say whether it was done or refused, and why")
     p.add_argument("--source", default=f"estop@{socket.gethostname()}"[:messages.MAX_TEXT],
                    help="who sends it, logged by the site (default: estop@<host name>)")
     p.add_argument("--reason", default="", help="why (free text, optional)")
@@ -69,11 +79,13 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     try:
-        key = keys.estop_override(args.robot) if args.override else keys.estop(args.robot)
+        key = (keys.estop_override(args.robot) if args.override else keys.estop_recover(args.robot) if args.recover
+               else keys.estop(args.robot))
         if not 0 < args.timeout_s <= 3600:
             raise ValueError(f"--timeout-s: expected 0 < seconds <= 3600, got {args.timeout_s}")
-        engage = not (args.release or args.override)
+        engage = not (args.release or args.override or args.recover)
         reason = args.reason or ("" if engage else "override release with hmi-estop" if args.override
+                                 else "recovery requested with hmi-estop" if args.recover
                                  else "released with hmi-estop")
         # Encoding validates every field (source and reason at most 256 characters).
         messages.EStop(seq=0, t=time.time(), engage=engage, source=args.source, reason=reason).encode()

@@ -50,6 +50,13 @@ def estop_override(robot: str = DEFAULT_ROBOT) -> str:
     return f"{PREFIX}/{check_robot_id(robot)}/estop/override"
 
 
+def estop_recover(robot: str = DEFAULT_ROBOT) -> str:
+    """``EStop`` release that asks the site to clear FAULT where its cause is gone (an engage
+    there is an ordinary engage), override identities only → site: the same right as
+    :func:`estop_override`, the router's access control."""
+    return f"{PREFIX}/{check_robot_id(robot)}/estop/recover"
+
+
 def alive(robot: str = DEFAULT_ROBOT, role: str = "station") -> str:
     """Liveliness token of a ``station`` or ``site``."""
     if role not in ROLES:

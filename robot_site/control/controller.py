@@ -32,7 +32,13 @@ the lock-step experiment calls it at 500 Hz of simulated time. One cycle:
 In HOLD/ESTOP the joint velocity target is 0 (a jerk-limited stop) and the desired pose is
 frozen at the last commanded pose; on resume it restarts there, with the hand re-referenced.
 A command that fails the limit check, a Ruckig error or a driver fault latches FAULT and no
-further command is sent.
+further command is sent, until an authorised recovery request (``step(recover=...)``, from
+``hmi/<robot>/estop/recover``) finds the cause gone: the driver clears its fault
+(``RobotDriver.recover``, for the FR3 libfranka's automatic error recovery, its process restarted
+if it ended), then the trajectory, its limit guard and the virtual pose restart at rest at the
+*measured* joints (never a jump toward the last command) in HOLD, and TRACK follows fresh
+samples as after any hold. While the cause remains the request is refused: logged, counted
+(``refused_recoveries``) and its reason added to the mode's.
 """
 
 from __future__ import annotations
@@ -112,6 +118,11 @@ class SiteController:
         self.last_sample: HandSample | None = None
         self.hand_seq: int | None = None
         self.hand_latency_s: float | None = None
+        #: the recovery request being carried out (the driver still ``recovering``), or None
+        self._recovery: EStop | None = None
+        #: recovery requests that cleared FAULT, and that were refused (the cause remained)
+        self.recoveries = 0
+        self.refused_recoveries = 0
 
     @property
     def mode(self) -> Mode:
@@ -129,10 +140,14 @@ class SiteController:
 
     # -- one cycle --------------------------------------------------------------------------
     def step(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
-             estop: EStop | None = None) -> CycleOutput:
+             estop: EStop | None = None, recover: EStop | None = None) -> CycleOutput:
         out, wd = self.out, self.modes
         was_tracking = wd.mode == Mode.TRACK
         mode = wd.update(now_s, sample, station_alive, estop, self._driver.fault())
+        if mode == Mode.FAULT and (recover is not None or self._recovery is not None):
+            mode = self._recover(recover)
+        elif recover is not None:
+            log.info("recovery requested by %s in %s: nothing to recover", recover.source, mode)
         out.mode, out.reason, out.commanded = mode, wd.reason, False
         if mode == Mode.FAULT:
             return out
@@ -171,6 +186,38 @@ class SiteController:
             self._slowed = ()
         self._safety = safety
         return self._command(safety.dq_rad_s)
+
+    def _recover(self, request: EStop | None) -> Mode:
+        """Carry out a recovery request (module docstring); the mode after it."""
+        wd, driver = self.modes, self._driver
+        if request is not None:
+            if self._recovery is not None:
+                log.info("recovery requested by %s: one is under way", request.source)
+                return wd.mode
+            why = driver.recover()
+            if why is not None:
+                return self._refuse(request, why)
+            self._recovery = request
+        if driver.recovering:
+            return wd.mode
+        request, self._recovery = self._recovery, None
+        why = driver.fault()
+        q, _ = driver.read_joints()
+        if why is None and not self.model.within_limits(q):
+            why = f"the measured joints {np.round(q, 4).tolist()} rad are outside the limits"
+        if why is not None:
+            return self._refuse(request, why)
+        self.trajectory.reset(q)  # at rest at the measured joints: the limit guard too
+        self._q_cmd = self.trajectory.output.position
+        self.virtual.restart(self.model.fk(q))
+        self.mapping.reset()
+        self.recoveries += 1
+        return wd.recovered(request.source)
+
+    def _refuse(self, request: EStop, why: str) -> Mode:
+        self.refused_recoveries += 1
+        self.modes.recovery_refused(request.source, why)
+        return Mode.FAULT
 
     def _command(self, dq_target: np.ndarray) -> CycleOutput:
         out, wd = self.out, self.modes

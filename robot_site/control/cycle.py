@@ -2,7 +2,7 @@
 (:class:`~robot_site.control.runtime.FixedRateLoop`) calls once per control period.
 
 A cycle reads the controller's clock, takes what the link admitted since the last cycle (the
-newest hand sample, the station's liveliness, the oldest pending e-stop) and runs
+newest hand sample, the station's liveliness, the oldest pending e-stop and recovery request) and runs
 :meth:`SiteController.step <robot_site.control.controller.SiteController.step>` on it. A step that raises
 (a bug, a driver's I/O error) latches FAULT: no further command, the reason in the telemetry and
 the log; the site keeps running and reporting. The site never dies of its own reporting: a
@@ -70,7 +70,7 @@ class SiteCycle:
         now = self._clock()
         controller, link = self.controller, self.link
         try:
-            controller.step(now, link.take(), link.station_alive, link.take_estop())
+            controller.step(now, link.take(), link.station_alive, link.take_estop(), link.take_recovery())
         except Exception as exc:  # the arm stops (FAULT), the site stays up and says why
             if controller.mode != Mode.FAULT:
                 log.exception("control cycle failed")
@@ -119,7 +119,8 @@ class SiteCycle:
         (:meth:`HandLink.counters`), driver commands and limit violations."""
         loop, driver = self.loop, self._driver
         return {"cycles": loop.cycles, "overruns": loop.overruns, "skipped": loop.skipped, **self.link.counters(),
-                "commands": driver.commands, "violations": driver.violations, "report_errors": self.report_errors}
+                "commands": driver.commands, "violations": driver.violations, "report_errors": self.report_errors,
+                "recoveries": self.controller.recoveries, "refused_recoveries": self.controller.refused_recoveries}
 
     def close(self) -> None:
         """Close the telemetry log (unless writing it failed: it was given up then)."""

@@ -8,6 +8,11 @@ exactly this of it:
 * ``command(q_rad, dq_rad_s, gripper_closed)``: the next joint set-point, once per cycle;
 * ``fault() -> str | None``: why the arm cannot move (None when it can); the controller latches
   FAULT on it;
+* ``recover() -> str | None``: begin clearing the fault on an authorised request (the site in
+  FAULT; nothing to clear gives None): why it cannot while the cause remains, or None when
+  clearing is done or under way; ``recovering`` is true while it is under way, and then
+  ``fault()`` says how it ended (None: cleared, the arm at rest at its measured joints, its limit
+  check restarted there);
 * ``close()``;
 * ``commands``: set-points accepted so far, and ``violations``: set-points refused for breaking a
   limit (both in the telemetry and the ``--jsonl`` counters).
@@ -38,12 +43,16 @@ class RobotDriver(Protocol):
     commands: int
     #: set-points refused for breaking a limit
     violations: int
+    #: a recovery is under way (``recover``)
+    recovering: bool
 
     def read_joints(self) -> tuple[np.ndarray, np.ndarray]: ...
 
     def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None: ...
 
     def fault(self) -> str | None: ...
+
+    def recover(self) -> str | None: ...
 
     def close(self) -> None: ...
 

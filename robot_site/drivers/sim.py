@@ -6,7 +6,9 @@ from the positions alone (three finite differences over the cycle ``Δt``, which
 sampled trajectory within those limits). A command that breaks one is refused (the arm stays),
 counted in ``violations`` and reported by ``fault()``. ``fault_after_s`` (a drill) makes the
 simulated drive report a fault after that much commanded time, as a real drive's
-over-temperature or lost encoder would.
+over-temperature or lost encoder would. ``recover()`` clears a refused command's fault (the arm
+stayed where it was; it restarts there at rest) and refuses the drill's, whose cause (a broken
+drive) remains.
 
 :class:`MujocoDriver` is the same driver (the same checks) whose arm is MuJoCo's
 (:class:`~robot_site.worlds.mujoco_world.MujocoWorld`): an accepted command goes to the servos,
@@ -52,6 +54,9 @@ class SimDriver:
         self.commands = 0
         self.violations = 0
         self._fault: str | None = None
+        self._drill_fault = False
+        #: recovery is immediate (``recover``)
+        self.recovering = False
         self._fault_after_commands = None if fault_after_s is None else max(1, round(fault_after_s * rate_hz))
         self._fault_after_s = fault_after_s
         self.gripper_closed = False
@@ -83,9 +88,19 @@ class SimDriver:
         self._follow(self.q, self.dq, self.gripper_closed)
         if self.commands == self._fault_after_commands and self._fault is None:
             self._fault = f"simulated drive fault (drill) after {self._fault_after_s:g} s of commands"
+            self._drill_fault = True
 
     def fault(self) -> str | None:
         return self._fault
+
+    def recover(self) -> str | None:
+        if self._drill_fault:
+            return "the simulated drive's fault (drill) remains"
+        if self._fault is not None:
+            self._fault = None
+            self.dq = np.zeros(self.model.n)  # it stopped where it was: at rest there
+            self._guard.reset(self.q)
+        return None
 
     def close(self) -> None:
         pass

@@ -43,6 +43,11 @@ is refused: logged and counted (``refused_releases``), never queued. A release o
 router's access control, granted in the shipped secure configs to the ``safety`` user alone
 (docs/protocol.md, "E-stop authority"). At most ``MAX_ESTOP_SOURCES`` engaged sources are kept
 by name; beyond that only an override releases.
+
+Recovery requests: an admitted release on ``hmi/<robot>/estop/recover`` (the same right as the
+override, the router's access control) asks the site to clear its FAULT where the cause is gone
+(``take_recovery()``; what is done with it is the controller's); an engage there is an ordinary
+engage. At most ``MAX_PENDING_RECOVERIES`` wait: more from a flood are dropped and counted.
 """
 
 from __future__ import annotations
@@ -69,6 +74,8 @@ MAX_HAND_DECODES_PER_CYCLE = 64
 #: e-stop payloads waiting in their lossless FIFO (Zenoh waits when it is full)
 ESTOP_FIFO_CAPACITY = 256
 MAX_ESTOP_SOURCES = 64
+#: recovery requests waiting for the control loop (one is enough; a few more are taken in order)
+MAX_PENDING_RECOVERIES = 4
 
 
 class _Admission:
@@ -161,6 +168,9 @@ class HandLink:
         self._last_used_seq: int | None = None
         self._hand_order = _Admission(self.config)
         self._estops: collections.deque[EStop] = collections.deque(maxlen=MAX_PENDING_ESTOPS)
+        self._recoveries: collections.deque[EStop] = collections.deque()
+        #: recovery requests dropped because ``MAX_PENDING_RECOVERIES`` were waiting
+        self.dropped_recoveries = 0
         self._estop_order: dict[str, _Admission] = {}
         self.authority = EStopAuthority()
         self.station_alive = False
@@ -173,7 +183,7 @@ class HandLink:
         self.rejected_by_reason: collections.Counter[str] = collections.Counter()
         #: valid e-stop engages honoured although late, early or out of order (module docstring)
         self.late_engages = 0
-        self._hand_channel = self._estop_channel = self._override_channel = None
+        self._hand_channel = self._estop_channel = self._override_channel = self._recover_channel = None
         self._declared = []
         if session is not None:
             import zenoh
@@ -182,8 +192,10 @@ class HandLink:
             self._estop_channel = session.declare_subscriber(keys.estop(robot), zenoh.handlers.FifoChannel(ESTOP_FIFO_CAPACITY))
             self._override_channel = session.declare_subscriber(keys.estop_override(robot),
                                                                 zenoh.handlers.FifoChannel(ESTOP_FIFO_CAPACITY))
+            self._recover_channel = session.declare_subscriber(keys.estop_recover(robot),
+                                                               zenoh.handlers.FifoChannel(ESTOP_FIFO_CAPACITY))
             self._declared = [
-                self._hand_channel, self._estop_channel, self._override_channel,
+                self._hand_channel, self._estop_channel, self._override_channel, self._recover_channel,
                 session.liveliness().declare_subscriber(keys.alive(robot, "station"), self._on_alive, history=True),
             ]
 
@@ -251,6 +263,15 @@ class HandLink:
         log.warning("e-stop %s from %s%s", "ENGAGE" if estop.engage else "release", estop.source,
                     f": {estop.reason}" if estop.reason else "")
 
+    def _queue_recovery(self, request: EStop) -> None:
+        if request.engage:  # an engage on the recovery key is an engage
+            self._queue_estop(request)
+        elif len(self._recoveries) >= MAX_PENDING_RECOVERIES:
+            self.dropped_recoveries += 1
+        else:
+            log.warning("recovery requested by %s%s", request.source, f": {request.reason}" if request.reason else "")
+            self._recoveries.append(request)
+
     def receive_hand(self, payload: bytes) -> bool:
         """Admit one hand payload; True if it became the newest sample."""
         return self._admit(payload, HandSample, self._set_newest)
@@ -260,6 +281,11 @@ class HandLink:
         was admitted (valid; a release fresh and in order). An admitted release is queued only as
         :class:`EStopAuthority` allows."""
         return self._admit(payload, EStop, lambda estop: self._queue_estop(estop, override))
+
+    def receive_recovery(self, payload: bytes) -> bool:
+        """Admit one payload of ``hmi/<robot>/estop/recover`` (checked as an e-stop of its source);
+        True if it was admitted."""
+        return self._admit(payload, EStop, self._queue_recovery)
 
     def _drain(self, channel, key: str, limit: int) -> list:
         """At most ``limit`` Zenoh samples waiting in ``channel``, oldest first (their payloads are
@@ -303,13 +329,20 @@ class HandLink:
                 self.receive_estop(sample.payload.to_bytes(), override=True)
         return self._estops.popleft() if self._estops else None
 
+    def take_recovery(self) -> EStop | None:
+        """The oldest pending recovery request, or None (once per control cycle)."""
+        if self._recover_channel is not None:
+            for sample in self._drain(self._recover_channel, "estop", MAX_PENDING_RECOVERIES):
+                self.receive_recovery(sample.payload.to_bytes())
+        return self._recoveries.popleft() if self._recoveries else None
+
     def counters(self) -> dict:
         """What the link has done since start (for the site's log and telemetry)."""
         return {"received": dict(self.received), "accepted": self.accepted, "superseded": self.superseded,
                 "unexamined": self.unexamined, "rejected": self.rejected,
                 "rejected_by_reason": dict(self.rejected_by_reason), "late_engages": self.late_engages,
                 "estop_engaged_by": list(self.authority.engaged), "refused_releases": self.authority.refused_releases,
-                "override_releases": self.authority.override_releases}
+                "override_releases": self.authority.override_releases, "dropped_recoveries": self.dropped_recoveries}
 
     def close(self) -> None:
         for entity in self._declared:

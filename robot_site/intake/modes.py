@@ -13,7 +13,10 @@ cycle itself raising. Its transitions (``docs/design.md`` §3):
   alive; the controller re-references the hand (the first sample after a gap gives a zero
   twist), so the arm never jumps toward where the hand went meanwhile.
 * ``EStop(engage=True)`` → ``ESTOP``, latched until an ``EStop(engage=False)``, then ``HOLD``.
-* ``FAULT`` (driver fault, a command that failed its limit check) latches until restart.
+* ``FAULT`` (driver fault, a command that failed its limit check) latches until an authorised
+  recovery request succeeds (:meth:`ModeMachine.recovered`: to ``HOLD``, or to ``ESTOP`` if an
+  e-stop was engaged meanwhile and not released; ``TRACK`` again after fresh samples), or the site
+  restarts. A refused request leaves FAULT, its reason added (:meth:`ModeMachine.recovery_refused`).
 
 It is a dropout watchdog: the timeout, ``tracking = false`` and the lost liveliness all hold.
 """
@@ -38,6 +41,10 @@ class ModeMachine:
         self._reason = "waiting for hand samples"
         self._last_fresh_s: float | None = None
         self._fresh = 0
+        #: why the site faulted (kept while a refused recovery adds its reason)
+        self._fault_reason = ""
+        #: the reason of an e-stop engaged and not released, whatever the mode (None: none)
+        self._estopped: str | None = None
 
     @property
     def mode(self) -> Mode:
@@ -55,10 +62,23 @@ class ModeMachine:
         self._mode, self._reason = mode, reason
 
     def fault(self, reason: str) -> None:
-        """Latch FAULT (until restart)."""
-        if self._mode != Mode.FAULT:
+        """Latch FAULT (until a recovery or a restart)."""
+        if self._mode != Mode.FAULT:  # the first reason is kept
             log.error("%s -> FAULT: %s", self._mode, reason)
-        self._mode, self._reason = Mode.FAULT, reason
+            self._mode, self._reason, self._fault_reason = Mode.FAULT, reason, reason
+
+    def recovered(self, source: str) -> Mode:
+        """FAULT cleared by ``source``'s request: HOLD (ESTOP if an e-stop is still engaged)."""
+        mode = Mode.ESTOP if self._estopped is not None else Mode.HOLD
+        reason = self._estopped if self._estopped is not None else f"recovered from FAULT by {source}"
+        log.warning("FAULT -> %s: recovery by %s (the fault was: %s)", mode, source, self._fault_reason)
+        self._mode, self._reason, self._fresh, self._last_fresh_s = mode, reason, 0, None
+        return mode
+
+    def recovery_refused(self, source: str, why: str) -> None:
+        """FAULT stays: the reason says why ``source``'s recovery was refused."""
+        log.error("recovery by %s refused: %s (the fault: %s)", source, why, self._fault_reason)
+        self._reason = f"{self._fault_reason}; recovery by {source} refused: {why}"
 
     def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
                estop: EStop | None = None, driver_fault: str | None = None) -> Mode:
@@ -66,11 +86,14 @@ class ModeMachine:
         latches FAULT, then the e-stop, the dropout timeout, the sample and the liveliness."""
         if driver_fault is not None:
             self.fault(f"driver: {driver_fault}")
+        if estop is not None:  # kept in FAULT too: a recovery goes to ESTOP while one is engaged
+            reason = f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else "")
+            self._estopped = reason if estop.engage else None
         if self._mode == Mode.FAULT:
             return Mode.FAULT
         if estop is not None:
             if estop.engage:
-                self._stop(Mode.ESTOP, f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else ""))
+                self._stop(Mode.ESTOP, self._estopped)
             elif self._mode == Mode.ESTOP:
                 log.warning("ESTOP -> HOLD: released by %s", estop.source)
                 self._mode, self._reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
