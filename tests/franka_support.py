@@ -49,9 +49,10 @@ class RealTimeSite:
         self.log: list[tuple] = []
 
     def run(self, duration_s: float, path=None, grip=lambda t: False, sample_hz: float = 30.0,
-            station_alive: bool = True, until=None, estop: EStop | None = None) -> None:
+            station_alive: bool = True, until=None, estop: EStop | None = None, recover: EStop | None = None) -> None:
         """Step for ``duration_s`` (or until ``until(out)`` is true); ``path(t) -> position``
-        (None: no samples) sampled at ``sample_hz``; ``estop`` arrives with the first cycle."""
+        (None: no samples) sampled at ``sample_hz``; ``estop`` and the recovery request ``recover``
+        arrive with the first cycle."""
         period = 1.0 / RATE_HZ
         start = release = time.perf_counter()
         next_sample = start
@@ -64,8 +65,8 @@ class RealTimeSite:
                 self.seq += 1
                 sample = hand_sample(self.seq, time.time(), path(t_rel), grip_closed=grip(t_rel))
                 next_sample += 1.0 / sample_hz
-            out = self.controller.step(time.time(), sample, station_alive, estop)
-            estop = None
+            out = self.controller.step(time.time(), sample, station_alive, estop, recover)
+            estop = recover = None
             q, _ = self.driver.read_joints()
             self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q,
                              self.driver.commanded_joints(), self.driver.gripper_width_m))

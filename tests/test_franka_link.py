@@ -5,7 +5,10 @@ ordering it relies on).
 In-process: the shared block's bounded read. Against franky-sim (a separate process), with the
 real bridge: a bridge stopped in the middle of a write (SIGSTOP with its sequence count odd) is a
 FAULT within ``state_timeout_s`` while the loop keeps stepping; a bridge killed (SIGKILL) is a
-FAULT at once, from its pipe closing, not from the age of its state.
+FAULT at once, from its pipe closing, not from the age of its state. Recovery on request: a
+killed bridge is replaced (libfranka's automatic error recovery) and the site tracks again from
+the measured joints, no command step beyond the limits; a bridge still stopped is refused (the
+cause remains), then recovered once its state is fresh.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import numpy as np
 import pytest
 
 from robot_site.drivers.franka_bridge import MAX_READ_TRIES, STATE_LEN, Kind, SharedState, Slot, machine_problem
-from shared.messages import Mode
+from shared.messages import EStop, Mode
 
 
 def test_a_read_under_a_write_that_never_ends_gives_up_at_once(tmp_path):
@@ -106,3 +109,62 @@ def test_a_killed_bridge_faults_at_once_from_its_pipe(site):
     # from the pipe, not from the state's age ("no state from the FR3"), which would take state_timeout_s
     assert "libfranka's process ended" in site.controller.reason
     assert latency_s < site.driver.config.state_timeout_s, latency_s
+
+
+def _recovery_request() -> EStop:
+    return EStop(seq=1, t=time.time(), engage=False, source="safety-officer", reason="bridge restarted")
+
+
+@pytest.mark.slow
+@needs_sim
+def test_a_killed_bridge_is_recovered_on_request_from_the_measured_joints_with_no_step_beyond_the_limits(site):
+    from tests.franka_support import circle
+
+    _track(site)
+    old_bridge = site.driver._arm.process
+    old_bridge.kill()
+    site.run(1.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.FAULT)
+    assert site.log[-1][1] == Mode.FAULT
+    faulted = len(site.log)
+    requested = time.perf_counter()
+    site.run(10.0, circle(0.03, 4.0), recover=_recovery_request(), until=lambda out: out.mode != Mode.FAULT)
+    assert site.log[-1][1] == Mode.HOLD, site.controller.reason
+    assert site.driver._arm.process is not old_bridge and site.driver._arm.alive()  # a new libfranka process
+    held = len(site.log)
+    cycles = np.diff([t for t, *_ in site.log[faulted:held]])
+    site.run(3.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.TRACK)
+    site.run(1.5, circle(0.03, 4.0))
+    print(json.dumps({"recovery_request_to_hold_ms": round(1e3 * (site.log[held - 1][0] - requested), 1),
+                      "longest_cycle_while_recovering_ms": round(1e3 * cycles.max(), 2)}))
+    after = site.log[held - 1:]
+    assert {mode for _, mode, *_ in after[-100:]} == {Mode.TRACK}, site.controller.reason
+    _, _, commanded, first, measured, *_ = after[0]
+    assert commanded and np.abs(first - measured).max() < 1e-3  # restarted where the arm was: no jump
+    steps = np.abs(np.diff([q for _, _, c, q, *_ in after if c], axis=0)).max(axis=0)
+    assert np.all(steps <= site.model.dq_max / 500.0 * (1 + 1e-6)), steps  # never a step beyond the limits
+    assert site.driver.violations == 0 and site.controller.recoveries == 1
+    assert cycles.max() < site.driver.config.state_timeout_s  # the restart never waited in the loop
+
+
+@pytest.mark.slow
+@needs_sim
+def test_a_bridge_still_stopped_is_refused_recovery_and_recovered_once_its_state_is_fresh(site):
+    from tests.franka_support import circle
+
+    _track(site)
+    bridge = site.driver._arm.process.pid
+    os.kill(bridge, signal.SIGSTOP)
+    site.run(1.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.FAULT)
+    site.run(0.05, recover=_recovery_request())
+    assert site.log[-1][1] == Mode.FAULT
+    assert "recovery by safety-officer refused: no state from the FR3" in site.controller.reason
+    assert "the cause remains" in site.controller.state_message(0, time.time()).reason  # in the telemetry
+    os.kill(bridge, signal.SIGCONT)
+    site.run(0.2)  # its state fresh again (or, if libfranka lost the arm meanwhile, the bridge ended)
+    site.run(10.0, recover=EStop(seq=2, t=time.time(), engage=False, source="safety-officer"),
+             until=lambda out: out.mode != Mode.FAULT)
+    assert site.log[-1][1] == Mode.HOLD, site.controller.reason
+    site.run(3.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.TRACK)
+    site.run(1.0, circle(0.03, 4.0))
+    assert site.log[-1][1] == Mode.TRACK and site.driver.violations == 0
+    assert site.controller.refused_recoveries == 1 and site.controller.recoveries == 1

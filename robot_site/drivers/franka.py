@@ -23,6 +23,12 @@ driver reads and writes its shared memory and never waits for the arm.
 * ``fault``: libfranka's reason (a control exception, a reflex, a lost connection, an aborted
   motion), or the arm's state not refreshed for ``state_timeout_s`` (default 80 ms: libfranka
   itself notices a lost connection only after its 1 s UDP timeout).
+* ``recover``: on an authorised request in FAULT (``hmi-estop --recover``). A bridge that ended
+  (libfranka's error, a reflex, a killed process) is replaced by a new one that runs libfranka's
+  ``automatic_error_recovery`` before it starts control, after the old one had
+  ``connect_timeout_s`` to end; it is carried out across cycles (``recovering``), never waiting in
+  the loop. With the bridge still running, a state fresh again clears the fault and a stale one
+  is refused (the cause remains). Either way the arm starts again from its measured joints.
 * ``read_joints``: the measured joints (the state libfranka last read, at most ``period_s`` old).
 * The Franka Hand: ``gripper_closed`` becoming true grasps (``grasp_width_m``, ``grasp_force_n``,
   any width within ``grasp_epsilon_m`` of it counts), false opens to ``open_width_m``.
@@ -120,9 +126,14 @@ class FrankaDriver:
         os.close(fd)
         self._shared = SharedState(self._shm_path, create=True)
         c = config
-        arm_args = ["arm", self.host, "--shm", self._shm_path, "--realtime", c.realtime, "--period", str(c.period_s),
-                    "--max-dq", *map(str, model.dq_max.tolist())] + (["--recover"] if c.recover else [])
-        self._arm = _Bridge(*arm_args)
+        self._arm_args = ["arm", self.host, "--shm", self._shm_path, "--realtime", c.realtime,
+                          "--period", str(c.period_s), "--max-dq", *map(str, model.dq_max.tolist())]
+        self._arm: _Bridge | None = _Bridge(*self._arm_args, *(["--recover"] if c.recover else []))
+        #: a recovery's bridge that is ending, and when the recovery's current wait ends (monotonic s)
+        self._ending: _Bridge | None = None
+        self._recovery_deadline: float | None = None
+        #: the bridge reported an error or ended: only a new one recovers
+        self._bridge_failed = False
         self._hand = _Bridge("hand", self.host) if c.hand else None
         self.gripper_closed = False
         self.gripper_width_m: float | None = None
@@ -140,15 +151,19 @@ class FrankaDriver:
 
     # -- start-up ---------------------------------------------------------------------------
     def _start_arm(self) -> np.ndarray:
+        return self._ready(self._arm.receive(self.config.connect_timeout_s))
+
+    def _ready(self, message: list | None) -> np.ndarray:
+        """The measured joints from a starting bridge's first message (None: none came within
+        ``connect_timeout_s``), the target set there; ``ArmUnavailable`` saying what to do."""
         timeout = self.config.connect_timeout_s
-        message = self._arm.receive(timeout)
         if message is None:
             raise ArmUnavailable(f"the FR3 at {self.host} did not answer within {timeout:g} s: check the "
                                     "network (ping it), that FCI is enabled in Desk and the brakes are open")
         kind, detail = message
         if kind == Kind.REFUSED:
-            raise ArmUnavailable(f"the FR3 at {self.host} cannot start: {detail}; clear it in Desk, or "
-                                    "start with --recover (libfranka's automatic error recovery)")
+            raise ArmUnavailable(f"the FR3 at {self.host} cannot start: {detail}; clear it in Desk, or request "
+                                    "libfranka's automatic error recovery (hmi-site --recover, hmi-estop --recover)")
         if kind != Kind.READY:
             raise ArmUnavailable(f"the FR3 at {self.host}: {detail}")
         if self._read_state() is None:
@@ -202,14 +217,66 @@ class FrankaDriver:
             self._request_hand()
 
     def fault(self) -> str | None:
-        if self._fault is None:
+        if self._recovery_deadline is not None:
+            self._continue_recovery()
+        elif self._fault is None:
             self._poll()
         return self._fault
+
+    @property
+    def recovering(self) -> bool:
+        return self._recovery_deadline is not None
+
+    def recover(self) -> str | None:
+        if self._fault is None or self.recovering:
+            return None
+        if not self._bridge_failed:  # a limit refusal or a stale state; the bridge still runs
+            age_s = time.monotonic() - self._state(Slot.HEARTBEAT, 1)[0]
+            if not age_s <= self.config.state_timeout_s:
+                return f"no state from the FR3 for {age_s * 1e3:.0f} ms: the cause remains"
+            self._restart_at(self.read_joints()[0])
+            return None
+        self._send_target(self.read_joints()[0])  # what a new bridge finds: where the arm was last seen
+        self._ending, self._arm = self._arm, None
+        self._recovery_deadline = time.monotonic() + self.config.connect_timeout_s
+        log.warning("FR3: recovery: the arm's libfranka process is restarted with automatic error recovery")
+        return None
+
+    def _continue_recovery(self) -> None:
+        """One step of a bridge's restart (``recover``), never waiting."""
+        now = time.monotonic()
+        if self._ending is not None:
+            if self._ending.alive() and now < self._recovery_deadline:
+                return
+            self._ending.close(grace_s=0.0)
+            self._ending = None
+            self._arm = _Bridge(*self._arm_args, "--recover")
+            self._recovery_deadline = now + self.config.connect_timeout_s
+            return
+        message = self._arm.receive()
+        if message is None and now < self._recovery_deadline:
+            return
+        self._recovery_deadline = None
+        try:
+            q = self._ready(message)
+        except ArmUnavailable as exc:
+            self._fault = f"recovery failed: {exc}"
+            log.error("FR3: %s", self._fault)
+            return
+        self._bridge_failed = False
+        self._restart_at(q)
+
+    def _restart_at(self, q: np.ndarray) -> None:
+        """Clear the fault: the arm at rest at its measured joints ``q``, the limit guard from there."""
+        self._send_target(q)
+        self._guard.reset(q)
+        log.warning("FR3: recovered from %r at joints %s deg", self._fault, np.round(np.degrees(q), 2).tolist())
+        self._fault = None
 
     def close(self, grace_s: float = 1.0) -> None:
         """Stop control (libfranka's handler stops the arm) and end the bridge processes."""
         self._shared.values[Slot.STOP] = 1.0
-        for bridge in (self._arm, self._hand):
+        for bridge in (self._ending, self._arm, self._hand):
             if bridge is not None:
                 bridge.close(grace_s)
         try:
@@ -246,6 +313,7 @@ class FrankaDriver:
         """Latch libfranka's reason, a stale state or an ended bridge; collect the hand's answers."""
         message = self._arm.receive()
         if message is not None:
+            self._bridge_failed = True
             self._latch(str(message[-1]))
             return
         age_s = time.monotonic() - self._state(Slot.HEARTBEAT, 1)[0]
