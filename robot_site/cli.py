@@ -99,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "address through libfranka, with --model fr3 (driver.kind, driver.host; default sim)")
     p.add_argument("--recover", action="store_true",
                    help="with --driver franka: run libfranka's automatic error recovery before starting, the "
-                   "operator's explicit request to clear the arm's errors (driver.franka.recover)")
+                   "operator's explicit request to clear the arm's errors (driver.franka.recover); while the site runs, "
+                   "hmi-estop --recover clears a FAULT")
     p.add_argument("--world", choices=WORLD_KINDS, default=None,
                    help="simulated world: kinematic (the block moves with the closed gripper) or mujoco "
                    "(physics: servoed arm, gripper, contact and friction) (world.kind; default kinematic)")
