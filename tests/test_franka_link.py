@@ -127,7 +127,9 @@ def test_a_killed_bridge_is_recovered_on_request_from_the_measured_joints_with_n
     assert site.log[-1][1] == Mode.FAULT
     faulted = len(site.log)
     requested = time.perf_counter()
-    site.run(10.0, circle(0.03, 4.0), recover=_recovery_request(), until=lambda out: out.mode != Mode.FAULT)
+    site.run(0.01, circle(0.03, 4.0), recover=_recovery_request())
+    assert "recovery by safety-officer under way" in site.controller.state_message(0, time.time()).reason
+    site.run(10.0, circle(0.03, 4.0), until=lambda out: out.mode != Mode.FAULT)
     assert site.log[-1][1] == Mode.HOLD, site.controller.reason
     assert site.driver._arm.process is not old_bridge and site.driver._arm.alive()  # a new libfranka process
     held = len(site.log)

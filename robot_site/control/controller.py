@@ -198,6 +198,8 @@ class SiteController:
             if why is not None:
                 return self._refuse(request, why)
             self._recovery = request
+            if driver.recovering:
+                wd.recovery_under_way(request.source)
         if driver.recovering:
             return wd.mode
         request, self._recovery = self._recovery, None

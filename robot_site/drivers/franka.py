@@ -28,7 +28,8 @@ driver reads and writes its shared memory and never waits for the arm.
   ``automatic_error_recovery`` before it starts control, after the old one had
   ``connect_timeout_s`` to end; it is carried out across cycles (``recovering``), never waiting in
   the loop. With the bridge still running, a state fresh again clears the fault and a stale one
-  is refused (the cause remains). Either way the arm starts again from its measured joints.
+  is refused (the cause remains; a lost arm ends the bridge within libfranka's 1 s timeout, and
+  the next request restarts it). Either way the arm starts again from its measured joints.
 * ``read_joints``: the measured joints (the state libfranka last read, at most ``period_s`` old).
 * The Franka Hand: ``gripper_closed`` becoming true grasps (``grasp_width_m``, ``grasp_force_n``,
   any width within ``grasp_epsilon_m`` of it counts), false opens to ``open_width_m``.
@@ -230,6 +231,8 @@ class FrankaDriver:
     def recover(self) -> str | None:
         if self._fault is None or self.recovering:
             return None
+        if not self._bridge_failed and (not self._arm.alive() or self._arm.receive() is not None):
+            self._bridge_failed = True  # it ended (or said why it ends) after the fault
         if not self._bridge_failed:  # a limit refusal or a stale state; the bridge still runs
             age_s = time.monotonic() - self._state(Slot.HEARTBEAT, 1)[0]
             if not age_s <= self.config.state_timeout_s:

@@ -75,6 +75,10 @@ class ModeMachine:
         self._mode, self._reason, self._fresh, self._last_fresh_s = mode, reason, 0, None
         return mode
 
+    def recovery_under_way(self, source: str) -> None:
+        """FAULT stays while the driver clears its fault for ``source``: the reason says so."""
+        self._reason = f"{self._fault_reason}; recovery by {source} under way"
+
     def recovery_refused(self, source: str, why: str) -> None:
         """FAULT stays: the reason says why ``source``'s recovery was refused."""
         log.error("recovery by %s refused: %s (the fault: %s)", source, why, self._fault_reason)
