@@ -1,13 +1,15 @@
 """``hmi-station``: the operator station process.
 
-Reads frames from a source, runs the pipeline on each (CamShift → markers → filter → pose →
-gripper) and publishes one ``HandSample`` per frame on ``hmi/<robot>/hand`` with a
+Reads frames from a source, runs the pipeline on each (``--tracker glove``: CamShift → markers →
+filter → pose → gripper; ``--tracker hands``: MediaPipe's hand landmarks → palm pose → filter →
+pinch) and publishes one ``HandSample`` per frame on ``hmi/<robot>/hand`` with a
 liveliness token, at the source's rate (30 Hz for the Kinect and, unless ``--fast``,
 for synthetic and replayed sources). ``--record DIR`` also writes the source's frames as a
 fakenect directory, ``--record FILE.db3`` as a RealSense SDK recording (a live RealSense records
 its own streams), ``--jsonl FILE`` each frame's estimate. A RealSense source's colour intrinsics
 replace the configured ones unless ``[camera.color]`` differs from the built-in defaults. Exit status: 0 done, 2 bad
-arguments, configuration or source. A Kinect or RealSense that goes away mid-stream does not end the station:
+arguments, configuration or source, or a tracker that cannot run (``hands`` without MediaPipe or its model: said
+before anything opens). A Kinect or RealSense that goes away mid-stream does not end the station:
 it is logged, ``tracking = false`` is published and the camera is reopened with back-off
 (:mod:`operator_station.cameras.retrying`). ``--calibrate OUT.toml`` learns the glove's and
 markers' colour thresholds from a few seconds of frames instead of publishing
@@ -31,15 +33,19 @@ import numpy as np
 
 from operator_station import calibration
 from operator_station.cameras.base import FrameSource, SourceError
-from operator_station.cameras.factory import OPERATOR_SPEC, SPEC_FORMS, needs_session, open_source
+from operator_station.cameras.factory import COLOUR_ONLY, OPERATOR_SPEC, SPEC_FORMS, needs_session, open_source
 from operator_station.cameras.realsense import RECORDING_SUFFIX
 from operator_station.cameras.recorder import Recorder, RecorderError
 from operator_station.cameras.retrying import LIVE_SOURCES, NotTrackingReporter, RetryingSource
-from operator_station.config import FILTER_KINDS, CameraIntrinsics, StationConfig
+from operator_station.config import FILTER_KINDS, CameraIntrinsics, StationConfig, TrackerKind
+from operator_station.estimate import to_message
 from operator_station.jsonl import JsonlWriter
 from operator_station.pipeline import StationPipeline
 from operator_station.publisher import HandPublisher
 from operator_station.runner import StationRunner
+from operator_station.trackers.factory import tracker_problem
+from operator_station.trackers.hands.config import Handedness
+from operator_station.trackers.hands.model import MODEL_PATH
 from operator_station.view.address import DEFAULT_ADDRESS as DEFAULT_VIEW
 from operator_station.view.address import parse_address
 from shared import config as shared_config
@@ -57,13 +63,22 @@ LEAD_S = 3.0     # --calibrate with a live camera: seconds to bring the hand int
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hmi-station",
-        description="Operator station: tracks the glove in RGB-D frames and publishes the hand pose "
-                    "and gripper command (HandSample) for a robot over Zenoh.")
+        description="Operator station: tracks the glove in RGB-D frames (--tracker glove) or a bare hand in "
+                    "colour or RGB-D frames (--tracker hands) and publishes the hand pose and gripper command "
+                    "(HandSample) for a robot over Zenoh.")
     zsession.add_arguments(p, config_flag="--zenoh-config")
     p.add_argument("--source", default="kinect",
                    help=f"frame source: {', '.join(SPEC_FORMS)} (scenarios: wave, occlusion, and operator: "
                         "the simulated operator doing the pick-and-place task, watching hmi/<robot>/scene; "
-                        "default: kinect)")
+                        "webcam and video have no depth and need --tracker hands; default: kinect)")
+    p.add_argument("--tracker", choices=tuple(TrackerKind), default=None,
+                   help="glove: CamShift on the yellow glove and its markers (the paper's); hands: a bare hand by "
+                        "MediaPipe's hand landmarks, from any source (default: config, glove)")
+    p.add_argument("--hand", choices=tuple(Handedness), default=None,
+                   help="--tracker hands: which of your hands to follow (default: config, any)")
+    p.add_argument("--hand-model", metavar="FILE.task", default=None,
+                   help=f"--tracker hands: a MediaPipe hand-landmarker bundle (default: {MODEL_PATH}, which "
+                        "make install builds; Google's hand_landmarker.task works too)")
     p.add_argument("--operator-log", metavar="FILE", default=None,
                    help=f"with --source {OPERATOR_SPEC}: write the operator's log (corrections, phases) as JSON")
     p.add_argument("--robot", default=None, help=f"robot id: keys hmi/<robot>/… (default: {keys.DEFAULT_ROBOT})")
@@ -97,8 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
                            f"(default: on, {DEFAULT_VIEW}); a port in use only disables the view")
     view.add_argument("--no-view", dest="view", action="store_const", const=None, help="no operator view")
     p.add_argument("--fast", "--no-realtime", dest="fast", action="store_true",
-                   help="synthetic and recorded sources (replay, realsense-file): every frame as fast as possible "
-                        "instead of at the recorded rate")
+                   help="synthetic and recorded sources (replay, realsense-file, video): every frame as fast as "
+                        "possible instead of at the recorded rate")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     return p
 
@@ -146,9 +161,17 @@ def main(argv: list[str] | None = None) -> int:
     config_path = args.station_config or (str(DEFAULT_CONFIG) if DEFAULT_CONFIG.is_file() else None)
     try:
         config = shared_config.load(StationConfig, config_path, {
-            "robot": args.robot, "filter.kind": args.filter, "filter.seed": args.seed})
+            "robot": args.robot, "filter.kind": args.filter, "filter.seed": args.seed, "tracker.kind": args.tracker,
+            "tracker.hands.hand": args.hand, "tracker.hands.model": args.hand_model})
     except shared_config.ConfigError as exc:
         return _fail(f"bad configuration: {exc}")
+    if (problem := tracker_problem(config)) is not None:
+        return _fail(problem)
+    if args.source.partition(":")[0] in COLOUR_ONLY:
+        if config.tracker.kind != TrackerKind.HANDS:
+            parser.error(f"--source {args.source} has no depth: the glove tracker needs it; use --tracker hands")
+        if args.record or args.calibrate:
+            parser.error(f"--source {args.source}: --record and --calibrate need an RGB-D source")
     settings = None
     if args.calibrate:
         if needs_session(args.source):
@@ -202,9 +225,9 @@ def main(argv: list[str] | None = None) -> int:
                                                 operator_log=args.operator_log))
             if session is not None:
                 publisher = runner.own(HandPublisher(session, config.robot))
-                runner.add(lambda frame, estimate: publisher.publish(estimate))
+                runner.add(lambda frame, estimate: publisher.publish(to_message(estimate)))
                 if isinstance(source, RetryingSource):
-                    reporter = NotTrackingReporter(publisher.publish)
+                    reporter = NotTrackingReporter(lambda estimate: publisher.publish(to_message(estimate)))
                     runner.add(reporter)
                     source.on_outage.append(reporter.report)
                 log.info("publishing HandSample on %s", publisher.key)
@@ -217,9 +240,10 @@ def main(argv: list[str] | None = None) -> int:
                     runner.own(operator_view)
                     runner.add(operator_view if capture is None else
                                calibration.showing_box(operator_view, config.camera.color))
-            log.info("station for robot %s: source %s, filter %s%s", config.robot, args.source, config.filter.kind,
+            log.info("station for robot %s: source %s, tracker %s, filter %s%s", config.robot, args.source,
+                     config.tracker.kind, config.filter.kind,
                      "" if settings is not None else " (calibrating the colours)" if capture else " (not publishing)")
-            stats = runner.run(source, StationPipeline(config), args.frames, duration_s)
+            stats = runner.run(source, runner.own(StationPipeline(config)), args.frames, duration_s)
         except (SourceError, RecorderError) as exc:
             return _fail(str(exc))
     log.info("done (%s): %d frames, tracking in %.1f %%, %d bad frames, pipeline median %.2f ms",

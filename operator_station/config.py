@@ -9,14 +9,23 @@ and sizes) is not read from the file: the view uses its defaults. Units are in t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
+from operator_station.trackers.hands.config import HandsConfig
 from shared import keys
 from shared.config import require_positive
 from shared.geometry import rpy_matrix
 
 FILTER_KINDS = ("pf", "kf", "none")
+
+
+class TrackerKind(StrEnum):
+    """The station's two trackers (``[tracker] kind``, ``hmi-station --tracker``)."""
+
+    GLOVE = "glove"  #: the paper's: CamShift on the yellow glove, its three markers (§3)
+    HANDS = "hands"  #: a bare hand: MediaPipe's hand landmarks (``operator_station.trackers.hands``)
 
 
 @dataclass
@@ -101,8 +110,11 @@ class HsvRange:
 
 @dataclass
 class TrackerConfig:
-    """CamShift glove tracker (paper §3.1–3.2)."""
+    """Which tracker (``kind``: ``glove`` or ``hands``); the CamShift glove tracker's settings
+    (paper §3.1–3.2) and, in ``hands``, the markerless tracker's."""
 
+    kind: str = TrackerKind.GLOVE
+    hands: HandsConfig = field(default_factory=HandsConfig)
     glove: HsvRange = field(default_factory=HsvRange)
     hist_bins: int = 30
     min_area_px: int = 150
@@ -111,6 +123,8 @@ class TrackerConfig:
     epsilon_px: float = 1.0
 
     def validate(self) -> None:
+        if self.kind not in tuple(TrackerKind):
+            raise ValueError(f"kind: expected one of {', '.join(TrackerKind)}, got {self.kind!r}")
         if not 4 <= self.hist_bins <= 180:
             raise ValueError(f"hist_bins: expected 4..180, got {self.hist_bins}")
         if self.min_area_px < 1 or self.search_margin_px < 0 or self.max_iterations < 1:

@@ -10,15 +10,15 @@ from __future__ import annotations
 
 import time
 
+import msgspec
 import zenoh
 
-from operator_station.pipeline import HandEstimate, to_message
 from shared import keys, messages
 from shared.session import declare_publisher
 
 
 class HandPublisher:
-    """Publishes :class:`HandEstimate` s as ``HandSample`` messages for robot ``robot``."""
+    """Publishes ``HandSample`` messages (``operator_station.estimate.to_message``) for robot ``robot``."""
 
     def __init__(self, session: zenoh.Session, robot: str) -> None:
         self.key = keys.hand(robot)
@@ -26,9 +26,10 @@ class HandPublisher:
         self.token = session.liveliness().declare_token(keys.alive(robot, "station"))
         self.seq = 0
 
-    def publish(self, estimate: HandEstimate) -> messages.HandSample:
-        """Stamp (sequence number, UNIX time), encode and put one sample; returns it."""
-        sample = to_message(estimate, self.seq, time.time())
+    def publish(self, sample: messages.HandSample) -> messages.HandSample:
+        """Stamp ``sample`` (this publisher's sequence number, UNIX time now), encode and put it; returns
+        the stamped sample."""
+        sample = msgspec.structs.replace(sample, seq=self.seq, t=time.time())
         self.publisher.put(sample.encode())
         self.seq += 1
         return sample

@@ -13,6 +13,8 @@ Source specs for :func:`operator_station.cameras.factory.open_source`:
 ``kinect``                Kinect v1 through libfreenect (``operator_station.cameras.kinect``)
 ``realsense[:SERIAL]``    Intel RealSense D4xx through librealsense (``operator_station.cameras.realsense``)
 ``realsense-file:PATH``   a RealSense SDK recording (``.db3``) played back by librealsense
+``webcam:N``              a webcam (or ``webcam:/dev/videoN``) through OpenCV, colour only (``operator_station.cameras.capture``)
+``video:PATH``            a video file through OpenCV, colour only, on the file's time line (same module)
 """
 
 from __future__ import annotations

@@ -15,7 +15,10 @@ from operator_station.cameras.base import FrameSource, SourceError
 if TYPE_CHECKING:
     from operator_station.config import StationConfig
 
-SPEC_FORMS = ("synthetic:<scenario>", "replay:<dir>", "kinect", "realsense[:SERIAL]", "realsense-file:<file.db3>")
+SPEC_FORMS = ("synthetic:<scenario>", "replay:<dir>", "kinect", "realsense[:SERIAL]", "realsense-file:<file.db3>",
+              "webcam:<N or /dev/videoN>", "video:<file>")
+#: sources without depth: only the hands tracker can use them
+COLOUR_ONLY = ("webcam", "video")
 OPERATOR_SPEC = "synthetic:operator"
 
 
@@ -66,4 +69,12 @@ def open_source(spec: str, config: StationConfig, seed: int = 0, realtime: bool 
         from operator_station.cameras.realsense import RealSenseSource
 
         return RealSenseSource(path=arg, realtime=realtime)
+    if kind == "webcam" and arg:
+        from operator_station.cameras.capture import open_webcam
+
+        return open_webcam(arg)
+    if kind == "video" and arg:
+        from operator_station.cameras.capture import open_video
+
+        return open_video(arg, realtime=realtime)
     raise SourceError(f"bad source {spec!r}; expected one of: {', '.join(SPEC_FORMS)}")

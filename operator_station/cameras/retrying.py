@@ -33,7 +33,7 @@ from operator_station.cameras.base import EndOfStream, Frame, FrameSource, Sourc
 
 log = logging.getLogger("hmi.station.source")
 
-LIVE_SOURCES = ("kinect", "realsense")
+LIVE_SOURCES = ("kinect", "realsense", "webcam")
 
 
 class RetryingSource:
