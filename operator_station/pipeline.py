@@ -18,9 +18,8 @@ from operator_station.cameras.base import Frame
 from operator_station.config import StationConfig
 from operator_station.estimate import HandEstimate, check_frame, to_message, valid_time
 from operator_station.trackers.factory import make_tracker
-from operator_station.trackers.glove import STAGES
 
-__all__ = ["STAGES", "HandEstimate", "StationPipeline", "check_frame", "to_message"]
+__all__ = ["HandEstimate", "StationPipeline", "check_frame", "to_message"]
 
 
 class StationPipeline:

@@ -12,6 +12,18 @@ its web server pushing to one browser-less WebSocket client) and reports, under 
 pipeline's time with the view, the time of the consumer call on the pipeline's thread, what
 the encoder and the client did, and the ratios to the run without the view (target: within
 10 %).
+
+``--tracker hands`` times the markerless tracker instead, on real frames: a video of hand
+photographs (``--photos DIR``, made by ``experiment.bench.hand_video``, or any ``--video FILE``)
+read through the station's ``video:`` source as fast as it decodes, with the view off. It reports
+the frame → ``HandSample`` time (the pipeline and the encoded message, ms: median, p99), the
+sustained frames a second of the station's loop (reading and decoding the file, the pipeline, the
+message: frames over the time they took), the process's CPU over that time (% of one core), and the
+bare stack in the same run: a second MediaPipe ``HandLandmarker`` alone (VIDEO mode, the same
+settings) on each frame right after the station's, so that the shared machine's load falls on both
+alike, with the ratio. Targets (this
+2-core machine, quiet): 30 fps sustained, frame → sample ≤ 25 ms median. OpenCV keeps its own
+thread count here: MediaPipe's inference threads are its own.
 """
 
 from __future__ import annotations
@@ -21,13 +33,15 @@ import asyncio
 import logging
 import threading
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from experiment.bench.stats import percentile, stats_us
-from operator_station.config import FILTER_KINDS, StationConfig
-from operator_station.pipeline import STAGES, StationPipeline
+from operator_station.config import FILTER_KINDS, StationConfig, TrackerKind
+from operator_station.estimate import to_message
+from operator_station.pipeline import StationPipeline
 from operator_station.sim.scenarios import SCENARIOS
 from operator_station.sim.source import FPS, SyntheticSource
 from shared import config as shared_config
@@ -38,13 +52,22 @@ log = logging.getLogger("hmi.bench.station")
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", choices=sorted(SCENARIOS), default="wave", help="synthetic scenario")
     parser.add_argument("--seed", type=int, default=0, help="scenario, renderer and filter seed")
-    parser.add_argument("--frames", type=_positive, default=600, help="frames to time (after the warm-up)")
+    parser.add_argument("--frames", type=_positive, default=None,
+                        help="frames to time after the warm-up (default: 600 of the scenario; hands: the whole video)")
     parser.add_argument("--warmup", type=int, default=30, help="frames left out at the start")
     parser.add_argument("--filter", choices=FILTER_KINDS, default="pf", help="marker filter")
     parser.add_argument("--station-config", default=None, metavar="TOML", help="station configuration file")
     parser.add_argument("--view", action="store_true",
                         help="also measure with an operator view attached (encoder, web server, one WebSocket "
                              "client) and report both figures and their ratio")
+    parser.add_argument("--tracker", choices=tuple(TrackerKind), default=TrackerKind.GLOVE,
+                        help="glove: the synthetic scenario through CamShift and markers (default); hands: real frames "
+                             "(--photos or --video) through MediaPipe's hand landmarks")
+    hands = parser.add_mutually_exclusive_group()
+    hands.add_argument("--photos", type=Path, metavar="DIR",
+                       help="--tracker hands: a folder of hand photographs (*/*.jpg), made into a video of 20 frames "
+                            "each")
+    hands.add_argument("--video", type=Path, metavar="FILE", help="--tracker hands: a video file of hands")
 
 
 def _positive(text: str) -> int:
@@ -55,6 +78,10 @@ def _positive(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> dict:
+    if args.tracker == TrackerKind.HANDS:
+        return _measure_hands(args)
+    if args.frames is None:
+        args.frames = 600
     cv2.setNumThreads(1)
     config = shared_config.load(StationConfig, args.station_config,
                                 {"filter.kind": args.filter, "filter.seed": args.seed})
@@ -72,7 +99,7 @@ def _measure(args: argparse.Namespace, config: StationConfig, consumer=None) -> 
     source = SyntheticSource(args.scenario, seed=args.seed, intrinsics=config.camera.color,
                              duration_s=total_frames / FPS + 1.0, t0_s=0.0)
     pipeline = StationPipeline(config)
-    render, stages, tracked, calls = [], {name: [] for name in (*STAGES, "total")}, 0, []
+    render, stages, tracked, calls = [], {name: [] for name in (*pipeline.stages, "total")}, 0, []
     for i in range(total_frames):
         t0 = time.perf_counter()
         frame = source.read()
@@ -92,11 +119,78 @@ def _measure(args: argparse.Namespace, config: StationConfig, consumer=None) -> 
     return {
         "scenario": args.scenario, "filter": args.filter, "frames": args.frames, "image": "640x480",
         "opencv_threads": cv2.getNumThreads(), "tracking_pct": round(100.0 * tracked / args.frames, 2),
-        "pipeline_us": total, "stages_us": {name: stats_us(stages[name], "mean_us") for name in STAGES},
+        "pipeline_us": total, "stages_us": {name: stats_us(stages[name], "mean_us") for name in pipeline.stages},
         "renderer_us": renderer,
         "targets": {"pipeline_median_le_1p5ms": total["median_us"] <= 1500.0,
                     "renderer_le_15ms": renderer["median_us"] <= 15000.0},
     }, calls[args.warmup:]
+
+
+def _measure_hands(args: argparse.Namespace) -> dict:
+    """``--tracker hands``: the station on real frames and MediaPipe alone on the same (module docstring)."""
+    import tempfile
+
+    from experiment.bench.hand_video import photo_video
+    from operator_station.cameras.base import EndOfStream
+    from operator_station.cameras.capture import open_video
+    from operator_station.trackers.factory import tracker_problem
+    from operator_station.trackers.hands.landmarker import Landmarker
+    from operator_station.trackers.hands.tracker import model_path
+
+    if (args.photos is None) == (args.video is None):
+        raise SystemExit("hmi-bench station --tracker hands: give --photos DIR or --video FILE")
+    config = shared_config.load(StationConfig, args.station_config,
+                                {"tracker.kind": TrackerKind.HANDS, "filter.kind": args.filter, "filter.seed": args.seed})
+    if (problem := tracker_problem(config)) is not None:
+        raise SystemExit(f"hmi-bench station --tracker hands: {problem}")
+    with tempfile.TemporaryDirectory() as tmp:
+        video = args.video
+        if video is None:
+            video = Path(tmp) / "photos.mp4"
+            photo_video(args.photos, video)
+        if not video.is_file():
+            raise SystemExit(f"hmi-bench station --tracker hands: {video}: no such file")
+        log.info("hands benchmark: %s, filter %s", video, args.filter)
+        source, pipeline = open_video(str(video), realtime=False), StationPipeline(config)
+        bare = Landmarker(config.tracker.hands, model_path(config))
+        latency, bare_s, tracked, frames, busy_s, cpu_s = [], [], 0, 0, 0.0, 0.0
+        try:
+            while args.frames is None or frames < args.warmup + args.frames:
+                wall0, cpu0 = time.perf_counter(), time.process_time()
+                try:
+                    frame = source.read()
+                except EndOfStream:
+                    break
+                t0 = time.perf_counter()
+                estimate = pipeline.process(frame)
+                to_message(estimate).encode()
+                t1 = time.perf_counter()
+                busy_s, cpu_s = busy_s + t1 - wall0, cpu_s + time.process_time() - cpu0
+                # the bare stack on the same frame, right after: the shared machine's load hits both alike
+                bare.detect(frame.color_bgr, frame.t_capture_s)
+                t2 = time.perf_counter()
+                frames += 1
+                if frames > args.warmup:
+                    latency.append(t1 - t0)
+                    bare_s.append(t2 - t1)
+                    tracked += estimate.tracking
+        finally:
+            bare.close()
+            pipeline.close()
+            source.close()
+    if not latency:
+        raise SystemExit(f"hmi-bench station --tracker hands: {video} has no more than --warmup {args.warmup} frames")
+    ms, bare_ms = np.asarray(latency) * 1e3, np.asarray(bare_s) * 1e3
+    median, fps = percentile(ms, 50), round(frames / busy_s, 2)
+    return {
+        "tracker": TrackerKind.HANDS, "video": str(args.video or args.photos), "filter": args.filter,
+        "frames": len(latency), "image": "640x480", "tracking_pct": round(100.0 * tracked / len(latency), 2),
+        "frame_to_sample_median_ms": median, "frame_to_sample_p99_ms": percentile(ms, 99),
+        "sustained_fps": fps, "cpu_pct_of_one_core": round(100.0 * cpu_s / busy_s, 1),
+        "mediapipe_alone_median_ms": percentile(bare_ms, 50), "mediapipe_alone_p99_ms": percentile(bare_ms, 99),
+        "ratio_median_to_mediapipe_alone": round(median / percentile(bare_ms, 50), 3),
+        "targets": {"sustained_fps_ge_30": fps >= 30.0, "frame_to_sample_median_le_25ms": median <= 25.0},
+    }
 
 
 def _measure_with_view(args: argparse.Namespace, config: StationConfig, without_us: dict) -> dict:
