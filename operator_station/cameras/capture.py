@@ -4,8 +4,9 @@ A webcam (V4L2) is asked for 640 × 480 at 30 fps and the log says what it gave;
 stamped with the wall clock when it is read. A video is any file OpenCV reads: frame i is
 stamped on the file's time line, i / fps after its first frame (``CAP_PROP_FPS``; 30 if the file
 does not say), and in real time (the default) paced at that rate and offset to the wall clock
-when playback starts, as ``replay:`` is; with ``realtime=False`` (``--fast``) frames come as fast
-as they are decoded. Images of another size are scaled to fit 640 × 480 and padded (black),
+when playback starts, as ``replay:`` is, and a frame whose time has passed while the station was
+busy is skipped, as a camera's would be (the frame numbers keep counting the file's frames); with
+``realtime=False`` (``--fast``) every frame comes, as fast as it is decoded. Images of another size are scaled to fit 640 × 480 and padded (black),
 keeping their aspect, so that the pixels stay square for the PnP; the configured colour
 intrinsics must then be those of the fitted image. These sources have no depth (every pixel
 NaN): only the ``hands`` tracker can use them.
@@ -52,6 +53,11 @@ class CaptureSource:
         self._start: tuple[float, float] | None = None  # (monotonic, wall) when playback started
 
     def read(self) -> Frame:
+        if self.fps is not None and self.realtime and self._start is not None:
+            # as a camera: the frames whose time has passed while the station was busy are skipped
+            due = int((time.monotonic() - self._start[0]) * self.fps)
+            while self.index < due and self.capture.grab():
+                self.index += 1
         ok, image = self.capture.read()
         if not ok or image is None:
             if self.fps is None:
