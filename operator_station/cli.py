@@ -167,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"bad configuration: {exc}")
     if (problem := tracker_problem(config)) is not None:
         return _fail(problem)
-    if args.source.partition(":")[0] in COLOUR_ONLY:
+    kind, _, arg = args.source.partition(":")
+    if kind in COLOUR_ONLY and arg:  # a bare "webcam" is a bad source spec, said when it is opened
         if config.tracker.kind != TrackerKind.HANDS:
             parser.error(f"--source {args.source} has no depth: the glove tracker needs it; use --tracker hands")
         if args.record or args.calibrate:

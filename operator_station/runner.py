@@ -5,8 +5,8 @@
 session, publisher, view: closed in the reverse order, through a :class:`contextlib.ExitStack`,
 when the ``with`` block ends), :meth:`~StationRunner.add` each consumer (anything that wants each
 (frame, estimate)), then :meth:`~StationRunner.run`. The loop itself logs tracking changes, bad
-frames and a status line every few seconds (:class:`StatusLog`), and says when the glove's colour
-is hardly ever seen (:class:`GloveColourWatch`).
+frames and a status line every few seconds (:class:`StatusLog`), and, with the glove tracker, says
+when the glove's colour is hardly ever seen (:class:`GloveColourWatch`).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from typing import Callable, Protocol, TypeVar
 import numpy as np
 
 from operator_station.cameras.base import EndOfStream, Frame, FrameSource
+from operator_station.config import TrackerKind
 from operator_station.pipeline import HandEstimate, StationPipeline
 
 log = logging.getLogger("hmi.station")
@@ -144,7 +145,8 @@ class StationRunner:
                 previous = signal.signal(sig, lambda signum, frame: self.stop.set())
                 self._signals.callback(signal.signal, sig, previous)
         stats = RunStats()
-        status, watch = StatusLog(stats), GloveColourWatch()
+        status = StatusLog(stats)
+        watches = (status, GloveColourWatch()) if pipeline.config.tracker.kind == TrackerKind.GLOVE else (status,)
         t_first = None
         while not self.stop.is_set():
             if max_frames is not None and stats.frames >= max_frames:
@@ -166,7 +168,7 @@ class StationRunner:
             stats.errors += estimate.error is not None
             if "total" in estimate.timings_s:
                 stats.pipeline_s.append(estimate.timings_s["total"])
-            for consume in (*self.consumers, status, watch):
+            for consume in (*self.consumers, *watches):
                 consume(frame, estimate)
         else:
             stats.ended = "stopped"

@@ -58,3 +58,20 @@ def test_fit_image_keeps_the_aspect():
     rows, cols = np.nonzero(fitted[:, :, 0])
     assert fitted.shape == (480, 640, 3)
     assert rows.min() == 0 and rows.max() == 479 and cols.max() - cols.min() + 1 == 360
+
+
+def test_the_view_draws_the_landmarks_and_the_pinch():
+    import dataclasses
+
+    from operator_station.cameras.base import Frame
+    from operator_station.cameras.retrying import NO_HAND
+    from operator_station.config import CameraIntrinsics, ViewConfig
+    from operator_station.view.render import PINCH_BGR, render
+
+    frame = Frame(1, 1.0, np.zeros((480, 640, 3), np.uint8), np.full((480, 640), np.nan, np.float32))
+    landmarks = np.column_stack([np.linspace(200, 400, 21), np.linspace(300, 150, 21)])
+    estimate = dataclasses.replace(NO_HAND, landmarks_px=landmarks, grip_closed=True)
+    image = render(frame, estimate, "color", CameraIntrinsics(), ViewConfig())
+    middle = np.round((landmarks[4] + landmarks[8]) / 2).astype(int)
+    assert tuple(image[middle[1], middle[0]]) == PINCH_BGR[True]  # the pinch line, red: closed
+    assert image[np.round(landmarks[12][1]).astype(int), np.round(landmarks[12][0]).astype(int)].any()

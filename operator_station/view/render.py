@@ -1,6 +1,7 @@
 """Drawing the operator view's station image (:mod:`operator_station.view.server`): the colour or
-depth image annotated with the CamShift window (paper §3.2), the markers (§3.3, §4), the hand
-frame (§4.3) and the TRACKING / LOST banner."""
+depth image annotated with the CamShift window (paper §3.2), the markers (§3.3, §4), or the bare
+hand's landmarks and its pinch (``--tracker hands``), the hand frame (§4.3) and the TRACKING / LOST
+banner."""
 
 from __future__ import annotations
 
@@ -11,11 +12,14 @@ from operator_station.camera import project
 from operator_station.cameras.base import Frame
 from operator_station.config import CameraIntrinsics, ViewConfig
 from operator_station.pipeline import HandEstimate, check_frame
+from operator_station.trackers.hands.palm import BONES, INDEX_TIP, THUMB_TIP
 
 MARKER_BGR = ((40, 40, 230), (230, 120, 20), (230, 200, 40))  # red palm, blue tips
 AXIS_BGR = ((0, 0, 255), (0, 200, 0), (255, 60, 0))  # hand x, y, z
 WINDOW_BGR = (0, 230, 255)
 TRACKING_BGR, LOST_BGR = (40, 160, 40), (30, 30, 200)
+BONE_BGR, JOINT_BGR = (230, 230, 230), (0, 200, 255)
+PINCH_BGR = {False: (0, 220, 0), True: (0, 0, 255)}  # open, closed
 
 
 def colorize_depth(depth_m: np.ndarray, range_m: tuple[float, float]) -> np.ndarray:
@@ -69,6 +73,8 @@ def render(frame: Frame, estimate: HandEstimate, kind: str, intr: CameraIntrinsi
         for px, tip_m, bgr in zip(axes[1:], tips_m, AXIS_BGR):
             if origin is not None and tip_m[2] > 0 and (p := _point(px)) is not None:
                 cv2.arrowedLine(image, origin, p, bgr, 3, cv2.LINE_AA, tipLength=0.25)
+    if estimate.landmarks_px is not None:
+        _draw_hand(image, estimate.landmarks_px, estimate.grip_closed)
     for px, found, bgr in zip(estimate.marker_pixels, estimate.detected, MARKER_BGR):
         if found and (p := _point(px)) is not None:
             cv2.circle(image, p, 5, bgr, cv2.FILLED, cv2.LINE_AA)
@@ -78,3 +84,19 @@ def render(frame: Frame, estimate: HandEstimate, kind: str, intr: CameraIntrinsi
     cv2.putText(image, f"frame {estimate.frame}  grip {grip} {1e3 * estimate.aperture_m:.0f} mm",
                 (10, intr.height - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 2, cv2.LINE_AA)
     return image
+
+
+def _draw_hand(image: np.ndarray, landmarks_px: np.ndarray, closed: bool) -> None:
+    """The bare hand's bones and joints, and the pinch: thumb tip to index tip, red closed, green open."""
+    points = [_point(px) for px in landmarks_px]
+    for a, b in BONES:
+        if points[a] is not None and points[b] is not None:
+            cv2.line(image, points[a], points[b], BONE_BGR, 2, cv2.LINE_AA)
+    for p in points:
+        if p is not None:
+            cv2.circle(image, p, 3, JOINT_BGR, cv2.FILLED, cv2.LINE_AA)
+    thumb, index = points[THUMB_TIP], points[INDEX_TIP]
+    if thumb is not None and index is not None:
+        cv2.line(image, thumb, index, PINCH_BGR[closed], 3, cv2.LINE_AA)
+        cv2.putText(image, "pinch", ((thumb[0] + index[0]) // 2 + 6, (thumb[1] + index[1]) // 2), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5, PINCH_BGR[closed], 2, cv2.LINE_AA)

@@ -45,6 +45,9 @@ WRIST, THUMB_TIP, INDEX_MCP, INDEX_TIP, MIDDLE_MCP, RING_MCP, PINKY_MCP = 0, 4, 
 FRAME_POINTS = (WRIST, INDEX_MCP, MIDDLE_MCP, PINKY_MCP)  #: what the hand frame is made of
 PALM_POINTS = (WRIST, INDEX_MCP, MIDDLE_MCP, RING_MCP, PINKY_MCP)  #: what the depth fit uses
 N_LANDMARKS = 21
+#: the hand's bones, as an operator view draws them: each finger from the wrist, and the knuckles
+BONES = ((0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (9, 10), (10, 11), (11, 12),
+         (13, 14), (14, 15), (15, 16), (0, 17), (17, 18), (18, 19), (19, 20), (5, 9), (9, 13), (13, 17))
 
 
 @dataclass
