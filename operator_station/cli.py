@@ -77,8 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hand", choices=tuple(Handedness), default=None,
                    help="--tracker hands: which of your hands to follow (default: config, any)")
     p.add_argument("--hand-model", metavar="FILE.task", default=None,
-                   help=f"--tracker hands: a MediaPipe hand-landmarker bundle (default: {MODEL_PATH}, which "
-                        "make install builds; Google's hand_landmarker.task works too)")
+                   help=f"--tracker hands: a MediaPipe hand-landmarker bundle, a zip stored without compression "
+                        f"holding hand_detector.tflite and hand_landmarks_detector.tflite, as Google's "
+                        f"hand_landmarker.task is (default: {MODEL_PATH}, which make install builds)")
     p.add_argument("--operator-log", metavar="FILE", default=None,
                    help=f"with --source {OPERATOR_SPEC}: write the operator's log (corrections, phases) as JSON")
     p.add_argument("--robot", default=None, help=f"robot id: keys hmi/<robot>/… (default: {keys.DEFAULT_ROBOT})")

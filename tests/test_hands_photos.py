@@ -64,3 +64,30 @@ def test_the_frames_are_stamped_on_the_files_time_line(run):
     _, records, _ = run
     t = np.array([r["t_capture_s"] for r in records])
     assert t[0] == 0.0 and np.allclose(np.diff(t), 1 / 30, atol=1e-6)
+
+
+def test_with_depth_the_palm_is_placed_at_the_depth_and_without_a_hand_tracking_is_false_at_once():
+    """A real photograph with a flat depth image 0.9 m away (an RGB-D camera's frame): the depth path
+    places the palm on it; the next frame, black, has no hand: tracking = false in that frame."""
+    import cv2
+
+    from operator_station.cameras.base import Frame
+    from operator_station.cameras.capture import fit_image
+    from operator_station.config import StationConfig
+    from operator_station.pipeline import StationPipeline
+
+    config = StationConfig()
+    config.tracker.kind = "hands"
+    pipeline = StationPipeline(config)
+    image = fit_image(cv2.imread(str(sorted((PHOTOS / "none").glob("*.jpg"))[-1])))
+    depth = np.full((480, 640), 0.9, np.float32)
+    try:
+        estimates = [pipeline.process(Frame(k, k / 30, image, depth)) for k in range(5)]
+        black = pipeline.process(Frame(5, 5 / 30, np.zeros_like(image), depth))
+    finally:
+        pipeline.close()
+    assert all(e.tracking for e in estimates)
+    assert abs(estimates[-1].position_m[2] - 0.9) < 0.01
+    assert estimates[-1].landmarks_px is not None and estimates[-1].landmarks_px.shape == (21, 2)
+    assert not black.tracking and black.landmarks_px is None
+    assert np.allclose(black.position_m, estimates[-1].position_m)  # the last pose held
