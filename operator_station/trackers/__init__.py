@@ -1,8 +1,9 @@
 """The station's trackers: one interface, two kinds, one factory (``[tracker] kind``).
 
-A tracker has ``stages`` (the names of its ``timings_s``), ``track(frame) -> HandEstimate`` for
-a frame :func:`operator_station.estimate.check_frame` accepted, ``held(index, t_capture_s)``
-(not tracking, its last pose) for one it did not, and ``close()``. Kinds:
+A tracker (:class:`.factory.HandTracker`) has ``stages`` (the names of its ``timings_s``),
+``track(frame) -> HandEstimate`` for a frame :func:`operator_station.estimate.check_frame`
+accepted, ``held(index, t_capture_s)`` (not tracking, its last pose) for one it did not, and
+``close()``. Kinds:
 
 ``glove``  the paper's CamShift on the yellow glove and its markers (:mod:`.glove`)
 ``hands``  a bare hand by MediaPipe's landmarks (:mod:`.hands`; needs ``mediapipe`` and a model)
@@ -11,21 +12,3 @@ a frame :func:`operator_station.estimate.check_frame` accepted, ``held(index, t_
 only then, so that the glove never loads MediaPipe; :func:`.factory.tracker_problem` says,
 before anything opens, why it cannot run.
 """
-
-from __future__ import annotations
-
-from typing import TYPE_CHECKING, Protocol
-
-if TYPE_CHECKING:
-    from operator_station.cameras.base import Frame
-    from operator_station.estimate import HandEstimate
-
-
-class HandTracker(Protocol):
-    stages: tuple[str, ...]
-
-    def track(self, frame: Frame) -> HandEstimate: ...
-
-    def held(self, index: int, t_capture_s: float) -> HandEstimate: ...
-
-    def close(self) -> None: ...

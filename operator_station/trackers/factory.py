@@ -1,9 +1,26 @@
-"""The one tracker factory: ``[tracker] kind`` → a :class:`operator_station.trackers.HandTracker`."""
+"""The trackers' interface (:class:`HandTracker`) and the one factory: ``[tracker] kind`` → a tracker."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Protocol
+
 from operator_station.config import StationConfig, TrackerKind
-from operator_station.trackers import HandTracker
+
+if TYPE_CHECKING:
+    from operator_station.cameras.base import Frame
+    from operator_station.estimate import HandEstimate
+
+
+class HandTracker(Protocol):
+    """What every kind of tracker is (the package docstring)."""
+
+    stages: tuple[str, ...]
+
+    def track(self, frame: Frame) -> HandEstimate: ...
+
+    def held(self, index: int, t_capture_s: float) -> HandEstimate: ...
+
+    def close(self) -> None: ...
 
 
 def make_tracker(config: StationConfig) -> HandTracker:
