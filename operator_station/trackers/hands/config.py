@@ -35,8 +35,9 @@ class HandsConfig:
     takes; ``max_depth_gap_m``: a landmark whose depth is this far from the palm's median is an
     edge or a hole (the background seen past the hand) and is left out; ``min_depth_points``
     of the five palm landmarks are needed for the depth fit, else the PnP is used. The gripper
-    closes below ``pinch_close_below`` and opens above ``pinch_open_above`` (the glove's
-    hysteresis, on the pinch ratio). ``sigma_lateral_m``, ``sigma_axial_m``: the palm's
+    closes below ``pinch_close_below`` and opens above ``pinch_open_above``: the glove's
+    40 and 55 mm (``[gripper]``) over a palm of 0.095 m, about the median wrist-to-middle-knuckle
+    length of MediaPipe's world landmarks on the real photographs (0.062–0.105 m). ``sigma_lateral_m``, ``sigma_axial_m``: the palm's
     measurement noise the marker filter assumes (estimates of MediaPipe's landmark jitter at
     arm's length: a few pixels; in depth, the PnP's size-based range).
     """
@@ -50,8 +51,8 @@ class HandsConfig:
     depth_window_px: int = 5
     max_depth_gap_m: float = 0.05
     min_depth_points: int = 3
-    pinch_close_below: float = 0.35
-    pinch_open_above: float = 0.5
+    pinch_close_below: float = 0.42
+    pinch_open_above: float = 0.58
     sigma_lateral_m: float = 0.003
     sigma_axial_m: float = 0.01
 
