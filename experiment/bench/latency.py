@@ -4,8 +4,8 @@ physical limit, on the kinematic driver and on the FR3 (franky-sim) in the same 
 A router (``hmi-router``, the shipped capped config) and a scripted station
 (:mod:`experiment.bench.latency_hand`, a process of its own: one ``HandSample`` per 30 Hz frame)
 run as processes; the site runs here, as ``hmi-site`` runs it: its link on a Zenoh session
-through the router (:class:`~robot_site.link.HandLink`), :class:`~robot_site.cycle.SiteCycle`
-(the control step and the 50 Hz telemetry) in :class:`~robot_site.runtime.FixedRateLoop` at
+through the router (:class:`~robot_site.intake.link.HandLink`), :class:`~robot_site.control.cycle.SiteCycle`
+(the control step and the 50 Hz telemetry) in :class:`~robot_site.control.runtime.FixedRateLoop` at
 500 Hz, on the ``fr3`` model, without an EE camera (AMT at its neutral scale). The hand rests,
 then starts moving image-up (the robot's +x) with a step in velocity, ``--speed`` for
 ``STEP_S``, rests, comes back; and the same with a brisk reach (``--reach-speed`` for

@@ -5,7 +5,7 @@ A move's stamps (:data:`STAGES`, in the order of the path, seconds after the han
 clock: this machine's UNIX time) are when the first frame captured after the onset was
 
 * ``capture``: captured (its ``t_capture``); ``published``: stamped by the station as it is sent
-  (its ``t``); ``intake``: taken by the site's link (:meth:`robot_site.link.HandLink.take`);
+  (its ``t``); ``intake``: taken by the site's link (:meth:`robot_site.intake.link.HandLink.take`);
 * ``mapping``: the first control cycle whose virtual pose (the mapping's integrated output)
   moved (:data:`MOVED_M`); ``ruckig_start``: the first whose Ruckig command (the set-point the
   driver is given) moved the TCP; ``command_at_d``: the first whose command puts the TCP ``d``
@@ -42,7 +42,7 @@ def path_limits(model, q: np.ndarray, direction: np.ndarray) -> tuple[float, flo
     """The TCP's speed, acceleration and jerk limits (m/s, m/s², m/s³) along the unit
     ``direction`` (base frame) at ``q`` with the orientation held: the joints move along
     ``s = J⁺[u; 0]``, so each limit is ``min_i limit_i / |s_i|`` (the ``J̇ q̇`` term neglected,
-    as :func:`robot_site.lead.cartesian_limits` does for its slowest direction)."""
+    as :func:`robot_site.mapping.lead.cartesian_limits` does for its slowest direction)."""
     s = np.abs(np.linalg.pinv(model.jacobian(q)) @ np.concatenate((direction, np.zeros(3)))) + 1e-12
     v, a, j = (float(np.min(limit / s)) for limit in (model.dq_max, model.ddq_max, model.dddq_max))
     return v, a, j
