@@ -30,35 +30,26 @@ log = logging.getLogger(__name__)
 
 class ModeMachine:
     """``update(now_s, sample, station_alive, estop, driver_fault) -> mode`` once per control
-    cycle, ``fault(reason)`` on a failure; ``mode`` and ``reason`` are read-only."""
+    cycle, ``fault(reason)`` on a failure; nothing else assigns ``mode`` and ``reason``."""
 
     def __init__(self, config: LinkConfig | None = None):
         self.config = config or LinkConfig()
-        self._mode = Mode.HOLD
-        self._reason = "waiting for hand samples"
+        self.mode = Mode.HOLD
+        self.reason = "waiting for hand samples"
         self._last_fresh_s: float | None = None
         self._fresh = 0
 
-    @property
-    def mode(self) -> Mode:
-        return self._mode
-
-    @property
-    def reason(self) -> str:
-        """Why the machine is in its mode (for the telemetry and the log)."""
-        return self._reason
-
     def _stop(self, mode: Mode, reason: str) -> None:
         self._fresh = 0
-        if self._mode != mode:
-            log.warning("%s -> %s: %s", self._mode, mode, reason)
-        self._mode, self._reason = mode, reason
+        if self.mode != mode:
+            log.warning("%s -> %s: %s", self.mode, mode, reason)
+        self.mode, self.reason = mode, reason
 
     def fault(self, reason: str) -> None:
         """Latch FAULT (until restart)."""
-        if self._mode != Mode.FAULT:
-            log.error("%s -> FAULT: %s", self._mode, reason)
-        self._mode, self._reason = Mode.FAULT, reason
+        if self.mode != Mode.FAULT:
+            log.error("%s -> FAULT: %s", self.mode, reason)
+        self.mode, self.reason = Mode.FAULT, reason
 
     def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
                estop: EStop | None = None, driver_fault: str | None = None) -> Mode:
@@ -66,15 +57,15 @@ class ModeMachine:
         latches FAULT, then the e-stop, the dropout timeout, the sample and the liveliness."""
         if driver_fault is not None:
             self.fault(f"driver: {driver_fault}")
-        if self._mode == Mode.FAULT:
+        if self.mode == Mode.FAULT:
             return Mode.FAULT
         if estop is not None:
             if estop.engage:
                 self._stop(Mode.ESTOP, f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else ""))
-            elif self._mode == Mode.ESTOP:
+            elif self.mode == Mode.ESTOP:
                 log.warning("ESTOP -> HOLD: released by %s", estop.source)
-                self._mode, self._reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
-        if self._mode == Mode.ESTOP:
+                self.mode, self.reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
+        if self.mode == Mode.ESTOP:
             return Mode.ESTOP
         cfg = self.config
         if self._last_fresh_s is not None and now_s - self._last_fresh_s > cfg.timeout_s:
@@ -87,7 +78,7 @@ class ModeMachine:
                 self._stop(Mode.HOLD, "hand not tracked by the station")
         if not station_alive:
             self._stop(Mode.HOLD, "no station liveliness token")
-        if self._mode == Mode.HOLD and self._fresh >= cfg.resume_samples:
+        if self.mode == Mode.HOLD and self._fresh >= cfg.resume_samples:
             log.info("HOLD -> TRACK after %d fresh samples", self._fresh)
-            self._mode, self._reason = Mode.TRACK, "tracking"
-        return self._mode
+            self.mode, self.reason = Mode.TRACK, "tracking"
+        return self.mode
