@@ -33,12 +33,13 @@ log = logging.getLogger(__name__)
 
 class ModeMachine:
     """``update(now_s, sample, station_alive, estop, driver_fault) -> mode`` once per control
-    cycle, ``fault(reason)`` on a failure; ``mode`` and ``reason`` are read-only."""
+    cycle, ``fault(reason)`` on a failure, ``recovered`` / ``recovery_under_way`` /
+    ``recovery_refused`` for a recovery request; nothing else assigns ``mode`` and ``reason``."""
 
     def __init__(self, config: LinkConfig | None = None):
         self.config = config or LinkConfig()
-        self._mode = Mode.HOLD
-        self._reason = "waiting for hand samples"
+        self.mode = Mode.HOLD
+        self.reason = "waiting for hand samples"
         self._last_fresh_s: float | None = None
         self._fresh = 0
         #: why the site faulted (kept while a refused recovery adds its reason)
@@ -46,43 +47,34 @@ class ModeMachine:
         #: the reason of an e-stop engaged and not released, whatever the mode (None: none)
         self._estopped: str | None = None
 
-    @property
-    def mode(self) -> Mode:
-        return self._mode
-
-    @property
-    def reason(self) -> str:
-        """Why the machine is in its mode (for the telemetry and the log)."""
-        return self._reason
-
     def _stop(self, mode: Mode, reason: str) -> None:
         self._fresh = 0
-        if self._mode != mode:
-            log.warning("%s -> %s: %s", self._mode, mode, reason)
-        self._mode, self._reason = mode, reason
+        if self.mode != mode:
+            log.warning("%s -> %s: %s", self.mode, mode, reason)
+        self.mode, self.reason = mode, reason
 
     def fault(self, reason: str) -> None:
         """Latch FAULT (until a recovery or a restart)."""
-        if self._mode != Mode.FAULT:  # the first reason is kept
-            log.error("%s -> FAULT: %s", self._mode, reason)
-            self._mode, self._reason, self._fault_reason = Mode.FAULT, reason, reason
+        if self.mode != Mode.FAULT:  # the first reason is kept
+            log.error("%s -> FAULT: %s", self.mode, reason)
+            self.mode, self.reason, self._fault_reason = Mode.FAULT, reason, reason
 
     def recovered(self, source: str) -> Mode:
         """FAULT cleared by ``source``'s request: HOLD (ESTOP if an e-stop is still engaged)."""
         mode = Mode.ESTOP if self._estopped is not None else Mode.HOLD
         reason = self._estopped if self._estopped is not None else f"recovered from FAULT by {source}"
         log.warning("FAULT -> %s: recovery by %s (the fault was: %s)", mode, source, self._fault_reason)
-        self._mode, self._reason, self._fresh, self._last_fresh_s = mode, reason, 0, None
+        self.mode, self.reason, self._fresh, self._last_fresh_s = mode, reason, 0, None
         return mode
 
     def recovery_under_way(self, source: str) -> None:
         """FAULT stays while the driver clears its fault for ``source``: the reason says so."""
-        self._reason = f"{self._fault_reason}; recovery by {source} under way"
+        self.reason = f"{self._fault_reason}; recovery by {source} under way"
 
     def recovery_refused(self, source: str, why: str) -> None:
         """FAULT stays: the reason says why ``source``'s recovery was refused."""
         log.error("recovery by %s refused: %s (the fault: %s)", source, why, self._fault_reason)
-        self._reason = f"{self._fault_reason}; recovery by {source} refused: {why}"
+        self.reason = f"{self._fault_reason}; recovery by {source} refused: {why}"
 
     def update(self, now_s: float, sample: HandSample | None = None, station_alive: bool = True,
                estop: EStop | None = None, driver_fault: str | None = None) -> Mode:
@@ -93,15 +85,15 @@ class ModeMachine:
         if estop is not None:  # kept in FAULT too: a recovery goes to ESTOP while one is engaged
             reason = f"e-stop by {estop.source}" + (f": {estop.reason}" if estop.reason else "")
             self._estopped = reason if estop.engage else None
-        if self._mode == Mode.FAULT:
+        if self.mode == Mode.FAULT:
             return Mode.FAULT
         if estop is not None:
             if estop.engage:
                 self._stop(Mode.ESTOP, self._estopped)
-            elif self._mode == Mode.ESTOP:
+            elif self.mode == Mode.ESTOP:
                 log.warning("ESTOP -> HOLD: released by %s", estop.source)
-                self._mode, self._reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
-        if self._mode == Mode.ESTOP:
+                self.mode, self.reason, self._fresh = Mode.HOLD, f"e-stop released by {estop.source}", 0
+        if self.mode == Mode.ESTOP:
             return Mode.ESTOP
         cfg = self.config
         if self._last_fresh_s is not None and now_s - self._last_fresh_s > cfg.timeout_s:
@@ -114,7 +106,7 @@ class ModeMachine:
                 self._stop(Mode.HOLD, "hand not tracked by the station")
         if not station_alive:
             self._stop(Mode.HOLD, "no station liveliness token")
-        if self._mode == Mode.HOLD and self._fresh >= cfg.resume_samples:
+        if self.mode == Mode.HOLD and self._fresh >= cfg.resume_samples:
             log.info("HOLD -> TRACK after %d fresh samples", self._fresh)
-            self._mode, self._reason = Mode.TRACK, "tracking"
-        return self._mode
+            self.mode, self.reason = Mode.TRACK, "tracking"
+        return self.mode
