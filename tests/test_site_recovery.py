@@ -11,7 +11,7 @@ from site_support import T0, Rig
 
 from robot_site.config import SiteConfig
 from robot_site.intake.link import MAX_PENDING_RECOVERIES, HandLink
-from shared.messages import EStop, Mode
+from shared.messages import EStop, Mode, Rejection
 
 P0 = np.array([0.0, 0.0, 0.8])
 
@@ -82,6 +82,8 @@ def test_a_request_outside_fault_changes_nothing_and_an_estop_engaged_in_fault_h
 def test_the_link_admits_recovery_requests_as_e_stops_of_their_source():
     now = [T0]
     link = HandLink(None, clock=lambda: now[0])
+    assert link.receive_recovery(b"\x93not an e-stop") is False  # dropped and counted
+    assert link.rejected_by_reason[Rejection.INVALID] == 1
     assert link.receive_recovery(_request(T0 - 10.0).encode()) is False  # stale: refused
     assert link.take_recovery() is None
     assert link.receive_recovery(_request(T0, seq=5).encode())
