@@ -96,3 +96,20 @@ def test_the_link_admits_recovery_requests_as_e_stops_of_their_source():
     for seq in range(7, 8 + MAX_PENDING_RECOVERIES):
         assert link.receive_recovery(_request(T0 + seq * 1e-3, seq=seq).encode())
     assert link.counters()["dropped_recoveries"] == 1
+
+
+def test_recovery_is_refused_while_the_measured_joints_are_outside_the_limits():
+    rig = Rig(camera=False)
+    rig.run(0.3, lambda t: P0)
+    d, inside = rig.driver, rig.driver.q.copy()
+    d.command(d.q + 0.5, np.zeros(rig.model.n), False)
+    assert rig.step().mode == Mode.FAULT
+    d.q = inside.copy()
+    d.q[0] = rig.model.q_max[0] + 0.01  # the arm pushed past its limit while faulted
+    out = rig.step(recover=_request(rig.now))
+    assert out.mode == Mode.FAULT and "outside the joint limits" in out.reason
+    d.q = inside  # moved back inside
+    assert rig.step(recover=_request(rig.now, seq=2)).mode == Mode.HOLD
+    rig.run(2.0, lambda t: P0 + np.array([0.0, 0.1 * t, 0.0]))
+    assert rig.controller.mode == Mode.TRACK and d.violations == 1  # every command since within the limits
+    assert rig.controller.refused_recoveries == 1 and rig.controller.recoveries == 1

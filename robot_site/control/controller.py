@@ -204,12 +204,13 @@ class SiteController:
             return wd.mode
         request, self._recovery = self._recovery, None
         why = driver.fault()
-        q, _ = driver.read_joints()
-        if why is None and not self.model.within_limits(q):
-            why = f"the measured joints {np.round(q, 4).tolist()} rad are outside the limits"
         if why is not None:
             return self._refuse(request, why)
-        self.trajectory.reset(q)  # at rest at the measured joints: the limit guard too
+        q, _ = driver.read_joints()
+        try:
+            self.trajectory.reset(q)  # at rest at the measured joints: the limit guard too
+        except ValueError as exc:  # the measured joints outside the limits
+            return self._refuse(request, str(exc))
         self._q_cmd = self.trajectory.output.position
         self.virtual.restart(self.model.fk(q))
         self.mapping.reset()

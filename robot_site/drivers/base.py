@@ -9,8 +9,8 @@ exactly this of it:
 * ``fault() -> str | None``: why the arm cannot move (None when it can); the controller latches
   FAULT on it;
 * ``recover() -> str | None``: begin clearing the fault on an authorised request (the site in
-  FAULT; nothing to clear gives None): why it cannot while the cause remains, or None when
-  clearing is done or under way; ``recovering`` is true while it is under way, and then
+  FAULT, whether the driver's or the site's own): why it cannot while the cause remains, or None
+  when clearing is done or under way; ``recovering`` is true while it is under way, and then
   ``fault()`` says how it ended (None: cleared, the arm at rest at its measured joints, its limit
   check restarted there);
 * ``close()``;

@@ -229,7 +229,10 @@ class FrankaDriver:
         return self._recovery_deadline is not None
 
     def recover(self) -> str | None:
-        if self._fault is None or self.recovering:
+        if self.recovering:
+            return None
+        if self._fault is None:  # the site's own fault: start again where the arm is
+            self._restart_at(self.read_joints()[0])
             return None
         if not self._bridge_failed and (not self._arm.alive() or self._arm.receive() is not None):
             self._bridge_failed = True  # it ended (or said why it ends) after the fault
@@ -273,7 +276,8 @@ class FrankaDriver:
         """Clear the fault: the arm at rest at its measured joints ``q``, the limit guard from there."""
         self._send_target(q)
         self._guard.reset(q)
-        log.warning("FR3: recovered from %r at joints %s deg", self._fault, np.round(np.degrees(q), 2).tolist())
+        log.warning("FR3: restarted at joints %s deg%s", np.round(np.degrees(q), 2).tolist(),
+                    f" (the fault was: {self._fault})" if self._fault else "")
         self._fault = None
 
     def close(self, grace_s: float = 1.0) -> None:

@@ -96,10 +96,9 @@ class SimDriver:
     def recover(self) -> str | None:
         if self._drill_fault:
             return "the simulated drive's fault (drill) remains"
-        if self._fault is not None:
-            self._fault = None
-            self.dq = np.zeros(self.model.n)  # it stopped where it was: at rest there
-            self._guard.reset(self.q)
+        self._fault = None
+        self.dq = np.zeros(self.model.n)  # it stopped where it was: at rest there
+        self._guard.reset(self.q)
         return None
 
     def close(self) -> None:
