@@ -63,6 +63,21 @@ def site(tmp_path):
             rig.close()
 
 
+@pytest.fixture
+def loaded_site(tmp_path):
+    """As ``site``, with the state timeout of the process tests (0.3 s), so that franky-sim paused
+    by a loaded host is not a FAULT of its own while the recovery is judged."""
+    from experiment.franka_sim import FrankySim
+    from tests.franka_support import RealTimeSite
+
+    with FrankySim(log_file=tmp_path / "sim.log") as sim:
+        rig = RealTimeSite(sim, state_timeout_s=0.3)
+        try:
+            yield rig
+        finally:
+            rig.close()
+
+
 def _track(site) -> None:
     from tests.franka_support import circle
 
@@ -117,9 +132,10 @@ def _recovery_request() -> EStop:
 
 @pytest.mark.slow
 @needs_sim
-def test_a_killed_bridge_is_recovered_on_request_from_the_measured_joints_with_no_step_beyond_the_limits(site):
+def test_a_killed_bridge_is_recovered_on_request_from_the_measured_joints_with_no_step_beyond_the_limits(loaded_site):
     from tests.franka_support import circle
 
+    site = loaded_site
     _track(site)
     old_bridge = site.driver._arm.process
     old_bridge.kill()
@@ -145,7 +161,7 @@ def test_a_killed_bridge_is_recovered_on_request_from_the_measured_joints_with_n
     steps = np.abs(np.diff([q for _, _, c, q, *_ in after if c], axis=0)).max(axis=0)
     assert np.all(steps <= site.model.dq_max / 500.0 * (1 + 1e-6)), steps  # never a step beyond the limits
     assert site.driver.violations == 0 and site.controller.recoveries == 1
-    assert cycles.max() < site.driver.config.state_timeout_s  # the restart never waited in the loop
+    assert cycles.max() < 0.08  # the restart never waited in the loop (as long as the default state timeout)
 
 
 @pytest.mark.slow
