@@ -378,6 +378,9 @@ class SafetyConfig:
     tool_table_stop_margin_m: float = 0.003
     #: the damper acts this far beyond a pair's stop margin (m): room to brake from the arm's speed
     slowdown_margin_m: float = 0.10
+    #: the fastest a held object may descend onto the table it is set down on (m/s): the one
+    #: contact allowed, slowing to rest at contact (:mod:`robot_site.safety.set_down`)
+    set_down_speed_m_s: float = 0.02
     #: radius of the capsules round a DH arm's links (m; a URDF has its own collision geometry)
     link_radius_m: float = 0.05
     #: the tool's bounding box on the TCP frame (m): full edge lengths, and its centre's offset
@@ -404,7 +407,7 @@ class SafetyConfig:
 
     def validate(self) -> None:
         require_positive(self, "self_stop_margin_m", "scene_stop_margin_m", "tool_table_stop_margin_m",
-                         "slowdown_margin_m", "link_radius_m")
+                         "slowdown_margin_m", "link_radius_m", "set_down_speed_m_s")
         for key in ("tool_box_m", "held_box_m"):
             if len(getattr(self, key)) != 3 or not all(s > 0 for s in getattr(self, key)):
                 raise ValueError(f"{key}: expected [x, y, z] > 0 in metres")

@@ -63,6 +63,7 @@ import quadprog
 from robot_site.config import ControlConfig, IKConfig, SafetyConfig
 from robot_site.kinematics.model import RobotModel
 from robot_site.safety.collision import CollisionModel
+from robot_site.safety.set_down import SetDown
 from shared.messages import SlowDown
 
 log = logging.getLogger(__name__)
@@ -143,11 +144,16 @@ class VelocityDamper:
         linear = self.gain_1_s * clearance_m
         return np.where(clearance_m >= 0.0, np.minimum(linear, braking), linear)
 
-    def limit(self, J: np.ndarray, dq_d: np.ndarray, clearance_m: np.ndarray, rate_rows: np.ndarray) -> np.ndarray:
+    def limit(self, J: np.ndarray, dq_d: np.ndarray, clearance_m: np.ndarray, rate_rows: np.ndarray,
+              set_down: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """``set_down``: the held object's rate rows over the table and their descent bounds v(h)
+        (m/s; :mod:`robot_site.safety.set_down`), more bounds ``j q̇ ≥ −v``."""
         self.active = self.infeasible = False
-        if not len(clearance_m):
+        if not len(clearance_m) and set_down is None:
             return dq_d
         lower = -self.closing_speed_bound(clearance_m - BRAKING_ALLOWANCE_M, rate_rows)
+        if set_down is not None:
+            rate_rows, lower = np.vstack([rate_rows, set_down[0]]), np.append(lower, -set_down[1])
         if np.all(rate_rows @ dq_d >= lower):
             return dq_d
         self.active = True
@@ -183,6 +189,8 @@ class MotionSafety:
         self.collision = CollisionModel(model, config) if config.collision else None
         self.singularity = SingularitySlowDown(model, config)
         self.damper = VelocityDamper(model, ik)
+        self.model = model
+        self.set_down = SetDown(config.held_box_m, model.cell.table_z_m, config.set_down_speed_m_s, ik.gain_1_s)
         self._zero = np.zeros(model.n)
         self._warned_infeasible = False
 
@@ -204,7 +212,13 @@ class MotionSafety:
         if self.collision is not None:
             near = self.collision.update(q, holding, self.config.slowdown_margin_m)
             min_distance_m, closest_pair = near.min_distance_m, near.closest_pair
-            dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows)
+            set_down = None
+            if holding:  # the held object may touch the table, slowly (set_down)
+                heights_m, rows = self.set_down.rows(self.model.fk(q), J)
+                near_table = heights_m < self.config.slowdown_margin_m
+                if near_table.any():
+                    set_down = (rows[near_table], self.set_down.bound(heights_m[near_table]))
+            dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows, set_down)
             if self.damper.active:
                 slowed.append(SlowDown.COLLISION)
                 holds_back = True

@@ -1,0 +1,51 @@
+"""Setting a held object down: the one contact with the cell the safety stage allows, and how fast.
+
+A pick-and-place ends with the held object standing on the table, so the collision model leaves
+the held object–table pair out (:mod:`robot_site.safety.collision`); MoveIt does the same by
+letting an attached object touch its support surface (its ``touch_links``). That pair gets this
+rule instead, so that the object may touch the table but not be slammed onto it: with ``h`` the
+height (m) of the held box's lowest corner above the table top, its rate ``ḣ = j q̇`` (the row
+``j`` from the TCP Jacobian: ``ḣ = v_z + ω_x r_y − ω_y r_x`` for the corner at ``r`` from the TCP,
+base frame), the velocity damper (:mod:`robot_site.safety.motion_safety`) bounds the descent
+of every corner within ``slowdown_margin_m`` of the table by
+
+    −ḣ ≤ v(h) = min(set_down_speed_m_s,  k_p · max(h + SET_DOWN_PRESS_M, 0))
+
+``set_down_speed_m_s`` (:class:`~robot_site.config.SafetyConfig`) is the fastest a held object
+meets the table; ``k_p`` the IK's gain (``ik.gain_1_s``), so the descent slows to rest at contact
+with the IK's own time constant, as every other pair reaches its stop margin. The bound reaches
+zero :data:`SET_DOWN_PRESS_M` below the contact, so that the object does touch in a finite
+time; nothing forces it up again (``v ≥ 0``): lifting is always free. The tool (the fingers)
+keeps its own stop margin over the table, and every other pair its own, whatever is held.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: the set-down bound reaches zero this far below the held box's contact with the table (m): the
+#: object touches in a finite time, and the arm presses it on at most this far through the grasp
+SET_DOWN_PRESS_M = 0.001
+
+
+class SetDown:
+    """``rows(pose, J) -> (h, j)``: the held box's corners over the table and their rate rows;
+    ``bound(h) -> v(h)`` (module docstring). Every corner is bounded, so that tilting the box
+    cannot bring another corner down faster than the one that was lowest."""
+
+    def __init__(self, held_box_m, table_z_m: float, speed_m_s: float, gain_1_s: float):
+        half = 0.5 * np.asarray(held_box_m, float)
+        self._corners = np.array(np.meshgrid(*([-h, h] for h in half))).reshape(3, -1)  # (3, 8), TCP frame
+        self.table_z_m, self.speed_m_s, self.gain_1_s = table_z_m, speed_m_s, gain_1_s
+
+    def rows(self, pose: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Heights (8,; m) of the held box's corners over the table at the TCP ``pose`` (4×4, base
+        frame), and their rate rows (8 × n; m/rad) from the TCP Jacobian ``J`` (6×n, base-aligned,
+        linear first)."""
+        r = pose[:3, :3] @ self._corners
+        heights = pose[2, 3] + r[2] - self.table_z_m
+        return heights, J[2] + np.outer(r[1], J[3]) - np.outer(r[0], J[4])
+
+    def bound(self, heights_m: np.ndarray) -> np.ndarray:
+        """v(h) (m/s) per corner: the fastest it may descend onto the table at height ``h``."""
+        return np.minimum(self.speed_m_s, self.gain_1_s * np.maximum(heights_m + SET_DOWN_PRESS_M, 0.0))
