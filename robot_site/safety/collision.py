@@ -35,7 +35,8 @@ object's pairs. With the cell: a link pairs with the table unless no joint but v
 moves it (its height then never changes: the base, a pedestal, the first link of an arm turning
 about the vertical), and with an obstacle unless no joint moves it; the tool pairs with the
 table and every obstacle. The held object pairs with the obstacles but not with the table:
-setting it down on the table is the task, and a box resting on the table is in contact. Each
+setting it down on the table is the task, and a box resting on the table is in contact; how fast
+it may meet the table is :mod:`robot_site.safety.set_down`'s rule. Each
 pair has a :class:`PairKind` and that kind's stop margin.
 
 **Distance and its rate.** Coal's GJK (Gilbert, Johnson & Keerthi 1988) for separated convex

@@ -36,7 +36,9 @@ the joints, at half their deceleration limits, can stop the pair closing, so the
 is always one the arm can brake to zero before the stop margin (the other half is the jerk-
 limited ramp's margin, as the IK's approach braking). Inside the stop margin (c < 0) the bound
 is positive: the pair must open. The bound acts on ``c`` less :data:`BRAKING_ALLOWANCE_M`, so
-that what Ruckig lags it by stays outside the stop margin. When ``q̇_d`` meets every bound it passes unchanged; otherwise
+that what Ruckig lags it by stays outside the stop margin. While holding, the held object's
+corners over the table get the set-down bounds of :mod:`robot_site.safety.set_down` (it may
+touch, at most at ``set_down_speed_m_s``) beside the pairs' bounds. When ``q̇_d`` meets every bound it passes unchanged; otherwise
 the quadratic programme
 
     min ½ (q̇ − q̇_d)ᵀ (JᵀJ + ε I) (q̇ − q̇_d)    subject to the bounds
