@@ -378,8 +378,8 @@ class SafetyConfig:
     tool_table_stop_margin_m: float = 0.003
     #: the damper acts this far beyond a pair's stop margin (m): room to brake from the arm's speed
     slowdown_margin_m: float = 0.10
-    #: the fastest a held object may descend onto the table it is set down on (m/s): the one
-    #: contact allowed, slowing to rest at contact (:mod:`robot_site.safety.set_down`)
+    #: the fastest a held object may meet the table it is set down on (m/s): the one contact
+    #: allowed; the descent slows to it over the last centimetres (:mod:`robot_site.safety.set_down`)
     set_down_speed_m_s: float = 0.02
     #: radius of the capsules round a DH arm's links (m; a URDF has its own collision geometry)
     link_radius_m: float = 0.05

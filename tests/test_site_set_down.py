@@ -1,5 +1,5 @@
 """Setting a held object down (robot_site/safety/set_down.py): the held object may touch the table,
-no faster than ``safety.set_down_speed_m_s``, and comes to rest at contact; lifting is free, and
+no faster than ``safety.set_down_speed_m_s``, and comes to rest there; lifting is free, and
 with nothing held the tool keeps its own stop margin. In process, on the GRB3016: the safety
 stage's output integrated as the arm would follow it."""
 
@@ -62,12 +62,16 @@ def test_the_rate_rows_are_the_corners_rates(site):
 
 
 def test_a_held_object_is_set_down_slowly_and_rests_on_the_table(site):
-    config, model, _ = site
-    box = config.safety.held_box_m
-    bottom, _ = _descend(site, _posture(model, 0.05, box), 0.3, holding=True, seconds=5.0)
+    """Asked down at 0.3 m/s from 5 cm: it comes down fast, meets the table no faster than the
+    set-down speed, touches and stops within the press allowance."""
+    config, model, safety = site
+    box, speed = config.safety.held_box_m, config.safety.set_down_speed_m_s
+    bottom, _ = _descend(site, _posture(model, 0.05, box), 0.3, holding=True, seconds=2.0)
     descent_m_s = -np.diff(bottom) / DT_S
-    assert descent_m_s.max() <= config.safety.set_down_speed_m_s * (1 + 1e-4)  # one 2 ms Euler step: 2e-5
-    assert descent_m_s[:10].min() > 0.9 * config.safety.set_down_speed_m_s  # far up it goes at the bound
+    bound = safety.set_down.bound(bottom[:-1])
+    assert np.all(descent_m_s <= bound * (1 + 1e-3) + 1e-6)  # one 2 ms Euler step of the linearised rate
+    assert descent_m_s[:10].min() > 0.2  # far above the table it is not slowed
+    assert descent_m_s[np.flatnonzero(bottom[:-1] <= 0.0)].max() <= speed * (1 + 1e-3)  # touches slowly
     assert bottom[-1] <= 0.0  # it touches the table ...
     assert bottom.min() >= -SET_DOWN_PRESS_M  # ... and is never pressed on further than the allowance
     assert descent_m_s[-50:].max() < 1e-4  # at rest

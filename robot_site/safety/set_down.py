@@ -9,13 +9,15 @@ height (m) of the held box's lowest corner above the table top, its rate ``ḣ =
 base frame), the velocity damper (:mod:`robot_site.safety.motion_safety`) bounds the descent
 of every corner within ``slowdown_margin_m`` of the table by
 
-    −ḣ ≤ v(h) = min(set_down_speed_m_s,  k_p · max(h + SET_DOWN_PRESS_M, 0))
+    −ḣ ≤ v(h) = v_s + k_p h                          (h ≥ 0)
+    −ḣ ≤ v(h) = v_s · max(1 + h / SET_DOWN_PRESS_M, 0)   (h < 0)
 
-``set_down_speed_m_s`` (:class:`~robot_site.config.SafetyConfig`) is the fastest a held object
-meets the table; ``k_p`` the IK's gain (``ik.gain_1_s``), so the descent slows to rest at contact
-with the IK's own time constant, as every other pair reaches its stop margin. The bound reaches
-zero :data:`SET_DOWN_PRESS_M` below the contact, so that the object does touch in a finite
-time; nothing forces it up again (``v ≥ 0``): lifting is always free. The tool (the fingers)
+``v_s = set_down_speed_m_s`` (:class:`~robot_site.config.SafetyConfig`) is the fastest a held
+object meets the table; ``k_p`` the IK's gain (``ik.gain_1_s``), so above the table the descent
+slows toward ``v_s`` with the IK's own time constant, as every other pair approaches its stop
+margin, and only the last ``(v − v_s)/k_p`` of it is slowed (a 0.1 m/s descent: the last 16 mm).
+After contact the bound falls to zero :data:`SET_DOWN_PRESS_M` further down, so that the object
+does touch and the arm then stops; nothing forces it up again (``v ≥ 0``): lifting is always free. The tool (the fingers)
 keeps its own stop margin over the table, and every other pair its own, whatever is held.
 """
 
@@ -23,8 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-#: the set-down bound reaches zero this far below the held box's contact with the table (m): the
-#: object touches in a finite time, and the arm presses it on at most this far through the grasp
+#: the set-down bound falls from ``set_down_speed_m_s`` at the held box's contact with the table
+#: to zero this far below it (m): the arm presses the object on at most this far through the grasp
 SET_DOWN_PRESS_M = 0.001
 
 
@@ -48,4 +50,6 @@ class SetDown:
 
     def bound(self, heights_m: np.ndarray) -> np.ndarray:
         """v(h) (m/s) per corner: the fastest it may descend onto the table at height ``h``."""
-        return np.minimum(self.speed_m_s, self.gain_1_s * np.maximum(heights_m + SET_DOWN_PRESS_M, 0.0))
+        above = self.speed_m_s + self.gain_1_s * heights_m
+        pressed = self.speed_m_s * np.maximum(1.0 + heights_m / SET_DOWN_PRESS_M, 0.0)
+        return np.where(heights_m >= 0.0, above, pressed)
