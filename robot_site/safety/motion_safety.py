@@ -36,7 +36,9 @@ the joints, at half their deceleration limits, can stop the pair closing, so the
 is always one the arm can brake to zero before the stop margin (the other half is the jerk-
 limited ramp's margin, as the IK's approach braking). Inside the stop margin (c < 0) the bound
 is positive: the pair must open. The bound acts on ``c`` less :data:`BRAKING_ALLOWANCE_M`, so
-that what Ruckig lags it by stays outside the stop margin. When ``q̇_d`` meets every bound it passes unchanged; otherwise
+that what Ruckig lags it by stays outside the stop margin. While holding, the held object's
+corners over the table get the set-down bounds of :mod:`robot_site.safety.set_down` (it may
+touch, at most at ``set_down_speed_m_s``) beside the pairs' bounds. When ``q̇_d`` meets every bound it passes unchanged; otherwise
 the quadratic programme
 
     min ½ (q̇ − q̇_d)ᵀ (JᵀJ + ε I) (q̇ − q̇_d)    subject to the bounds
@@ -63,6 +65,7 @@ import quadprog
 from robot_site.config import ControlConfig, IKConfig, SafetyConfig
 from robot_site.kinematics.model import RobotModel
 from robot_site.safety.collision import CollisionModel
+from robot_site.safety.set_down import SetDown
 from shared.messages import SlowDown
 
 log = logging.getLogger(__name__)
@@ -144,11 +147,16 @@ class VelocityDamper:
         decel = np.divide(square, worst, out=np.zeros_like(square), where=worst > 0.0)  # m/s²
         return np.minimum(self.gain_1_s * clearance_m, np.sqrt(2.0 * decel * np.maximum(clearance_m, 0.0)))
 
-    def limit(self, J: np.ndarray, dq_d: np.ndarray, clearance_m: np.ndarray, rate_rows: np.ndarray) -> np.ndarray:
+    def limit(self, J: np.ndarray, dq_d: np.ndarray, clearance_m: np.ndarray, rate_rows: np.ndarray,
+              set_down: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """``set_down``: the held object's rate rows over the table and their descent bounds v(h)
+        (m/s; :mod:`robot_site.safety.set_down`), more bounds ``j q̇ ≥ −v``."""
         self.active = self.infeasible = False
-        if not len(clearance_m):
+        if not len(clearance_m) and set_down is None:
             return dq_d
         lower = -self.closing_speed_bound(clearance_m - BRAKING_ALLOWANCE_M, rate_rows)
+        if set_down is not None:
+            rate_rows, lower = np.vstack([rate_rows, set_down[0]]), np.append(lower, -set_down[1])
         if np.all(rate_rows @ dq_d >= lower):
             return dq_d
         self.active = True
@@ -184,6 +192,8 @@ class MotionSafety:
         self.collision = CollisionModel(model, config) if config.collision else None
         self.singularity = SingularitySlowDown(model, config)
         self.damper = VelocityDamper(model, ik)
+        self.model = model
+        self.set_down = SetDown(config.held_box_m, model.cell.table_z_m, config.set_down_speed_m_s, ik.gain_1_s)
         self._zero = np.zeros(model.n)
         self._warned_infeasible = False
 
@@ -205,7 +215,13 @@ class MotionSafety:
         if self.collision is not None:
             near = self.collision.update(q, holding, self.config.slowdown_margin_m)
             min_distance_m, closest_pair = near.min_distance_m, near.closest_pair
-            dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows)
+            set_down = None
+            if holding:  # the held object may touch the table, slowly (set_down)
+                heights_m, rows = self.set_down.rows(self.model.fk(q), J)
+                near_table = heights_m < self.config.slowdown_margin_m
+                if near_table.any():
+                    set_down = (rows[near_table], self.set_down.bound(heights_m[near_table]))
+            dq_d = self.damper.limit(J, dq_d, near.clearance_m, near.rate_rows, set_down)
             if self.damper.active:
                 slowed.append(SlowDown.COLLISION)
                 holds_back = True

@@ -1,0 +1,55 @@
+"""Setting a held object down: the one contact with the cell the safety stage allows, and how fast.
+
+A pick-and-place ends with the held object standing on the table, so the collision model leaves
+the held object–table pair out (:mod:`robot_site.safety.collision`); MoveIt does the same by
+letting an attached object touch its support surface (its ``touch_links``). That pair gets this
+rule instead, so that the object may touch the table but not be slammed onto it: with ``h`` the
+height (m) of the held box's lowest corner above the table top, its rate ``ḣ = j q̇`` (the row
+``j`` from the TCP Jacobian: ``ḣ = v_z + ω_x r_y − ω_y r_x`` for the corner at ``r`` from the TCP,
+base frame), the velocity damper (:mod:`robot_site.safety.motion_safety`) bounds the descent
+of every corner within ``slowdown_margin_m`` of the table by
+
+    −ḣ ≤ v(h) = v_s + k_p h                          (h ≥ 0)
+    −ḣ ≤ v(h) = v_s · max(1 + h / SET_DOWN_PRESS_M, 0)   (h < 0)
+
+``v_s = set_down_speed_m_s`` (:class:`~robot_site.config.SafetyConfig`) is the fastest a held
+object meets the table; ``k_p`` the IK's gain (``ik.gain_1_s``), so above the table the descent
+slows toward ``v_s`` with the IK's own time constant, as every other pair approaches its stop
+margin, and only the last ``(v − v_s)/k_p`` of it is slowed (a 0.1 m/s descent: the last 16 mm).
+After contact the bound falls to zero :data:`SET_DOWN_PRESS_M` further down, so that the object
+does touch and the arm then stops; nothing forces it up again (``v ≥ 0``): lifting is always free. The tool (the fingers)
+keeps its own stop margin over the table, and every other pair its own, whatever is held.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: the set-down bound falls from ``set_down_speed_m_s`` at the held box's contact with the table
+#: to zero this far below it (m): the arm presses the object on at most this far through the grasp
+SET_DOWN_PRESS_M = 0.001
+
+
+class SetDown:
+    """``rows(pose, J) -> (h, j)``: the held box's corners over the table and their rate rows;
+    ``bound(h) -> v(h)`` (module docstring). Every corner is bounded, so that tilting the box
+    cannot bring another corner down faster than the one that was lowest."""
+
+    def __init__(self, held_box_m, table_z_m: float, speed_m_s: float, gain_1_s: float):
+        half = 0.5 * np.asarray(held_box_m, float)
+        self._corners = np.array(np.meshgrid(*([-h, h] for h in half))).reshape(3, -1)  # (3, 8), TCP frame
+        self.table_z_m, self.speed_m_s, self.gain_1_s = table_z_m, speed_m_s, gain_1_s
+
+    def rows(self, pose: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Heights (8,; m) of the held box's corners over the table at the TCP ``pose`` (4×4, base
+        frame), and their rate rows (8 × n; m/rad) from the TCP Jacobian ``J`` (6×n, base-aligned,
+        linear first)."""
+        r = pose[:3, :3] @ self._corners
+        heights = pose[2, 3] + r[2] - self.table_z_m
+        return heights, J[2] + np.outer(r[1], J[3]) - np.outer(r[0], J[4])
+
+    def bound(self, heights_m: np.ndarray) -> np.ndarray:
+        """v(h) (m/s) per corner: the fastest it may descend onto the table at height ``h``."""
+        above = self.speed_m_s + self.gain_1_s * heights_m
+        pressed = self.speed_m_s * np.maximum(1.0 + heights_m / SET_DOWN_PRESS_M, 0.0)
+        return np.where(heights_m >= 0.0, above, pressed)
