@@ -1,6 +1,7 @@
 # Two commands for a fresh machine (see README):
 #   make demo   -- the main job: router, site and station as separate processes, the experiment
-#   make test   -- the test suite
+#   make test   -- the test suite (the 25 slowest tests listed at the end)
+#   make test-seeds -- the experiment on the test seeds 1-20: docs/test-seeds/ and the README's table
 # Both create .venv and install what they need (Debian packages too, when run as root).
 
 PY      ?= python3
@@ -9,7 +10,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 APT_PKGS := libfreenect0.5 iproute2 chromium chromium-driver libegl1 libegl-mesa0 libgl1-mesa-dri
 
-.PHONY: demo test system-deps install clean
+.PHONY: demo test test-seeds system-deps install clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -33,7 +34,10 @@ demo: system-deps $(STAMP)
 	$(BIN)/hmi-demo --out out/demo
 
 test: system-deps $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=25
+
+test-seeds: $(STAMP)
+	$(BIN)/hmi-test-seeds --readme README.md
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -2,12 +2,14 @@
 
 By default the distributed run: for each trial, a router, the robot site and the operator
 station start as separate processes on loopback, and the simulated operator does the task
-through the whole pipeline. ``--lockstep`` runs the same code in one process on a simulated
+through the whole pipeline; three seeds of AMT and of position control (the paper's baseline),
+so that AMT's time over position control's comes with a paired interval (``experiment.report``),
+and the machine's load beside the times (the site's missed deadlines, the station's frame rate). ``--lockstep`` runs the same code in one process on a simulated
 clock (deterministic, faster than real time). Results go to ``--out``: ``results.json``,
 figures like the paper's Fig. 7 and Fig. 8 and Table 2, the process logs and, for a distributed
 run, an MCAP recording of each trial (``<mapping>-<seed>.mcap``, see ``hmi-record``: open it in
-Foxglove, or drive a site with ``hmi-replay``); a table of means beside the paper's is printed at
-the end.
+Foxglove, or drive a site with ``hmi-replay``); a table of means beside the paper's and the
+comparison in words are printed at the end.
 """
 
 from __future__ import annotations
@@ -24,14 +26,18 @@ from shared.logs import setup_logging
 
 log = logging.getLogger("hmi.demo")
 
+#: the --mapping choices that run several methods
+GROUPS = {"paper": ["amt", "position"], "both": ["amt", "direct"], "all": list(trial.MAPPINGS)}
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hmi-demo", description=__doc__.split("\n\n")[0],
                                 epilog="Example: hmi-demo --lockstep --trials 5 --mapping all --out out/exp")
-    p.add_argument("--trials", type=int, default=1, help="trials per method (default 1)")
-    p.add_argument("--mapping", choices=[*trial.MAPPINGS, "both", "all"], default="all",
-                   help="amt, direct (velocity, scale 1), position (the paper's baseline), both (amt and direct) "
-                   "or all three (the default: the paper's comparison and direct mapping)")
+    p.add_argument("--trials", type=int, default=3,
+                   help="trials (seeds) per method (default 3; one trial gives no interval)")
+    p.add_argument("--mapping", choices=[*trial.MAPPINGS, *GROUPS], default="paper",
+                   help="amt, direct (velocity, scale 1), position (the paper's baseline), paper (amt and "
+                   "position: the default), both (amt and direct) or all three")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default out/demo)")
     p.add_argument("--lockstep", action="store_true",
                    help="one process, simulated clock, deterministic (default: separate processes, real time)")
@@ -58,10 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         parser.error(f"--out {args.out}: {exc.strerror}")
     setup_logging(args.log_level)
-    mappings = {"both": ["amt", "direct"], "all": list(trial.MAPPINGS)}.get(args.mapping, [args.mapping])
+    mappings = GROUPS.get(args.mapping, [args.mapping])
     runner = "lockstep" if args.lockstep else "distributed"
     results, recordings = [], []
-    args.out.mkdir(parents=True, exist_ok=True)
     start, start_cpu = time.perf_counter(), time.process_time()
     for i in range(args.trials):
         for mapping in mappings:
@@ -78,14 +83,18 @@ def main(argv: list[str] | None = None) -> int:
                 r = distributed.run_trial(mapping, seed, args.out / "logs", max_time_s=args.max_trial_s,
                                           world=args.world, mcap=recording)
                 recordings.append(recording.name)
-            log.info("  %s: x %.2f mm, y %.2f mm, rotation %.2f deg, %.1f s, %d corrections%s",
+            load = "" if r.load is None else (f"; load: site missed {r.load['site_deadline_miss_pct']:.1f} % of "
+                                              f"its deadlines, station {r.load['station_fps']:.1f} fps")
+            log.info("  %s: x %.2f mm, y %.2f mm, rotation %.2f deg, %.1f s, %d corrections%s%s",
                      mapping, r.error_x_mm, r.error_y_mm, r.error_rotation_deg, r.time_s, r.corrections,
-                     "" if r.completed else " (NOT COMPLETED)")
+                     "" if r.completed else " (NOT COMPLETED)", load)
             results.append(r)
     run_time_s, cpu_time_s = time.perf_counter() - start, time.process_time() - start_cpu
-    summary = report.write(results, args.out, extra={"runner": runner, "world": args.world, "seed": args.seed,
-                                                      "run_time_s": round(run_time_s, 1),
-                                                      "cpu_time_s": round(cpu_time_s, 1), "recordings": recordings})
+    command = " ".join(["hmi-demo", *(sys.argv[1:] if argv is None else argv)])
+    summary = report.write(results, args.out, extra={
+        "runner": runner, "world": args.world, "seeds": [args.seed + i for i in range(args.trials)],
+        "command": command, "run_time_s": round(run_time_s, 1), "cpu_time_s": round(cpu_time_s, 1),
+        "recordings": recordings})
     print(report.table(summary))
     print(f"{len(results)} trials ({runner}, {args.world} world) in {run_time_s:.1f} s of wall-clock time, "
           f"{cpu_time_s:.1f} s of this process's CPU time")

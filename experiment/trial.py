@@ -91,6 +91,10 @@ class TrialResult:
     phase_time_s: dict[str, float]
     scale_fraction: dict[str, float]
     trace: Trace
+    #: how loaded the machine was in a real-time trial: ``site_overruns`` (control cycles that
+    #: missed their deadline), ``site_deadline_miss_pct`` (of the cycles due in the trial's time),
+    #: ``station_fps`` (hand samples, one per camera frame, a second); None in lock-step
+    load: dict[str, float] | None = None
 
     def summary(self) -> dict:
         d = asdict(self)
@@ -106,7 +110,7 @@ def phase_times(phase_start_s: dict[str, float], end_s: float) -> dict[str, floa
 
 
 def result(mapping: str, seed: int, runner: str, completed: bool, time_s: float, final_scene: SceneState,
-           log: OperatorLog, trace: Trace) -> TrialResult:
+           log: OperatorLog, trace: Trace, load: dict[str, float] | None = None) -> TrialResult:
     err = placement_error(final_scene)
     if not final_scene.grasped and log.phase_start_s.get("release") is None:
         completed = False  # the block was never placed
@@ -118,5 +122,5 @@ def result(mapping: str, seed: int, runner: str, completed: bool, time_s: float,
         clutches=sum(log.clutches.values()), gave_up=list(log.gave_up),
         phase_start_s={k: round(v, 3) for k, v in log.phase_start_s.items()},
         phase_time_s=phase_times(log.phase_start_s, time_s), scale_fraction=trace.scale_fraction(),
-        trace=trace,
+        trace=trace, load=load,
     )
