@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 
-from experiment import demo, distributed, lockstep
+from experiment import demo, distributed, lockstep, report
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_lockstep_trial_completes_and_is_deterministic():
@@ -52,6 +55,8 @@ def test_distributed_trial_through_router_site_and_station_processes(tmp_path):
     channels = {c.topic: counts.get(i, 0) for i, c in summary.channels.items()}
     assert channels["hmi/arm0/hand"] >= 30 * r.time_s * 0.5 and channels["hmi/arm0/scene"] >= 50 * r.time_s * 0.5
     assert channels["hmi/arm0/alive/station"] == 2 and channels["hmi/arm0/state"] > 0
+    # the load it ran under: the station's frame rate (of 30) and the site's missed deadlines
+    assert 0 < r.load["station_fps"] <= 31 and 0 <= r.load["site_deadline_miss_pct"] <= 100, r.load
 
 
 def test_demo_writes_report_and_figures(tmp_path, capsys):
@@ -63,7 +68,32 @@ def test_demo_writes_report_and_figures(tmp_path, capsys):
     assert doc["trials"][0]["trace"]["t_s"]
     for name in ("fig7_path.png", "fig7_series.png", "fig8_errors.png", "table2_times.png"):
         assert (tmp_path / name).stat().st_size > 5_000
-    assert "paper" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "paper" in out and "ONE trial per method" in out and "bootstrap interval" not in out
+    assert doc["summary"]["methods"]["direct"]["time_s_ci95"] is None
+
+
+def test_a_comparison_is_decided_only_by_an_interval_on_one_side_of_the_target():
+    assert report.verdict(None, 0.8) is report.Verdict.ONE_TRIAL
+    assert report.verdict([0.69, 0.80], 0.8) is report.Verdict.MET
+    assert report.verdict([0.69, 0.90], 0.8) is report.Verdict.UNDECIDED
+    assert report.verdict([0.81, 0.90], 0.8) is report.Verdict.NOT_MET
+
+
+def test_the_readme_table_is_the_test_seed_file():
+    """The README's test-seed table is what ``hmi-test-seeds`` makes of docs/test-seeds/results.json,
+    whose summary is what its trials give; docs/experiment.md quotes the same ratios."""
+    doc = json.loads((ROOT / "docs/test-seeds/results.json").read_text())
+    assert doc["command"] == "hmi-test-seeds" and len(doc["trials"]) == 60
+    summary = report.summarise([report.trial_from_dict(t) for t in doc["trials"]])
+    assert summary == doc["summary"]
+    readme = (ROOT / "README.md").read_text()
+    table = readme.split(report.TABLE_BEGIN + "\n")[1].split(report.TABLE_END)[0]
+    assert table == report.markdown_table(summary) == (ROOT / "docs/test-seeds/table.md").read_text()
+    experiment_doc = (ROOT / "docs/experiment.md").read_text()
+    for baseline in report.BASELINES:
+        ratio, (lo, hi) = summary[f"time_ratio_amt_to_{baseline}"], summary[f"time_ratio_amt_to_{baseline}_ci95"]
+        assert f"{ratio:.3f}, paired interval {lo:.2f}–{hi:.2f}" in experiment_doc, baseline
 
 
 def test_demo_refuses_bad_arguments(capsys):
