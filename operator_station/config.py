@@ -15,7 +15,7 @@ import numpy as np
 
 from operator_station.trackers.hands.config import HandsConfig
 from shared import keys
-from shared.config import require_positive
+from shared.config import require_choice, require_positive
 from shared.geometry import rpy_matrix
 
 FILTER_KINDS = ("pf", "kf", "none")
@@ -123,8 +123,7 @@ class TrackerConfig:
     epsilon_px: float = 1.0
 
     def validate(self) -> None:
-        if self.kind not in tuple(TrackerKind):
-            raise ValueError(f"kind: expected one of {', '.join(TrackerKind)}, got {self.kind!r}")
+        require_choice("kind", self.kind, TrackerKind)
         if not 4 <= self.hist_bins <= 180:
             raise ValueError(f"hist_bins: expected 4..180, got {self.hist_bins}")
         if self.min_area_px < 1 or self.search_margin_px < 0 or self.max_iterations < 1:

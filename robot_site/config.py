@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared import keys
-from shared.config import require_positive
+from shared.config import require_choice, require_positive
 from shared.geometry import CONSOLE_TO_BASE
 
 
@@ -121,8 +121,7 @@ class FrankaConfig:
     gripper_speed_m_s: float = 0.1
 
     def validate(self) -> None:
-        if self.realtime not in FRANKA_REALTIME:
-            raise ValueError(f"realtime: expected one of {', '.join(FRANKA_REALTIME)}, got {self.realtime!r}")
+        require_choice("realtime", self.realtime, FRANKA_REALTIME)
         require_positive(self, "connect_timeout_s", "state_timeout_s", "period_s", "grasp_force_n",
                          "open_width_m", "gripper_speed_m_s")
         if not 0.0 <= self.grasp_width_m <= self.open_width_m:
@@ -284,8 +283,7 @@ class EECameraConfig:
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def validate(self) -> None:
-        if self.source not in CAMERA_SOURCES:
-            raise ValueError(f"source: expected one of {', '.join(CAMERA_SOURCES)}, got {self.source!r}")
+        require_choice("source", self.source, CAMERA_SOURCES)
         require_positive(self, "rate_hz", "width_px", "height_px", "fx_px", "fy_px", "marker_size_m",
                          "min_marker_area_px")
 
@@ -302,8 +300,7 @@ class WorldConfig:
     drive_fault_after_s: float = 0.0
 
     def validate(self) -> None:
-        if self.kind not in WORLD_KINDS:
-            raise ValueError(f"kind: expected one of {', '.join(WORLD_KINDS)}, got {self.kind!r}")
+        require_choice("kind", self.kind, WORLD_KINDS)
         if not self.drive_fault_after_s >= 0:
             raise ValueError(f"drive_fault_after_s: {self.drive_fault_after_s} must be >= 0 (0: no drill)")
 

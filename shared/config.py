@@ -11,6 +11,7 @@ import dataclasses
 import tomllib
 import typing
 from pathlib import Path
+from collections.abc import Iterable
 from typing import Any, TypeVar
 
 import dacite
@@ -80,6 +81,14 @@ def require_positive(obj: Any, *names: str) -> None:
     for name in names:
         if not getattr(obj, name) > 0:
             raise ValueError(f"{name}: must be > 0, got {getattr(obj, name)}")
+
+
+def require_choice(name: str, value: Any, choices: Iterable[str]) -> None:
+    """For a dataclass's ``validate()``: raise ValueError naming field ``name`` if ``value`` is not
+    one of ``choices`` (an enum's members, or a tuple of names)."""
+    choices = tuple(choices)
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {', '.join(choices)}, got {value!r}")
 
 
 def _refuse_unknown_keys(cls: type, data: Any, origin: str, prefix: str = "") -> None:

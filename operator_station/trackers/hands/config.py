@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
-from shared.config import require_positive
+from shared.config import require_choice, require_positive
 
 
 class Handedness(StrEnum):
@@ -57,8 +57,7 @@ class HandsConfig:
     sigma_axial_m: float = 0.01
 
     def validate(self) -> None:
-        if self.hand not in tuple(Handedness):
-            raise ValueError(f"hand: expected one of {', '.join(Handedness)}, got {self.hand!r}")
+        require_choice("hand", self.hand, Handedness)
         for name in ("min_detection", "min_presence", "min_tracking"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: expected a score in [0, 1], got {getattr(self, name)}")
