@@ -19,12 +19,13 @@ limits come from the URDF, and a robot file without the DH columns overrides any
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
+from shared.config import require_positive
 from shared.geometry import rpy_matrix
 
 
@@ -84,6 +85,53 @@ class CellSpec:
 
 
 @dataclass
+class VelocityBoundSpec:
+    """Joint velocity limits that shrink near the position limits (rad, s; one value per joint),
+    Franka's form (libfranka ``computeUpperLimitsJointVelocity`` / ``computeLowerLimitsJointVelocity``,
+    "Limits for Franka Research 3")::
+
+        q̇_upper(q) = min(q̇_max, max(0, −offset + √(2·deceleration·(q_upper − q)))) − margin
+        q̇_lower(q) = max(−q̇_max, min(0, offset − √(2·deceleration·(q − q_lower)))) + margin
+
+    so a joint may move toward a position limit only as fast as it can still stop before it."""
+
+    offset_rad_s: list[float]
+    deceleration_rad_s2: list[float]
+    q_upper_rad: list[float]
+    q_lower_rad: list[float]
+    margin_rad_s: float = 0.0
+
+    def check_length(self, n: int) -> None:
+        for key in ("offset_rad_s", "deceleration_rad_s2", "q_upper_rad", "q_lower_rad"):
+            if len(getattr(self, key)) != n:
+                raise ValueError(f"joint_velocity_bound.{key}: expected {n} values, got {len(getattr(self, key))}")
+
+    def validate(self) -> None:
+        if not all(a > 0 for a in self.deceleration_rad_s2):
+            raise ValueError("joint_velocity_bound.deceleration_rad_s2: every value must be > 0")
+        if not all(o >= 0 for o in self.offset_rad_s) or not self.margin_rad_s >= 0:
+            raise ValueError("joint_velocity_bound: offset_rad_s and margin_rad_s must be >= 0")
+        if not all(lo < hi for lo, hi in zip(self.q_lower_rad, self.q_upper_rad)):
+            raise ValueError("joint_velocity_bound: q_lower_rad must be < q_upper_rad")
+
+
+@dataclass
+class CartesianLimitSpec:
+    """Limits of the TCP's motion: translation speed, acceleration, jerk (m, s) and rotation
+    speed, acceleration, jerk (rad, s), each on the norm of the vector."""
+
+    tcp_speed_m_s: float
+    tcp_acceleration_m_s2: float
+    tcp_jerk_m_s3: float
+    rotation_speed_rad_s: float
+    rotation_acceleration_rad_s2: float
+    rotation_jerk_rad_s3: float
+
+    def validate(self) -> None:
+        require_positive(self, *(f.name for f in fields(self)))
+
+
+@dataclass
 class RobotFile:
     """The TOML robot description (see module docstring)."""
 
@@ -95,12 +143,16 @@ class RobotFile:
     flange_frame: str = ""
     tool: ToolSpec = field(default_factory=ToolSpec)
     cell: CellSpec = field(default_factory=CellSpec)
+    joint_velocity_bound: VelocityBoundSpec | None = None
+    cartesian_limits: CartesianLimitSpec | None = None
 
     def validate(self) -> None:
         if not self.joint:
             raise ValueError("joint: at least one [[joint]] table is needed")
         for spec in self.joint:
             spec.validate()
+        if self.joint_velocity_bound is not None:
+            self.joint_velocity_bound.check_length(len(self.joint))
         if len(self.home_q_deg) != len(self.joint):
             raise ValueError(f"home_q_deg: expected {len(self.joint)} values, got {len(self.home_q_deg)}")
         for spec, q in zip(self.joint, self.home_q_deg):
@@ -137,6 +189,12 @@ class RobotModel:
         self.ddq_max = rad([j.ddq_max_deg_s2 for j in spec.joint])
         self.dddq_max = rad([j.dddq_max_deg_s3 for j in spec.joint])
         self.q_home = rad(spec.home_q_deg)
+        #: the TCP's limits (None: none given)
+        self.cartesian = spec.cartesian_limits
+        vb = spec.joint_velocity_bound
+        self._velocity_bound = None if vb is None else tuple(
+            np.asarray(v, float) for v in (vb.offset_rad_s, vb.deceleration_rad_s2, vb.q_upper_rad, vb.q_lower_rad,
+                                           vb.margin_rad_s))
         tool = pin.SE3(rpy_matrix(*rad(spec.tool.rpy_deg)), np.asarray(spec.tool.xyz_m, float))
         self.tool = tool.homogeneous
         flange = model.frames[flange_frame_id]
@@ -216,6 +274,24 @@ class RobotModel:
         J = pin.computeFrameJacobian(self.model, self.data, self._pin_q(q), self.tcp_frame_id,
                                      pin.LOCAL_WORLD_ALIGNED)
         return J[:, self._q_index] if self._reorder else J
+
+    def velocity_bounds(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) joint velocity limits (rad/s) at positions ``q`` (rad; any leading shape):
+        :class:`VelocityBoundSpec`'s where the file gives them, else ``∓q̇_max``."""
+        if self._velocity_bound is None:
+            shape = np.shape(q)
+            return np.broadcast_to(-self.dq_max, shape), np.broadcast_to(self.dq_max, shape)
+        offset, decel, q_upper, q_lower, margin = self._velocity_bound
+        q = np.asarray(q, float)
+        upper = np.sqrt(2.0 * decel * np.maximum(q_upper - q, 0.0)) - offset
+        lower = offset - np.sqrt(2.0 * decel * np.maximum(q - q_lower, 0.0))
+        # the margin narrows the bound where it is not 0 (standing still is always allowed)
+        return (np.minimum(np.maximum(-self.dq_max, lower) + margin, 0.0),
+                np.maximum(np.minimum(self.dq_max, upper) - margin, 0.0))
+
+    def tcp_twist(self, q, dq) -> np.ndarray:
+        """The TCP's twist (m/s, rad/s; linear first, base-aligned axes) at ``q`` moving at ``dq``."""
+        return self.jacobian(q) @ np.asarray(dq, float)
 
     def within_limits(self, q) -> bool:
         q = np.asarray(q, float)

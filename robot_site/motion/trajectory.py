@@ -14,6 +14,21 @@ Why each limit holds, whatever the target:
   acceleration down at full jerk, which keeps that committed peak constant; so with targets
   inside the limit and a start at rest, ``|q̇| ≤ q̇_max`` always;
 * **acceleration, jerk** -- Ruckig's ``max_acceleration`` and ``max_jerk``;
+* **velocity near the position limits** (the FR3's, where the model's
+  :meth:`~robot_site.kinematics.model.RobotModel.velocity_bounds` shrink toward each limit) --
+  each cycle the target is capped by the bounds a cycle's travel ahead
+  (:data:`BOUND_LOOKAHEAD_CYCLES`), less :data:`BOUND_MARGIN_RAD_S`, so the arm slows as it
+  nears a limit; and the brake check below also samples the brake's velocity against the bounds
+  at its positions (:data:`BRAKE_SAMPLES` intervals, each judged by its fastest end against its
+  tightest position), so a joint that could not stop within them is braked instead;
+* **Cartesian limits** (where the model has them: the TCP's speed, acceleration, jerk) -- the
+  target is scaled uniformly (direction kept) so the TCP's speed and rotation speed are at most
+  :data:`CARTESIAN_MARGIN` of their limits; Ruckig's joint acceleration and jerk limits are
+  scaled once so that, on the bound ``‖J q̈‖ ≤ Σᵢ rᵢ |q̈ᵢ|`` (``rᵢ``: the length of the chain
+  from joint i to the TCP, bounding the distance of its axis; 1 for the rotation, whose Jacobian
+  columns are unit axes), even every joint at its limit keeps the TCP within
+  :data:`CARTESIAN_MARGIN` of its acceleration and jerk limits; the rest of the margin is for the
+  velocity-product terms (``J̇ q̇``), small at a hand's speeds;
 * **position** -- Ruckig's velocity interface does not know positions, so the loop keeps the
   invariant "a full time-optimal brake from the current state stays inside the limits". A target
   is first capped by the braking curve ``q̇ ≤ √(2 · ½q̈_max · distance)`` (smooth approach);
@@ -40,6 +55,34 @@ from robot_site.motion.limits import LimitGuard
 LIMIT_EPS_RAD = 1e-6
 #: Relative tolerance of the limit guard on Ruckig's output (floating-point rounding).
 GUARD_RTOL = 1e-9
+#: The velocity target stays this far inside the position-dependent velocity bounds (rad/s),
+#: evaluated this many cycles ahead at the current velocity (module docstring).
+BOUND_MARGIN_RAD_S = 0.01
+BOUND_LOOKAHEAD_CYCLES = 2.0
+#: Intervals at which a brake's velocity is checked against the position-dependent bounds.
+BRAKE_SAMPLES = 16
+#: Fraction of the Cartesian limits the trajectory plans to (module docstring).
+CARTESIAN_MARGIN = 0.8
+
+
+def cartesian_scale(model: RobotModel) -> tuple[float, float]:
+    """The factors (acceleration, jerk), at most 1, on the joint limits that keep the TCP within
+    :data:`CARTESIAN_MARGIN` of the model's Cartesian limits with every joint at its limit (module
+    docstring); (1, 1) without Cartesian limits."""
+    c = model.cartesian
+    if c is None:
+        return 1.0, 1.0
+    m = model.model
+    # the chain from joint i on: each later joint's placement, the flange's and the tool's offsets
+    links = [np.linalg.norm(m.jointPlacements[int(j)].translation) for j in range(2, m.njoints)]
+    tail = np.linalg.norm(m.frames[model.flange_frame_id].placement.translation) + np.linalg.norm(model.tool[:3, 3])
+    reach = np.array([sum(links[i:]) for i in range(model.n)]) + tail  # m, joint i to the TCP
+    scales = []
+    for limits, linear, angular in ((model.ddq_max, c.tcp_acceleration_m_s2, c.rotation_acceleration_rad_s2),
+                                    (model.dddq_max, c.tcp_jerk_m_s3, c.rotation_jerk_rad_s3)):
+        scales.append(min(1.0, CARTESIAN_MARGIN * linear / float(reach @ limits),
+                          CARTESIAN_MARGIN * angular / float(limits.sum())))
+    return scales[0], scales[1]
 
 
 class TrajectoryOutput:
@@ -63,11 +106,15 @@ class VelocityTrajectory:
 
     def __init__(self, model: RobotModel, dt_s: float):
         n = model.n
-        self.n, self.dt_s = n, dt_s
+        self.model, self.n, self.dt_s = model, n, dt_s
         self.q_lo = model.q_min + LIMIT_EPS_RAD
         self.q_hi = model.q_max - LIMIT_EPS_RAD
         self.dq_max = model.dq_max
-        self._brake_decel = 0.5 * model.ddq_max  # braking curve of the target cap
+        #: the joint acceleration and jerk limits Ruckig plans with (rad/s², rad/s³)
+        scale_acc, scale_jerk = cartesian_scale(model)
+        self.ddq_max, self.dddq_max = model.ddq_max * scale_acc, model.dddq_max * scale_jerk
+        self._brake_decel = 0.5 * self.ddq_max  # braking curve of the target cap
+        self._bounded = model.spec.joint_velocity_bound is not None
         self._otg = Ruckig(n, dt_s)
         self._inp = self._input(model)
         self._out = OutputParameter(n)
@@ -79,14 +126,13 @@ class VelocityTrajectory:
         self.guard = LimitGuard(model, dt_s, GUARD_RTOL)
         self.output = TrajectoryOutput(n)
 
-    @staticmethod
-    def _input(model: RobotModel) -> InputParameter:
+    def _input(self, model: RobotModel) -> InputParameter:
         inp = InputParameter(model.n)
         inp.control_interface = ControlInterface.Velocity
         inp.synchronization = Synchronization.No
         inp.max_velocity = model.dq_max.tolist()
-        inp.max_acceleration = model.ddq_max.tolist()
-        inp.max_jerk = model.dddq_max.tolist()
+        inp.max_acceleration = self.ddq_max.tolist()
+        inp.max_jerk = self.dddq_max.tolist()
         inp.target_acceleration = [0.0] * model.n
         return inp
 
@@ -116,9 +162,16 @@ class VelocityTrajectory:
             target = np.zeros(self.n)
         elif peak > 1.0:
             target = target / peak
+        if self.model.cartesian is not None:
+            target = target * self._cartesian_speed_scale(q, target)
         # braking curve toward each limit: v ≤ √(2 a d)
         v_hi = np.sqrt(2.0 * self._brake_decel * np.maximum(self.q_hi - q, 0.0))
         v_lo = np.sqrt(2.0 * self._brake_decel * np.maximum(q - self.q_lo, 0.0))
+        if self._bounded:  # the position-dependent bounds a little ahead
+            ahead = q + BOUND_LOOKAHEAD_CYCLES * self.dt_s * out.velocity
+            lo, hi = self.model.velocity_bounds(ahead)
+            v_hi = np.minimum(v_hi, np.maximum(hi - BOUND_MARGIN_RAD_S, 0.0))
+            v_lo = np.minimum(v_lo, np.maximum(-lo - BOUND_MARGIN_RAD_S, 0.0))
         target = np.minimum(np.maximum(target, -v_lo), v_hi)
         self._inp.target_velocity = target.tolist()
         if not self._step():
@@ -130,7 +183,9 @@ class VelocityTrajectory:
             self._inp.target_velocity = target.tolist()
             if not self._step():
                 return out
-            if self._unsafe_brakes(slack=0.5 * LIMIT_EPS_RAD).any():  # rounding only, still inside
+            # the brake from the current state, accepted last cycle: its positions again (rounding
+            # only, still inside); its velocities are its tail's, judged then
+            if self._unsafe_brakes(slack=0.5 * LIMIT_EPS_RAD, velocities=False).any():
                 out.error = "position-limit brake failed: joint state beyond its braking distance"
                 return out
         self._out.pass_to_input(self._inp)
@@ -147,9 +202,19 @@ class VelocityTrajectory:
             return False
         return True
 
-    def _unsafe_brakes(self, slack: float = 0.0) -> np.ndarray:
+    def _cartesian_speed_scale(self, q: np.ndarray, target: np.ndarray) -> float:
+        """The factor (at most 1) that keeps the TCP's speed and rotation speed at ``target``
+        within :data:`CARTESIAN_MARGIN` of their limits."""
+        c = self.model.cartesian
+        twist = self.model.tcp_twist(q, target)
+        speed, rotation = np.linalg.norm(twist[:3]), np.linalg.norm(twist[3:])
+        return min(1.0, CARTESIAN_MARGIN * c.tcp_speed_m_s / max(speed, 1e-12),
+                   CARTESIAN_MARGIN * c.rotation_speed_rad_s / max(rotation, 1e-12))
+
+    def _unsafe_brakes(self, slack: float = 0.0, velocities: bool = True) -> np.ndarray:
         """Joints whose time-optimal brake from the candidate state would leave the limits
-        (kept ``LIMIT_EPS_RAD − slack`` inside the joint limits).
+        (kept ``LIMIT_EPS_RAD − slack`` inside the joint limits), or, with ``velocities`` and
+        position-dependent velocity bounds, exceed them on the way (:meth:`_brake_beyond_bounds`).
 
         The brake is computed from position 0 and shifted: Ruckig's velocity-interface position
         extrema always span 0 (ruckig 0.19: a brake from q = 2 moving down reports min 0), which
@@ -164,4 +229,25 @@ class VelocityTrajectory:
         start = np.asarray(self._out.new_position)
         lo = start + np.array([e.min for e in extrema])
         hi = start + np.array([e.max for e in extrema])
-        return (lo < self.q_lo - slack) | (hi > self.q_hi + slack)
+        unsafe = (lo < self.q_lo - slack) | (hi > self.q_hi + slack)
+        if velocities and self._bounded:
+            unsafe |= self._brake_beyond_bounds(start)
+        return unsafe
+
+    def _brake_beyond_bounds(self, start: np.ndarray) -> np.ndarray:
+        """Joints whose brake (``self._brake_traj``, from position 0; ``start`` its true start)
+        exceeds the velocity bounds: on each of :data:`BRAKE_SAMPLES` intervals, its fastest
+        end against the bounds at its position nearest the limit it moves toward (the bounds
+        only shrink toward a limit; a brake's speed only falls, after at most a rise of
+        ``q̈²/2j`` at its start, allowed for on the first interval)."""
+        traj = self._brake_traj
+        samples = [traj.at_time(traj.duration * k / BRAKE_SAMPLES) for k in range(BRAKE_SAMPLES + 1)]
+        q = start + np.array([p for p, _, _ in samples])
+        v = np.array([v for _, v, _ in samples])
+        v_top, v_bottom = np.maximum(v[1:], v[:-1]), np.minimum(v[1:], v[:-1])
+        rise = self.ddq_max**2 / (2.0 * self.dddq_max)
+        v_top[0] += rise
+        v_bottom[0] -= rise
+        lo, _ = self.model.velocity_bounds(np.minimum(q[1:], q[:-1]))
+        _, hi = self.model.velocity_bounds(np.maximum(q[1:], q[:-1]))
+        return ((v_top > hi) | (v_bottom < lo)).any(axis=0)
