@@ -1,0 +1,211 @@
+"""The FR3's full limits: the joint velocity bounds that shrink near its position limits and the
+TCP's Cartesian limits, enforced by the limit guard and kept by the site's trajectory (so the arm
+slows near a limit rather than faults), checked here against Franka's published figures written
+out independently of the robot file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from site_support import T0, hand_sample
+
+from robot_site.config import SiteConfig
+from robot_site.control.controller import SiteController
+from robot_site.drivers.sim import SimDriver
+from robot_site.kinematics.loader import load_robot
+from robot_site.motion.limits import LimitGuard
+from shared.messages import Mode
+
+RATE_HZ = 500.0
+DT = 1.0 / RATE_HZ
+
+# Franka's "Limits for Franka Research 3" as libfranka's rate_limiting.h computes them
+# (computeUpperLimitsJointVelocity / computeLowerLimitsJointVelocity, kLimitEps = 0.001):
+# upper(q) = min(v, max(0, -o + sqrt(c (u - q)))) - 0.001, lower(q) = max(-v, min(0, o - sqrt(c (q - l)))) + 0.001
+V_MAX = np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
+OFFSET = np.array([0.30, 0.20, 0.20, 0.30, 0.35, 0.35, 0.35])
+COEFF = np.array([12.0, 5.17, 7.0, 8.0, 34.0, 11.0, 34.0])
+UPPER = np.array([2.75010, 1.79180, 2.90650, -0.1458, 2.81010, 4.52050, 3.01960])
+LOWER = np.array([-2.750100, -1.791800, -2.906500, -3.048100, -2.810100, 0.54092, -3.019600])
+EPS = 0.001
+#: translation (m) and rotation (rad): speed, acceleration, jerk
+CARTESIAN = np.array([[3.0, 2.5], [9.0, 17.0], [4500.0, 8500.0]])
+#: rounding in the checks below (relative)
+RTOL = 1e-6
+
+
+def franka_bounds(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    upper = np.minimum(V_MAX, np.maximum(0.0, -OFFSET + np.sqrt(np.maximum(0.0, COEFF * (UPPER - q))))) - EPS
+    lower = np.maximum(-V_MAX, np.minimum(0.0, OFFSET - np.sqrt(np.maximum(0.0, COEFF * (q - LOWER))))) + EPS
+    # where the bound is 0 the arm may stand (libfranka's own limiter then moves it back: 1 mrad/s)
+    return np.minimum(lower, 0.0), np.maximum(upper, 0.0)
+
+
+@pytest.fixture(scope="module")
+def fr3():
+    return load_robot("fr3")
+
+
+def test_the_model_has_frankas_position_dependent_bounds(fr3):
+    rng = np.random.default_rng(3)
+    q = rng.uniform(fr3.q_min, fr3.q_max, size=(500, 7))
+    lo, hi = fr3.velocity_bounds(q)
+    want_lo, want_hi = franka_bounds(q)
+    # the file's 2.62 rad/s is 150.1149 deg/s: 2e-8 rad/s apart
+    np.testing.assert_allclose(lo, want_lo, atol=1e-6)
+    np.testing.assert_allclose(hi, want_hi, atol=1e-6)
+    # at each position limit the velocity toward it is (about) 0; away from it the full range
+    lo_max, hi_max = fr3.velocity_bounds(fr3.q_max)
+    assert np.all(hi_max < 0.004) and np.all(lo_max < -2.0)
+
+
+def test_the_guard_refuses_a_velocity_beyond_the_bound_near_a_limit_and_takes_it_further_away(fr3):
+    guard = LimitGuard(fr3, DT, 1e-9)
+    q = fr3.q_home.copy()
+    q[3] = -0.30  # joint 4, 0.148 rad from its upper limit: bound about 0.44 rad/s
+    guard.reset(q)
+    dq = np.zeros(7)
+    dq[3] = 1.0  # within the constant 2.62 rad/s
+    assert "beyond the limits at that position" in guard.check(q, dq)
+    dq[3] = -1.0  # away from that limit: allowed
+    assert guard.check(q, dq) is None or "TCP" in guard.check(q, dq)
+
+
+def test_the_guard_refuses_tcp_speed_and_acceleration_beyond_frankas_cartesian_limits(fr3):
+    guard = LimitGuard(fr3, DT, 1e-9)
+    q = fr3.q_home.copy()
+    q[3] = -1.5  # the elbow half stretched
+    guard.reset(q)
+    J = fr3.jacobian(q)
+    # every joint at 0.8 of its velocity bound, each turning the way that moves the TCP along the
+    # Jacobian's strongest direction: beyond 3.0 m/s
+    u = np.linalg.svd(J[:3])[0][:, 0]
+    lo, hi = fr3.velocity_bounds(q)
+    dq = 0.8 * np.where(J[:3].T @ u > 0, hi, lo)
+    assert np.linalg.norm(J[:3] @ dq) > 3.3
+    problem = guard.check(q, dq)
+    assert problem is not None and "TCP translation speed" in problem
+    # 0.05 m/s from rest in one 2 ms cycle: 25 m/s², beyond 9 m/s²
+    dq = np.linalg.pinv(J) @ np.array([0.05, 0, 0, 0, 0, 0])
+    problem = guard.check(q, dq)
+    assert problem is not None and "TCP translation acceleration" in problem
+    # 0.01 m/s: 5 m/s², but from rest that is a jerk of 2500 m/s³ (limit 4500): passes
+    dq = np.linalg.pinv(J) @ np.array([0.01, 0, 0, 0, 0, 0])
+    assert guard.check(q, dq) is None
+
+
+def _near_limit_start(fr3, which: list[int], gaps: list[float], toward_max: list[bool]) -> np.ndarray:
+    """The home posture with the joints ``which`` moved to ``gap`` (rad) from a position limit."""
+    q = fr3.q_home.copy()
+    for k, gap, up in zip(which, gaps, toward_max):
+        q[k] = fr3.q_max[k] - gap if up else fr3.q_min[k] + gap
+    return q
+
+
+def _starts():
+    joint = st.integers(0, 6)
+    return st.lists(st.tuples(joint, st.floats(0.03, 0.4), st.booleans()), min_size=1, max_size=3,
+                    unique_by=lambda t: t[0])
+
+
+def _hand_streams():
+    """Hand jumps up to 0.3 m a sample (far beyond a hand's speed), at 30 Hz, and the hand
+    turning up to 0.6 rad a sample about a random axis."""
+    step = st.tuples(*[st.floats(-0.3, 0.3)] * 3, *[st.floats(-0.6, 0.6)] * 3)
+    return st.lists(step, min_size=15, max_size=40)
+
+
+def _rotation_rate(R0: np.ndarray, R1: np.ndarray) -> float:
+    return float(np.linalg.norm(pin.log3(R0.T @ R1))) / DT
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(start=_starts(), stream=_hand_streams())
+def test_random_hand_streams_near_the_joint_limits_never_make_a_command_beyond_the_fr3_limits(fr3, start, stream):
+    """From a posture near up to three joint limits, a random hand stream (position mapping) for
+    its length at 30 Hz, then 1 s: every command the driver receives is within Franka's joint
+    velocity bounds at its position and, from the TCP's commanded poses, its speed, acceleration
+    and jerk; the driver refused none and the site never faulted (it slowed instead)."""
+    q0 = _near_limit_start(fr3, *map(list, zip(*start)))
+    config = SiteConfig()
+    config.robot.model, config.amt.mapping = "fr3", "position"
+    driver = SimDriver(fr3, None, RATE_HZ, q0=q0)
+    received = []
+    command = driver.command
+
+    def spy(q, dq, gripper_closed):
+        received.append((np.array(q, float), np.array(dq, float)))
+        command(q, dq, gripper_closed)
+
+    driver.command = spy
+    controller = SiteController(config, fr3, driver)
+    now, seq, position, rotation = T0, 0, np.array([0.0, 0.0, 0.8]), np.eye(3)
+    cycles = int((len(stream) / 30.0 + 1.0) * RATE_HZ)
+    for k in range(cycles):
+        now += DT
+        sample = None
+        if k % round(RATE_HZ / 30.0) == 0:
+            step = stream[seq] if seq < len(stream) else (0.0,) * 6
+            position = np.clip(position + step[:3], -1.5, 1.5)
+            rotation = rotation @ pin.exp3(np.array(step[3:]))
+            seq += 1
+            sample = hand_sample(seq, now, position, tuple(pin.Quaternion(rotation).coeffs()[[3, 0, 1, 2]]))
+        out = controller.step(now, sample)
+        assert out.mode != Mode.FAULT, controller.reason
+    assert driver.violations == 0 and driver.fault() is None
+    q = np.array([c[0] for c in received])
+    dq = np.array([c[1] for c in received])
+    assert len(q) == cycles
+    assert np.all((q >= fr3.q_min) & (q <= fr3.q_max))
+    lo, hi = franka_bounds(q)
+    tol = RTOL * V_MAX + 1e-9
+    assert np.all((dq >= lo - tol) & (dq <= hi + tol))
+    # the positions' steps too (the driver's view): within the bounds where each step started
+    lo, hi = franka_bounds(q[:-1])
+    step = np.diff(q, axis=0) / DT
+    assert np.all((step >= lo - tol) & (step <= hi + tol))
+    # Cartesian: the TCP's commanded poses, by finite differences (they bound the derivatives)
+    poses = np.array([fr3.fk(x) for x in q])
+    v = np.diff(poses[:, :3, 3], axis=0) / DT
+    w = np.array([_rotation_rate(poses[i, :3, :3], poses[i + 1, :3, :3]) for i in range(len(q) - 1)])
+    speeds = np.array([np.linalg.norm(v, axis=1), w])
+    lin_acc = np.diff(v, axis=0) / DT
+    assert speeds[0].max() <= CARTESIAN[0, 0] and speeds[1].max() <= CARTESIAN[0, 1]
+    assert np.linalg.norm(lin_acc, axis=1).max() <= CARTESIAN[1, 0]
+    assert np.linalg.norm(np.diff(lin_acc, axis=0) / DT, axis=1).max() <= CARTESIAN[2, 0]
+    # and it ran where the bounds shrink: some command's bound was below the constant maximum
+    lo_all, hi_all = franka_bounds(q)
+    assert np.any(np.minimum(hi_all, -lo_all) < V_MAX - EPS - 1e-3)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(start=_starts(), pushes=st.lists(st.tuples(*[st.floats(-1.0, 1.0)] * 7), min_size=2, max_size=5))
+def test_velocity_targets_that_push_into_the_joint_limits_slow_the_trajectory_within_the_fr3_bounds(fr3, start, pushes):
+    """The trajectory stage alone, as an IK without joint-limit avoidance would drive it: from a
+    posture near up to three limits, each push (a fraction of the joint speed limits, toward or
+    away from the limits, for 0.3 s) is followed, and every command stays within Franka's bounds
+    at its position and the TCP's speed limits, and none fails the guard: the arm slows."""
+    from robot_site.motion.trajectory import VelocityTrajectory
+
+    q0 = _near_limit_start(fr3, *map(list, zip(*start)))
+    trajectory = VelocityTrajectory(fr3, DT)
+    trajectory.reset(q0)
+    commands = []
+    for push in pushes:
+        for _ in range(int(0.3 * RATE_HZ)):
+            out = trajectory.update(np.array(push) * fr3.dq_max)
+            assert out.error is None, out.error
+            commands.append((out.position.copy(), out.velocity.copy()))
+    q = np.array([c[0] for c in commands])
+    dq = np.array([c[1] for c in commands])
+    assert np.all((q >= fr3.q_min) & (q <= fr3.q_max))
+    lo, hi = franka_bounds(q)
+    tol = RTOL * V_MAX + 1e-9
+    assert np.all((dq >= lo - tol) & (dq <= hi + tol))
+    twist = np.array([fr3.tcp_twist(x, v) for x, v in commands])
+    assert np.linalg.norm(twist[:, :3], axis=1).max() <= CARTESIAN[0, 0]
+    assert np.linalg.norm(twist[:, 3:], axis=1).max() <= CARTESIAN[0, 1]
