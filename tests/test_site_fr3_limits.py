@@ -18,30 +18,11 @@ from robot_site.drivers.sim import SimDriver
 from robot_site.kinematics.loader import load_robot
 from robot_site.motion.limits import LimitGuard
 from shared.messages import Mode
+from tests.franka_support import CHECK_RTOL, FR3_CARTESIAN, FR3_V_MAX, assert_within_fr3_limits
+from tests.franka_support import fr3_velocity_bounds as franka_bounds
 
 RATE_HZ = 500.0
 DT = 1.0 / RATE_HZ
-
-# Franka's "Limits for Franka Research 3" as libfranka's rate_limiting.h computes them
-# (computeUpperLimitsJointVelocity / computeLowerLimitsJointVelocity, kLimitEps = 0.001):
-# upper(q) = min(v, max(0, -o + sqrt(c (u - q)))) - 0.001, lower(q) = max(-v, min(0, o - sqrt(c (q - l)))) + 0.001
-V_MAX = np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
-OFFSET = np.array([0.30, 0.20, 0.20, 0.30, 0.35, 0.35, 0.35])
-COEFF = np.array([12.0, 5.17, 7.0, 8.0, 34.0, 11.0, 34.0])
-UPPER = np.array([2.75010, 1.79180, 2.90650, -0.1458, 2.81010, 4.52050, 3.01960])
-LOWER = np.array([-2.750100, -1.791800, -2.906500, -3.048100, -2.810100, 0.54092, -3.019600])
-EPS = 0.001
-#: translation (m) and rotation (rad): speed, acceleration, jerk
-CARTESIAN = np.array([[3.0, 2.5], [9.0, 17.0], [4500.0, 8500.0]])
-#: rounding in the checks below (relative)
-RTOL = 1e-6
-
-
-def franka_bounds(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    upper = np.minimum(V_MAX, np.maximum(0.0, -OFFSET + np.sqrt(np.maximum(0.0, COEFF * (UPPER - q))))) - EPS
-    lower = np.maximum(-V_MAX, np.minimum(0.0, OFFSET - np.sqrt(np.maximum(0.0, COEFF * (q - LOWER))))) + EPS
-    # where the bound is 0 the arm may stand (libfranka's own limiter then moves it back: 1 mrad/s)
-    return np.minimum(lower, 0.0), np.maximum(upper, 0.0)
 
 
 @pytest.fixture(scope="module")
@@ -118,10 +99,6 @@ def _hand_streams():
     return st.lists(step, min_size=15, max_size=40)
 
 
-def _rotation_rate(R0: np.ndarray, R1: np.ndarray) -> float:
-    return float(np.linalg.norm(pin.log3(R0.T @ R1))) / DT
-
-
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                  HealthCheck.function_scoped_fixture])
 @given(start=_starts(), stream=_hand_streams())
@@ -158,28 +135,11 @@ def test_random_hand_streams_near_the_joint_limits_never_make_a_command_beyond_t
         assert out.mode != Mode.FAULT, controller.reason
     assert driver.violations == 0 and driver.fault() is None
     q = np.array([c[0] for c in received])
-    dq = np.array([c[1] for c in received])
     assert len(q) == cycles
-    assert np.all((q >= fr3.q_min) & (q <= fr3.q_max))
-    lo, hi = franka_bounds(q)
-    tol = RTOL * V_MAX + 1e-9
-    assert np.all((dq >= lo - tol) & (dq <= hi + tol))
-    # the positions' steps too (the driver's view): within the bounds where each step started
-    lo, hi = franka_bounds(q[:-1])
-    step = np.diff(q, axis=0) / DT
-    assert np.all((step >= lo - tol) & (step <= hi + tol))
-    # Cartesian: the TCP's commanded poses, by finite differences (they bound the derivatives)
-    poses = np.array([fr3.fk(x) for x in q])
-    v = np.diff(poses[:, :3, 3], axis=0) / DT
-    w = np.array([_rotation_rate(poses[i, :3, :3], poses[i + 1, :3, :3]) for i in range(len(q) - 1)])
-    speeds = np.array([np.linalg.norm(v, axis=1), w])
-    lin_acc = np.diff(v, axis=0) / DT
-    assert speeds[0].max() <= CARTESIAN[0, 0] and speeds[1].max() <= CARTESIAN[0, 1]
-    assert np.linalg.norm(lin_acc, axis=1).max() <= CARTESIAN[1, 0]
-    assert np.linalg.norm(np.diff(lin_acc, axis=0) / DT, axis=1).max() <= CARTESIAN[2, 0]
+    assert_within_fr3_limits(fr3, q, DT, np.array([c[1] for c in received]))
     # and it ran where the bounds shrink: some command's bound was below the constant maximum
     lo_all, hi_all = franka_bounds(q)
-    assert np.any(np.minimum(hi_all, -lo_all) < V_MAX - EPS - 1e-3)
+    assert np.any(np.minimum(hi_all, -lo_all) < FR3_V_MAX - 2e-3)
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -204,8 +164,8 @@ def test_velocity_targets_that_push_into_the_joint_limits_slow_the_trajectory_wi
     dq = np.array([c[1] for c in commands])
     assert np.all((q >= fr3.q_min) & (q <= fr3.q_max))
     lo, hi = franka_bounds(q)
-    tol = RTOL * V_MAX + 1e-9
+    tol = CHECK_RTOL * FR3_V_MAX + 1e-9
     assert np.all((dq >= lo - tol) & (dq <= hi + tol))
     twist = np.array([fr3.tcp_twist(x, v) for x, v in commands])
-    assert np.linalg.norm(twist[:, :3], axis=1).max() <= CARTESIAN[0, 0]
-    assert np.linalg.norm(twist[:, 3:], axis=1).max() <= CARTESIAN[0, 1]
+    assert np.linalg.norm(twist[:, :3], axis=1).max() <= FR3_CARTESIAN[0, 0]
+    assert np.linalg.norm(twist[:, 3:], axis=1).max() <= FR3_CARTESIAN[0, 1]
