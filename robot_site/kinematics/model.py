@@ -192,9 +192,10 @@ class RobotModel:
         #: the TCP's limits (None: none given)
         self.cartesian = spec.cartesian_limits
         vb = spec.joint_velocity_bound
-        self._velocity_bound = None if vb is None else tuple(
-            np.asarray(v, float) for v in (vb.offset_rad_s, vb.deceleration_rad_s2, vb.q_upper_rad, vb.q_lower_rad,
-                                           vb.margin_rad_s))
+        # per side (toward the upper, toward the lower limit): q_edge − sign·q is the distance
+        self._velocity_bound = None if vb is None else (
+            np.array([vb.q_upper_rad, [-x for x in vb.q_lower_rad]]), np.array([[1.0], [-1.0]]),
+            2.0 * np.asarray(vb.deceleration_rad_s2, float), np.asarray(vb.offset_rad_s, float), vb.margin_rad_s)
         tool = pin.SE3(rpy_matrix(*rad(spec.tool.rpy_deg)), np.asarray(spec.tool.xyz_m, float))
         self.tool = tool.homogeneous
         flange = model.frames[flange_frame_id]
@@ -281,13 +282,12 @@ class RobotModel:
         if self._velocity_bound is None:
             shape = np.shape(q)
             return np.broadcast_to(-self.dq_max, shape), np.broadcast_to(self.dq_max, shape)
-        offset, decel, q_upper, q_lower, margin = self._velocity_bound
-        q = np.asarray(q, float)
-        upper = np.sqrt(2.0 * decel * np.maximum(q_upper - q, 0.0)) - offset
-        lower = offset - np.sqrt(2.0 * decel * np.maximum(q - q_lower, 0.0))
+        edges, sign, two_decel, offset, margin = self._velocity_bound
+        q = np.asarray(q, float)[..., None, :]
+        speed = np.sqrt(np.maximum(edges - sign * q, 0.0) * two_decel) - offset
         # the margin narrows the bound where it is not 0 (standing still is always allowed)
-        return (np.minimum(np.maximum(-self.dq_max, lower) + margin, 0.0),
-                np.maximum(np.minimum(self.dq_max, upper) - margin, 0.0))
+        bound = np.maximum(np.clip(speed, 0.0, self.dq_max) - margin, 0.0)
+        return -bound[..., 1, :], bound[..., 0, :]
 
     def tcp_twist(self, q, dq) -> np.ndarray:
         """The TCP's twist (m/s, rad/s; linear first, base-aligned axes) at ``q`` moving at ``dq``."""

@@ -86,8 +86,8 @@ class LimitGuard:
             return None
         twist = self.model.tcp_twist(q, dq)
         rate = (twist - self._twist_prev) / self.dt_s
-        motion = np.stack([twist, rate, (rate - self._twist_rate_prev) / self.dt_s])
-        norms = np.stack([np.linalg.norm(motion[:, :3], axis=1), np.linalg.norm(motion[:, 3:], axis=1)], axis=1)
+        motion = np.array([twist, rate, (rate - self._twist_rate_prev) / self.dt_s])
+        norms = np.sqrt(np.add.reduceat(motion * motion, [0, 3], axis=1))  # translation, rotation
         return motion, norms <= self._cartesian_lim
 
     def _differences(self, q: np.ndarray) -> list[np.ndarray]:

@@ -230,9 +230,19 @@ class VelocityTrajectory:
         lo = start + np.array([e.min for e in extrema])
         hi = start + np.array([e.max for e in extrema])
         unsafe = (lo < self.q_lo - slack) | (hi > self.q_hi + slack)
-        if velocities and self._bounded:
+        if velocities and self._bounded and not self._brake_within_bounds_at_ends(lo, hi):
             unsafe |= self._brake_beyond_bounds(start)
         return unsafe
+
+    def _brake_within_bounds_at_ends(self, q_lo: np.ndarray, q_hi: np.ndarray) -> bool:
+        """Whether every joint's brake, from the candidate velocity, is within the bounds even
+        at its extreme positions ``q_lo``, ``q_hi`` (rad): then it is all along (the bounds only
+        shrink toward a limit, and a brake's velocity stays between 0 and the start's, but for a
+        rise of ``q̈²/2j``), and the sampled check is not needed."""
+        v = np.asarray(self._out.new_velocity)
+        rise = self.ddq_max**2 / (2.0 * self.dddq_max)
+        (lo, _), (_, hi) = np.moveaxis(np.stack(self.model.velocity_bounds(np.stack([q_lo, q_hi]))), 1, 0)
+        return bool(np.all((np.maximum(v, 0.0) + rise <= hi) & (np.minimum(v, 0.0) - rise >= lo)))
 
     def _brake_beyond_bounds(self, start: np.ndarray) -> np.ndarray:
         """Joints whose brake (``self._brake_traj``, from position 0; ``start`` its true start)
