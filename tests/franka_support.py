@@ -14,7 +14,6 @@ from robot_site.control.controller import SiteController
 from robot_site.drivers.franka import FrankaDriver
 from robot_site.kinematics.loader import load_robot
 from robot_site.kinematics.model import RobotModel
-from robot_site.motion.trajectory import VelocityTrajectory
 from shared.messages import EStop
 from tests.site_support import hand_sample
 
@@ -92,37 +91,14 @@ class RealTimeSite:
     synthetic hand samples at 30 Hz. ``record`` keeps, per cycle: the mode, the site's command,
     the measured joints (libfranka's state), libfranka's own commanded joints and the hand's width."""
 
-    def __init__(self, sim: FrankySim, mapping: str = "direct", start: np.ndarray | None = None, **driver_settings):
+    def __init__(self, sim: FrankySim, mapping: str = "direct", **driver_settings):
         self.model = load_robot("fr3")
         self.config = SiteConfig()
         self.config.robot.model, self.config.amt.mapping = "fr3", mapping
-        if start is not None:
-            self.move_to(sim, start)
         self.driver = FrankaDriver(self.model, sim.host, sim_config(**driver_settings), RATE_HZ)
         self.controller = SiteController(self.config, self.model, self.driver)
         self.seq = 0
         self.log: list[tuple] = []
-
-    def move_to(self, sim: FrankySim, q_goal: np.ndarray, timeout_s: float = 40.0) -> None:
-        """Before the site: the arm to within 2 mrad of ``q_goal`` through the site's trajectory
-        stage and a driver of its own (closed after; the site's starts from where the arm is)."""
-        driver = FrankaDriver(self.model, sim.host, sim_config(state_timeout_s=1.0), RATE_HZ)
-        try:
-            trajectory = VelocityTrajectory(self.model, 1.0 / RATE_HZ)
-            trajectory.reset(driver.read_joints()[0])
-            release = deadline = time.perf_counter()
-            deadline += timeout_s
-            out = trajectory.output
-            while np.abs(driver.read_joints()[0] - q_goal).max() > 2e-3:
-                assert time.perf_counter() < deadline, f"the arm did not reach {np.round(q_goal, 3).tolist()} rad"
-                out = trajectory.update(3.0 * (q_goal - out.position))
-                assert out.error is None, out.error
-                driver.command(out.position, out.velocity, False)
-                assert driver.fault() is None, driver.fault()
-                release += 1.0 / RATE_HZ
-                time.sleep(max(0.0, release - time.perf_counter()))
-        finally:
-            driver.close()
 
     def run(self, duration_s: float, path=None, grip=lambda t: False, sample_hz: float = 30.0,
             station_alive: bool = True, until=None, estop: EStop | None = None) -> None:

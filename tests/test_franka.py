@@ -182,27 +182,14 @@ def _hand_streams():
     return st.lists(step, min_size=20, max_size=60)
 
 
-#: postures 0.12 rad from a joint's position limit (the FR3's velocity bounds there: 0.2-1.7 rad/s),
-#: by joint and side; the others at the FR3's home
-NEAR_LIMIT_GAP_RAD = 0.12
-
-
-def _near_limit_starts():
-    return st.tuples(st.integers(0, 6), st.booleans())
-
-
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                 HealthCheck.function_scoped_fixture])
-@given(stream=_hand_streams(), start=_near_limit_starts())
-def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim, stream, start):
-    """From a posture near one joint's limit (reached through the driver first), a random hand
-    stream: every set-point the driver sends within the FR3's limits, its joint velocity bounds
-    at each position and its Cartesian limits included."""
-    joint, up = start
-    model = load_robot("fr3")
-    q_start = model.q_home.copy()
-    q_start[joint] = model.q_max[joint] - NEAR_LIMIT_GAP_RAD if up else model.q_min[joint] + NEAR_LIMIT_GAP_RAD
-    site = RealTimeSite(sim, mapping="position", start=q_start, state_timeout_s=PAUSE_S)
+@given(stream=_hand_streams())
+def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim, stream):
+    """Every set-point the driver sends within the FR3's limits, its joint velocity bounds at each
+    position and its Cartesian limits included (from postures near the joint limits: the
+    in-process test_site_fr3_limits)."""
+    site = RealTimeSite(sim, mapping="position", state_timeout_s=PAUSE_S)
     try:
         sent = site.sent()
         position = np.array([0.0, 0.0, 0.8])
