@@ -17,6 +17,7 @@ from robot_site.control.controller import SiteController
 from robot_site.drivers.sim import SimDriver
 from robot_site.kinematics.loader import load_robot
 from robot_site.motion.limits import LimitGuard
+from robot_site.motion.trajectory import VelocityTrajectory
 from shared.messages import Mode
 from tests.franka_support import CHECK_RTOL, FR3_CARTESIAN, FR3_V_MAX, assert_within_fr3_limits
 from tests.franka_support import fr3_velocity_bounds as franka_bounds
@@ -44,15 +45,20 @@ def test_the_model_has_frankas_position_dependent_bounds(fr3):
 
 
 def test_the_guard_refuses_a_velocity_beyond_the_bound_near_a_limit_and_takes_it_further_away(fr3):
-    guard = LimitGuard(fr3, DT, 1e-9)
     q = fr3.q_home.copy()
-    q[3] = -0.30  # joint 4, 0.148 rad from its upper limit: bound about 0.44 rad/s
-    guard.reset(q)
-    dq = np.zeros(7)
-    dq[3] = 1.0  # within the constant 2.62 rad/s
-    assert "beyond the limits at that position" in guard.check(q, dq)
-    dq[3] = -1.0  # away from that limit: allowed
-    assert guard.check(q, dq) is None or "TCP" in guard.check(q, dq)
+    q[3] = -0.30  # joint 4, 0.148 rad from its upper limit: bound 0.81 rad/s toward it
+
+    def check(dq4: float) -> str | None:
+        guard = LimitGuard(fr3, DT, 1e-9)
+        guard.reset(q)
+        dq = np.zeros(7)
+        dq[3] = dq4
+        return guard.check(q, dq)
+
+    assert check(0.01) is None
+    assert "beyond the limits at that position" in check(1.0)  # within the constant 2.62 rad/s
+    # away from that limit the bound is not the one that refuses (the TCP's acceleration from rest is)
+    assert "TCP translation acceleration" in check(-1.0)
 
 
 def test_the_guard_refuses_tcp_speed_and_acceleration_beyond_frankas_cartesian_limits(fr3):
@@ -149,8 +155,6 @@ def test_velocity_targets_that_push_into_the_joint_limits_slow_the_trajectory_wi
     posture near up to three limits, each push (a fraction of the joint speed limits, toward or
     away from the limits, for 0.3 s) is followed, and every command stays within Franka's bounds
     at its position and the TCP's speed limits, and none fails the guard: the arm slows."""
-    from robot_site.motion.trajectory import VelocityTrajectory
-
     q0 = _near_limit_start(fr3, *map(list, zip(*start)))
     trajectory = VelocityTrajectory(fr3, DT)
     trajectory.reset(q0)
