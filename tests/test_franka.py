@@ -18,7 +18,7 @@ from robot_site.drivers import ArmUnavailable
 from robot_site.drivers.franka import FrankaDriver
 from robot_site.kinematics.loader import load_robot
 from shared.messages import EStop, Mode
-from tests.franka_support import RealTimeSite, circle, sim_config
+from tests.franka_support import RealTimeSite, assert_within_fr3_limits, circle, sim_config
 
 franky = pytest.importorskip("franky")
 
@@ -186,6 +186,9 @@ def _hand_streams():
                                                                 HealthCheck.function_scoped_fixture])
 @given(stream=_hand_streams())
 def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim, stream):
+    """Every set-point the driver sends within the FR3's limits, its joint velocity bounds at each
+    position and its Cartesian limits included (from postures near the joint limits: the
+    in-process test_site_fr3_limits)."""
     site = RealTimeSite(sim, mapping="position", state_timeout_s=PAUSE_S)
     try:
         sent = site.sent()
@@ -213,6 +216,7 @@ def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_
         assert np.all(np.abs(d1) <= m.dq_max * dt * tol + 1e-12)
         assert np.all(np.abs(np.diff(d1, axis=0)) <= m.ddq_max * dt**2 * tol + 1e-12)
         assert np.all(np.abs(np.diff(d1, n=2, axis=0)) <= m.dddq_max * dt**3 * tol + 1e-12)
+        assert_within_fr3_limits(m, q, dt)
         # what libfranka commanded the arm; franky-sim reports q_d = 0 in some of its first states
         # of a motion (outside the FR3's joint 4 and 6 limits: no command of the arm's)
         q_d = np.array([entry[5] for entry in site.log])
