@@ -4,7 +4,7 @@ A pick-and-place ends with the held object standing on the table, so the collisi
 the held object–table pair out (:mod:`robot_site.safety.collision`); MoveIt does the same by
 letting an attached object touch its support surface (its ``touch_links``). That pair gets this
 rule instead, so that the object may touch the table but not be slammed onto it: with ``h`` the
-height (m) of the held box's lowest corner above the table top, its rate ``ḣ = j q̇`` (the row
+height (m) of a corner of the held box above the table top, its rate ``ḣ = j q̇`` (the row
 ``j`` from the TCP Jacobian: ``ḣ = v_z + ω_x r_y − ω_y r_x`` for the corner at ``r`` from the TCP,
 base frame), the velocity damper (:mod:`robot_site.safety.motion_safety`) bounds the descent
 of every corner within ``slowdown_margin_m`` of the table by
@@ -17,8 +17,9 @@ object meets the table; ``k_p`` the IK's gain (``ik.gain_1_s``), so above the ta
 slows toward ``v_s`` with the IK's own time constant, as every other pair approaches its stop
 margin, and only the last ``(v − v_s)/k_p`` of it is slowed (a 0.1 m/s descent: the last 16 mm).
 After contact the bound falls to zero :data:`SET_DOWN_PRESS_M` further down, so that the object
-does touch and the arm then stops; nothing forces it up again (``v ≥ 0``): lifting is always free. The tool (the fingers)
-keeps its own stop margin over the table, and every other pair its own, whatever is held.
+does touch and the arm then stops; nothing forces it up again (``v ≥ 0``): lifting is always
+free. The tool (the fingers) keeps its own stop margin over the table, and every other pair its
+own, whatever is held.
 """
 
 from __future__ import annotations
