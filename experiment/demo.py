@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from experiment import report, trial
+from experiment import figures, report, trial
 from robot_site.config import WORLD_KINDS
 from shared.logs import setup_logging
 
@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         "runner": runner, "world": args.world, "seeds": [args.seed + i for i in range(args.trials)],
         "command": command, "run_time_s": round(run_time_s, 1), "cpu_time_s": round(cpu_time_s, 1),
         "recordings": recordings})
+    figures.draw(results, args.out)
     print(report.table(summary))
     print(f"{len(results)} trials ({runner}, {args.world} world) in {run_time_s:.1f} s of wall-clock time, "
           f"{cpu_time_s:.1f} s of this process's CPU time")

@@ -1,4 +1,4 @@
-"""The experiment's figures (PNG, matplotlib), drawn by ``report.write``.
+"""The experiment's figures (PNG, matplotlib), drawn by ``draw`` after ``report.write``.
 
 ``fig7_path.png``: the 3D EE path of one trial per method (paper Fig. 7a); ``fig7_series.png``:
 translation, orientation and the scale K over time (Fig. 7b–g); ``fig8_errors.png``: the errors

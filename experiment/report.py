@@ -1,5 +1,5 @@
 """The experiment's report: the summary with its intervals, a table beside the paper's numbers,
-``results.json`` and the figures (``experiment.figures``).
+``results.json`` (the figures: ``experiment.figures``).
 
 Completion time is compared as the paper's Table 2 does, AMT's mean time over a baseline's, here
 over the same seeds (each seed places block and target alike for every method), with a paired
@@ -209,14 +209,11 @@ def trial_from_dict(d: dict) -> TrialResult:
 
 
 def write(results: list[TrialResult], out_dir: Path, extra: dict | None = None, traces: bool = True) -> dict:
-    """Write ``results.json`` (summary + every trial, with its trace unless ``traces`` is false)
-    and the figures; return the summary."""
-    from experiment import figures
-
+    """Write ``results.json`` (summary + every trial, with its trace unless ``traces`` is false);
+    return the summary. The figures are :func:`experiment.figures.draw`'s."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarise(results)
     trials = [asdict(r) if traces else r.summary() for r in results]
     doc = {"summary": summary, **(extra or {}), "trials": trials}
     (out_dir / "results.json").write_text(json.dumps(doc, indent=1))
-    figures.draw(results, out_dir)
     return summary

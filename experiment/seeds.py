@@ -21,7 +21,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from experiment import report, trial
+from experiment import figures, report, trial
 from shared.logs import setup_logging
 
 log = logging.getLogger("hmi.test_seeds")
@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                  "run_time_s": round(time.perf_counter() - start, 1),
                  "cpu_time_s": round(_cpu_time_s(), 1), "recordings": []}
     summary = report.write(results, args.out, extra=extra, traces=False)
+    figures.draw(results, args.out)
     table_md = report.markdown_table(summary)
     (args.out / "table.md").write_text(table_md)
     if args.readme is not None:
