@@ -80,7 +80,7 @@ class Extrinsic:
 class CameraConfig:
     """The RGB-D camera: colour intrinsics (the console frame), depth intrinsics and extrinsic.
 
-    Depth is registered to the colour image (README, "Cameras"); every 3D point the station reports
+    Depth is registered to the colour image (docs/cameras.md); every 3D point the station reports
     is in the colour camera's frame (x right, y down, z forward, metres).
     """
 

@@ -2,8 +2,8 @@
 
 A plain Zenoh router (``mode: router``) configured by ``deploy/router.json5`` -- Zenoh's
 own JSON5 format, so the official ``zenohd -c deploy/router.json5`` can replace it. The shipped
-router configs cap the hand stream with Zenoh's ``downsampling`` (README, "The hand stream is
-capped"); at start the router logs each cap it applies, or that there is none, and refuses a
+router configs cap the hand stream with Zenoh's ``downsampling`` (docs/networks.md, "The hand
+stream is capped"); at start the router logs each cap it applies, or that there is none, and refuses a
 rule whose ``freq`` is not a positive number (Zenoh itself takes a negative one as no cap and 0
 as dropping everything, without a word). It logs each session that joins or leaves (polled every
 0.2 s) and exits cleanly on SIGINT or SIGTERM.

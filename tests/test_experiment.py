@@ -1,4 +1,4 @@
-"""The closed-loop experiment (README, "The experiment"): the whole pipeline, lock-step and distributed."""
+"""The closed-loop experiment (docs/experiment.md): the whole pipeline, lock-step and distributed."""
 
 from __future__ import annotations
 

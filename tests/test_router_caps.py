@@ -1,4 +1,4 @@
-"""The routers' cap on the hand stream (README, "The hand stream is capped"): the shipped configs'
+"""The routers' cap on the hand stream (docs/networks.md, "The hand stream is capped"): the shipped configs'
 ``downsampling`` in real ``hmi-router`` processes, with real Zenoh sessions on loopback.
 
 A flood of hand samples reaches a subscriber at no more than the cap, an ordinary 30 Hz stream

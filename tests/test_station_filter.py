@@ -141,7 +141,7 @@ def test_tracking_benchmark_on_wave_keeps_every_frame_and_the_palm_within_3_mm()
     3 deg RMS (measured 2.3 deg for the particle filter, 2.4 deg raw).
 
     The orientation target of 2 deg RMS is not met under the Kinect sensor model for any filter;
-    the benchmark reports it (README, "Sensor model and marker filters")."""
+    the benchmark reports it (docs/sensor-model.md)."""
     parser = argparse.ArgumentParser()
     bench_tracking.configure(parser)
     result = bench_tracking.run(parser.parse_args(["--scenario", "wave", "--filters", "none,pf"]))

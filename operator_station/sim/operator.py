@@ -1,4 +1,4 @@
-"""A simulated human operator, standing in for the person at the station (README, "The experiment").
+"""A simulated human operator, standing in for the person at the station (docs/experiment.md).
 
 It watches the remote scene (``SceneState``, as the operator would watch the robot's video),
 decides what to do next, and moves the gloved hand; the hand pose it produces drives the

@@ -1,4 +1,4 @@
-"""The operator view: a live web page at the station (README, "Operator view").
+"""The operator view: a live web page at the station (docs/operator-view.md).
 
 ``server`` (``OperatorView``, ``open_view``: the aiohttp server and pipeline consumer), ``address``
 (``--view HOST:PORT``), ``render`` (the annotated station image), ``push`` (one browser's

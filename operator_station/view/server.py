@@ -1,4 +1,4 @@
-"""The operator view: a live web page at the station (README, "Operator view").
+"""The operator view: a live web page at the station (docs/operator-view.md).
 
 ``hmi-station --view HOST:PORT`` (default ``127.0.0.1:8080``, off with ``--no-view``) serves,
 with aiohttp, a page that shows at a glance whether the glove is tracked and what the robot
