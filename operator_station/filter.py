@@ -59,10 +59,14 @@ itself (``--filter none``), held while a marker is missing.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from operator_station.config import FilterConfig
+
+if TYPE_CHECKING:
+    from operator_station.markers import MarkerMeasurement
 
 
 @dataclass
@@ -334,6 +338,47 @@ class RawMeasurement(_MarkerFilter):
 
     def _state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.positions.copy(), np.zeros((3, 3))
+
+
+class MarkerBridge(Protocol):
+    """What bridges hidden markers with pseudo-measurements (``pose.HandModel.complete``)."""
+
+    def complete(self, t_s: float, z_m: np.ndarray, detected: np.ndarray,
+                 palm_normal: np.ndarray | None = None, glove_m: np.ndarray | None = None) -> np.ndarray: ...
+
+
+@dataclass
+class FilteredMarkers:
+    """What the glove's filter stage gives the pose stage for one frame (capture time ``t_s``):
+    the filter's ``estimate``, the detections the gate ``accepted`` and the frame's evidence on
+    the hand's roll and place (``palm_normal``, ``glove_m``: the measurement's)."""
+
+    t_s: float
+    estimate: FilterEstimate
+    accepted: np.ndarray
+    palm_normal: np.ndarray | None
+    glove_m: np.ndarray | None
+
+
+class GloveFilter:
+    """The glove's filter stage (§4) in one pass: gate → bridge → filter.
+
+    ``update(t_s, measurement) -> FilteredMarkers``: the innovation gate (:meth:`_MarkerFilter.gate`)
+    on the detected markers, then ``bridge`` (the pose stage's hand model, which only the pose
+    stage teaches) writes pseudo-measurements of the hidden ones, then the marker filter
+    ``config.kind`` names updates with both.
+    """
+
+    def __init__(self, config: FilterConfig, bridge: MarkerBridge) -> None:
+        self.filter = make_filter(config)
+        self.bridge = bridge
+
+    def update(self, t_s: float, measurement: MarkerMeasurement) -> FilteredMarkers:
+        z = measurement.positions_m.copy()
+        accepted = self.filter.gate(t_s, z, measurement.valid)
+        bridged = self.bridge.complete(t_s, z, accepted, measurement.palm_normal, measurement.glove_m)
+        estimate = self.filter.update(t_s, z, accepted, bridged)
+        return FilteredMarkers(t_s, estimate, accepted, measurement.palm_normal, measurement.glove_m)
 
 
 FILTERS = {"pf": ParticleFilter, "kf": KalmanBaseline, "none": RawMeasurement}

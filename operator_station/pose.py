@@ -32,11 +32,16 @@ triangle normal (exact for ideal markers).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from operator_station.config import GripperConfig, PoseConfig
 from shared.geometry import matrix_from_rotation_vector
+
+if TYPE_CHECKING:
+    from operator_station.filter import FilteredMarkers
 
 MARKER_NAMES = ("palm", "thumb", "index")
 PALM, THUMB, INDEX = 0, 1, 2
@@ -217,3 +222,57 @@ class GripperHysteresis:
 def aperture(markers_m: np.ndarray) -> float:
     """Thumb-tip to index-tip distance (m)."""
     return float(np.linalg.norm(markers_m[INDEX] - markers_m[THUMB]))
+
+
+@dataclass
+class HandPose:
+    """What the glove's pose stage reports for one frame: whether the hand is tracked, the markers
+    (3×3 rows palm, thumb, index; console frame, m) and ``R`` (hand → console) of the last tracked
+    frame, the gripper command and the aperture (m) of those markers."""
+
+    tracking: bool
+    markers_m: np.ndarray
+    R: np.ndarray
+    grip_closed: bool
+    aperture_m: float
+
+
+class GlovePose:
+    """The glove's pose stage (§4.3, §6.1) in one pass: filtered markers → hand pose → gripper.
+
+    ``update(markers) -> HandPose``: :func:`hand_pose` of the filtered markers (the palm normal
+    and the last orientation as extra evidence; a degenerate triangle keeps the last
+    orientation), which teaches the hand model (:meth:`HandModel.observe`; the filter stage
+    bridges hidden markers with ``hand_model`` and only reads it); the pose is reported while the
+    filter tracks, the last tracked one held otherwise (identity at the origin before the first).
+    The gripper changes only on a measured aperture: thumb and index detected in this frame (a
+    glove leaving the view is bridged and predicted for ``filter.lost_after_s``; that is no pinch).
+    """
+
+    def __init__(self, config: PoseConfig, gripper: GripperConfig) -> None:
+        self.config = config
+        self.hand_model = HandModel(config)
+        self.gripper = GripperHysteresis(gripper)
+        self.markers_m = np.zeros((3, 3))  # the last tracked estimate: what is reported
+        self.R = np.eye(3)
+        self._R_filtered = np.eye(3)  # the orientation of the filter's latest markers, tracked or not
+
+    def update(self, markers: FilteredMarkers) -> HandPose:
+        est = markers.estimate
+        if np.all(np.isfinite(est.positions_m)):
+            try:
+                _, self._R_filtered = hand_pose(est.positions_m, markers.palm_normal, self._R_filtered, self.config)
+            except ValueError:  # degenerate marker triangle: keep the last orientation
+                pass
+            self.hand_model.observe(markers.t_s, est.positions_m, self._R_filtered, markers.accepted,
+                                    markers.glove_m)
+            if est.tracking:
+                self.markers_m, self.R = est.positions_m, self._R_filtered
+        opening = aperture(self.markers_m)
+        measured = est.tracking and bool(est.detected[THUMB] and est.detected[INDEX])
+        closed = self.gripper.update(opening if measured else math.nan)
+        return HandPose(est.tracking, self.markers_m.copy(), self.R.copy(), closed, opening)
+
+    def held(self) -> HandPose:
+        """Not tracking, the last tracked pose and the gripper as they are."""
+        return HandPose(False, self.markers_m.copy(), self.R.copy(), self.gripper.closed, aperture(self.markers_m))

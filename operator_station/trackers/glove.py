@@ -1,17 +1,18 @@
 """The paper's tracker: the glove by CamShift, its three markers, the marker filter and the pose.
 
 ``GloveTracker(config).track(frame) -> HandEstimate`` on a frame that
-:func:`operator_station.estimate.check_frame` accepted: CamShift (§3.1–3.2,
-``operator_station.tracker``) → markers (§3.3, ``operator_station.markers``) → marker filter
-(§4, ``operator_station.filter``) with the hand model bridging hidden markers → hand pose and
-gripper (§4.3, ``operator_station.pose``). A frame without the glove or without depth gives
-``tracking = False`` once the markers have been missing for ``filter.lost_after_s``; while not
-tracking, the last pose is held (identity at the origin before the first one).
+:func:`operator_station.estimate.check_frame` accepted, one pass of each stage, each taking the
+value the one before returned: CamShift (§3.1–3.2, ``operator_station.tracker``) → the glove's
+window → markers (§3.3, ``operator_station.markers``) → a ``MarkerMeasurement`` → the filter stage
+(§4, ``filter.GloveFilter``: gate, the hand model bridging hidden markers, the marker filter) →
+``FilteredMarkers`` → the pose stage (§4.3, ``pose.GlovePose``: hand pose and gripper) → a
+``HandPose``. A frame without the glove or without depth gives ``tracking = False`` once the
+markers have been missing for ``filter.lost_after_s``; while not tracking, the last pose is held
+(identity at the origin before the first one).
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -20,9 +21,9 @@ from operator_station.camera import project
 from operator_station.cameras.base import Frame
 from operator_station.config import StationConfig
 from operator_station.estimate import HandEstimate
-from operator_station.filter import make_filter
+from operator_station.filter import FilterEstimate, GloveFilter
 from operator_station.markers import MarkerDetector, MarkerMeasurement
-from operator_station.pose import INDEX, THUMB, GripperHysteresis, HandModel, aperture, hand_pose
+from operator_station.pose import GlovePose, HandPose
 from operator_station.tracker import CamShiftTracker, RotatedRect
 from shared.geometry import quat_from_matrix
 
@@ -30,7 +31,7 @@ STAGES = ("tracker", "markers", "filter", "pose")
 
 
 class GloveTracker:
-    """CamShift tracker → marker detector → marker filter → hand pose → gripper, per frame."""
+    """CamShift tracker → marker detector → marker filter → hand pose and gripper, per frame."""
 
     stages = STAGES
 
@@ -39,14 +40,9 @@ class GloveTracker:
         self.intr = config.camera.color
         self.tracker = CamShiftTracker(config.tracker)
         self.detector = MarkerDetector(config.markers, config.tracker.glove, self.intr)
-        self.filter = make_filter(config.filter)
-        self.gripper = GripperHysteresis(config.gripper)
-        self.hand_model = HandModel(config.pose)
-        self.markers_m = np.zeros((3, 3))  # last tracked estimate: what is reported
-        self.R = np.eye(3)
-        self._filtered: np.ndarray | None = None  # the filter's latest estimate, tracked or not
-        self._R_filtered = np.eye(3)
-        self._lost = np.ones(3, bool)
+        self.pose = GlovePose(config.pose, config.gripper)
+        self.filter = GloveFilter(config.filter, self.pose.hand_model)
+        self._filtered: FilterEstimate | None = None  # the filter's latest estimate, tracked or not
 
     def track(self, frame: Frame) -> HandEstimate:
         t0 = time.perf_counter()
@@ -54,38 +50,18 @@ class GloveTracker:
         t1 = time.perf_counter()
         measurement = self.detector.detect(frame, window, self._predicted_px())
         t2 = time.perf_counter()
-        z = measurement.positions_m.copy()
-        accepted = self.filter.gate(frame.t_capture_s, z, measurement.valid)
-        bridged = self.hand_model.complete(frame.t_capture_s, z, accepted, measurement.palm_normal,
-                                           measurement.glove_m)
-        est = self.filter.update(frame.t_capture_s, z, accepted, bridged)
+        markers = self.filter.update(frame.t_capture_s, measurement)
+        self._filtered = markers.estimate
         t3 = time.perf_counter()
-        self._filtered = est.positions_m if np.all(np.isfinite(est.positions_m)) else None
-        self._lost = est.lost
-        if self._filtered is not None:
-            try:
-                _, self._R_filtered = hand_pose(self._filtered, measurement.palm_normal, self._R_filtered,
-                                                self.config.pose)
-            except ValueError:  # degenerate marker triangle: keep the last orientation
-                pass
-            self.hand_model.observe(frame.t_capture_s, self._filtered, self._R_filtered, accepted,
-                                    measurement.glove_m)
-            if est.tracking:
-                self.markers_m, self.R = self._filtered, self._R_filtered
-        opening = aperture(self.markers_m)
-        # the gripper changes only on a measured aperture: thumb and index detected this frame (a
-        # glove leaving the view is bridged and predicted for lost_after_s; that is no pinch)
-        measured = est.tracking and bool(est.detected[THUMB] and est.detected[INDEX])
-        closed = self.gripper.update(opening if measured else math.nan)
+        pose = self.pose.update(markers)
         t4 = time.perf_counter()
         timings = dict(zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)))
-        return self._estimate(frame.index, frame.t_capture_s, est.tracking, closed, opening, measurement,
-                              window.box if window.found else None, timings)
+        return _estimate(frame.index, frame.t_capture_s, pose, measurement, window.box if window.found else None,
+                         timings)
 
     def held(self, index: int, t_capture_s: float) -> HandEstimate:
         """Not tracking, the last pose held (for a frame that cannot be used)."""
-        return self._estimate(index, t_capture_s, False, self.gripper.closed, aperture(self.markers_m),
-                              MarkerMeasurement.empty(), None, {})
+        return _estimate(index, t_capture_s, self.pose.held(), MarkerMeasurement.empty(), None, {})
 
     def close(self) -> None:
         """Nothing to release: the glove's stages hold no resources."""
@@ -93,17 +69,17 @@ class GloveTracker:
     def _predicted_px(self) -> np.ndarray | None:
         """Pixels where the filter expects the markers (for the detector's continuity); NaN
         for lost markers, whose prediction is no guide."""
-        if self._filtered is None:
+        if self._filtered is None or not np.all(np.isfinite(self._filtered.positions_m)):
             return None
-        px = project(self._filtered, self.intr)
-        px[self._lost] = np.nan
+        px = project(self._filtered.positions_m, self.intr)
+        px[self._filtered.lost] = np.nan
         return px
 
-    def _estimate(self, index: int, t_capture_s: float, tracking: bool, closed: bool, opening: float,
-                  measurement: MarkerMeasurement, box: RotatedRect | None, timings) -> HandEstimate:
-        return HandEstimate(
-            frame=index, t_capture_s=float(t_capture_s), tracking=tracking,
-            markers_m=self.markers_m.copy(), position_m=self.markers_m[0].copy(), R=self.R.copy(),
-            orientation_wxyz=quat_from_matrix(self.R), grip_closed=closed, aperture_m=opening,
-            detected=measurement.valid.copy(), camshift_box=box, marker_pixels=measurement.pixels.copy(),
-            timings_s=timings)
+
+def _estimate(index: int, t_capture_s: float, pose: HandPose, measurement: MarkerMeasurement,
+              box: RotatedRect | None, timings: dict[str, float]) -> HandEstimate:
+    return HandEstimate(
+        frame=index, t_capture_s=float(t_capture_s), tracking=pose.tracking, markers_m=pose.markers_m,
+        position_m=pose.markers_m[0].copy(), R=pose.R, orientation_wxyz=quat_from_matrix(pose.R),
+        grip_closed=pose.grip_closed, aperture_m=pose.aperture_m, detected=measurement.valid.copy(),
+        camshift_box=box, marker_pixels=measurement.pixels.copy(), timings_s=timings)
