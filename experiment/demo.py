@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from experiment import figures, report, trial
-from robot_site.config import WORLD_KINDS
+from robot_site.drivers.sim_config import WORLD_KINDS
 from shared.logs import setup_logging
 
 log = logging.getLogger("hmi.demo")

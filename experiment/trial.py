@@ -30,7 +30,7 @@ SCALE_BANDS = (("below_0.8", 0.0, 0.8), ("0.8_to_1.5", 0.8, 1.5), ("above_1.5", 
 def site_settings(mapping: str, seed: int, world: str = "kinematic") -> dict:
     """Site settings of a trial (dotted keys of ``deploy/site.toml``): the table-top task keeps
     the tool vertical, so only the hand's yaw is followed; ``world`` is the simulated world's kind."""
-    return {"amt.mapping": mapping, "amt.rotation_axes": "vertical", "world.seed": seed, "world.kind": world}
+    return {"amt.mapping": mapping, "amt.rotation_axes": "vertical", "driver.world.seed": seed, "driver.world.kind": world}
 
 
 #: A trial that has not finished after this long (s) is stopped and reported as such.

@@ -40,11 +40,12 @@ import threading
 from pathlib import Path
 
 from robot_site.camera.stream import open_ee_stream
-from robot_site.config import DRIVERS, MAPPINGS, WORLD_KINDS, SiteConfig
+from robot_site.config import DRIVERS, MAPPINGS, SiteConfig
 from robot_site.control.controller import SiteController
 from robot_site.control.cycle import SiteCycle
 from robot_site.control.runtime import FixedRateLoop, SlewedClock
-from robot_site.drivers import ArmUnavailable
+from robot_site.drivers.base import ArmUnavailable
+from robot_site.drivers.sim_config import WORLD_KINDS
 from robot_site.intake.link import HandLink
 from robot_site.kinematics.loader import available_robots
 from robot_site.model_server import ModelServer, describe
@@ -103,9 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "hmi-estop --recover clears a FAULT")
     p.add_argument("--world", choices=WORLD_KINDS, default=None,
                    help="simulated world: kinematic (the block moves with the closed gripper) or mujoco "
-                   "(physics: servoed arm, gripper, contact and friction) (world.kind; default kinematic)")
+                   "(physics: servoed arm, gripper, contact and friction) (driver.world.kind; default kinematic)")
     p.add_argument("--seed", type=int, default=None,
-                   help="seed of the simulated world's block and target placement (world.seed; default 0)")
+                   help="seed of the simulated world's block and target placement (driver.world.seed; default 0)")
     p.add_argument("--no-camera-stream", action="store_true",
                    help="do not stream the EE camera to the operator (stream.enabled = false)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {"robot.id": args.robot, "robot.model": args.model, "robot.limits": args.limits,
                  "robot.tcp_frame": args.tcp_frame, "robot.tcp_offset_m": args.tcp_offset,
                  "amt.mapping": args.mapping, "control.rate_hz": args.rate, "control.rt_priority": args.rt_priority,
-                 "world.seed": args.seed, "world.kind": args.world,
+                 "driver.world.seed": args.seed, "driver.world.kind": args.world,
                  "driver.franka.recover": True if args.recover else None}
     if args.driver is not None:
         overrides["driver.kind"], overrides["driver.host"] = args.driver
@@ -178,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         model, world, robot = site.model, site.world, config.robot.id
         log.info("robot %s: model %s%s, mapping %s, %.0f Hz, %s", robot, model.name,
                  " (NOMINAL ESTIMATE)" if model.nominal_estimate else "", config.amt.mapping, config.control.rate_hz,
-                 f"{config.world.kind} world seed {config.world.seed}" if world is not None
+                 f"{config.driver.world.kind} world seed {config.driver.world.seed}" if world is not None
                  else f"{config.driver.kind} driver at {config.driver.host}")
         stop = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -3,9 +3,13 @@ each key with its default and unit), read by :func:`shared.config.load` into :cl
 
 Each section is a dataclass whose ``validate()`` refuses unusable values (the loader turns the
 ``ValueError`` into a ``ConfigError`` naming the file and key). The choices a key may take
-(:data:`DRIVERS`, :data:`WORLD_KINDS`, :data:`MAPPINGS`, ...) are defined here, next to
-their check, and imported by the stages that act on them; a choice is checked here only. This module imports nothing of the
-site's, so every stage may import its section from here.
+(:data:`DRIVERS`, :data:`MAPPINGS`, ...) are defined here, next to their check, and imported by
+the stages that act on them; a choice is checked here only. Each driver kind's settings are a
+dataclass in a module beside its driver (``drivers/sim_config.py``: ``[driver.world]``;
+``drivers/franka_config.py``: ``[driver.franka]``), chosen by :data:`DRIVERS`. This module imports
+nothing else of the site's (those two import nothing of it), so every stage may import its
+section from here. The sim driver's world was the top-level ``[world]`` before it moved under
+``[driver]``: a file that still has it is refused, saying where it went.
 """
 
 from __future__ import annotations
@@ -13,9 +17,12 @@ from __future__ import annotations
 import ipaddress
 import re
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
+from robot_site.drivers.franka_config import FrankaConfig
+from robot_site.drivers.sim_config import WorldConfig
 from shared import keys
 from shared.config import require_choice, require_positive
 from shared.geometry import CONSOLE_TO_BASE
@@ -25,9 +32,10 @@ from shared.geometry import CONSOLE_TO_BASE
 @dataclass(frozen=True)
 class DriverKind:
     """One ``driver.kind``: ``module`` opens it (its ``open_driver(settings, config, model)``, see
-    :func:`robot_site.drivers.open_driver`), ``settings`` is the dotted section of its own
-    settings, ``arm`` how messages name it, ``address`` what its ``driver.host`` is (None: it has
-    no address)."""
+    :func:`robot_site.site.open_driver`), ``settings`` is the field of :class:`DriverConfig` that
+    holds its own settings (the section ``[driver.<settings>]``, its dataclass in a module beside
+    the driver's), ``arm`` how messages name it, ``address`` what its ``driver.host`` is (None: it
+    has no address)."""
 
     module: str
     settings: str
@@ -36,16 +44,13 @@ class DriverKind:
 
 
 #: ``driver.kind``: the registry of the arms' drivers. A new arm is a module of
-#: ``robot_site.drivers`` with its ``open_driver`` and one entry here (its settings, if any, a
-#: section dataclass below)
+#: ``robot_site.drivers`` with its ``open_driver``, its settings' dataclass beside it (as
+#: ``drivers/sim_config.py``, ``drivers/franka_config.py``), a field of :class:`DriverConfig` for
+#: them and one entry here
 DRIVERS = {
     "sim": DriverKind("robot_site.drivers.sim", "world", "the simulated arm", None),
-    "franka": DriverKind("robot_site.drivers.franka", "driver.franka", "the Franka driver", "the arm's FCI address"),
+    "franka": DriverKind("robot_site.drivers.franka", "franka", "the Franka driver", "the arm's FCI address"),
 }
-#: ``driver.franka.realtime``: libfranka's realtime check (enforce needs a PREEMPT_RT kernel)
-FRANKA_REALTIME = ("enforce", "ignore")
-#: ``world.kind``: the simulated world of the sim driver, kinematic (default, faster) or MuJoCo physics
-WORLD_KINDS = ("kinematic", "mujoco")
 #: ``amt.mapping``: hand → robot mapping (:mod:`robot_site.mapping.amt`, :mod:`robot_site.mapping.position`)
 MAPPINGS = ("amt", "direct", "position")
 #: ``amt.rotation_axes``
@@ -97,46 +102,21 @@ def check_host(host: str) -> str:
 
 
 @dataclass
-class FrankaConfig:
-    """``[driver.franka]``: how the site drives a Franka Research 3
-    (:mod:`robot_site.drivers.franka`). ``realtime``: libfranka's realtime check (one of
-    :data:`FRANKA_REALTIME`); ``recover``: run libfranka's automatic error recovery before
-    starting (the operator's explicit request, ``hmi-site --recover``); an arm that has not
-    answered within ``connect_timeout_s`` is an error; its state not refreshed for
-    ``state_timeout_s`` is a FAULT; ``period_s``: how often the newest set-point goes to libfranka.
-    The Franka Hand (``hand``): a grasp closes toward ``grasp_width_m`` with ``grasp_force_n``
-    (any width within ``grasp_epsilon_m`` of it counts), a release opens to ``open_width_m``, both
-    at ``gripper_speed_m_s``."""
-
-    realtime: str = "enforce"
-    recover: bool = False
-    connect_timeout_s: float = 4.0
-    state_timeout_s: float = 0.08
-    period_s: float = 0.002
-    hand: bool = True
-    grasp_width_m: float = 0.0
-    grasp_epsilon_m: float = 0.08
-    grasp_force_n: float = 20.0
-    open_width_m: float = 0.08
-    gripper_speed_m_s: float = 0.1
-
-    def validate(self) -> None:
-        require_choice("realtime", self.realtime, FRANKA_REALTIME)
-        require_positive(self, "connect_timeout_s", "state_timeout_s", "period_s", "grasp_force_n",
-                         "open_width_m", "gripper_speed_m_s")
-        if not 0.0 <= self.grasp_width_m <= self.open_width_m:
-            raise ValueError("grasp_width_m: must be within [0, open_width_m]")
-
-
-@dataclass
 class DriverConfig:
-    """Which driver moves the arm (:func:`robot_site.drivers.open_driver`): ``kind`` is one of
-    :data:`DRIVERS`; ``sim`` (the default) is the simulated arm in the ``[world]`` section's
-    world, ``franka`` a Franka Research 3 at ``host`` (its FCI address), set up by ``franka``."""
+    """Which driver moves the arm (:func:`robot_site.site.open_driver`): ``kind`` is one of
+    :data:`DRIVERS`; ``sim`` (the default) is the simulated arm in the world of ``world``
+    (``[driver.world]``), ``franka`` a Franka Research 3 at ``host`` (its FCI address), set up by
+    ``franka`` (``[driver.franka]``)."""
 
     kind: str = "sim"
     host: str = ""
+    world: WorldConfig = field(default_factory=WorldConfig)
     franka: FrankaConfig = field(default_factory=FrankaConfig)
+
+    def settings(self) -> WorldConfig | FrankaConfig:
+        """The chosen kind's own settings (:data:`DRIVERS`): ``world`` for the sim driver, ``franka``
+        for the FR3."""
+        return getattr(self, DRIVERS[self.kind].settings)
 
     def validate(self) -> None:
         kind = DRIVERS.get(self.kind)
@@ -289,23 +269,6 @@ class EECameraConfig:
 
 
 @dataclass
-class WorldConfig:
-    """The sim driver's settings, ``[world]``: the simulated world it moves. ``kind`` is
-    ``kinematic`` (the default, faster) or ``mujoco`` (physics, :mod:`robot_site.worlds`).
-    ``drive_fault_after_s`` > 0: a drill, the simulated drive reports a fault after that many
-    seconds of commands (0: never)."""
-
-    kind: str = "kinematic"
-    seed: int = 0
-    drive_fault_after_s: float = 0.0
-
-    def validate(self) -> None:
-        require_choice("kind", self.kind, WORLD_KINDS)
-        if not self.drive_fault_after_s >= 0:
-            raise ValueError(f"drive_fault_after_s: {self.drive_fault_after_s} must be >= 0 (0: no drill)")
-
-
-@dataclass
 class StreamConfig:
     """The camera stream to the operator (``[stream]`` in site.toml)."""
 
@@ -435,14 +398,9 @@ class SiteConfig:
     ik: IKConfig = field(default_factory=IKConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     camera: EECameraConfig = field(default_factory=EECameraConfig)
-    world: WorldConfig = field(default_factory=WorldConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
-    def driver_settings(self):
-        """The chosen driver kind's own settings (its section, :data:`DRIVERS`): ``[world]`` for
-        the sim driver, ``[driver.franka]`` for the FR3."""
-        node = self
-        for part in DRIVERS[self.driver.kind].settings.split("."):
-            node = getattr(node, part)
-        return node
+    #: sections that moved: a file that still has one is refused with where it went
+    #: (:func:`shared.config.from_dict`)
+    moved: ClassVar[dict[str, str]] = {"world": "driver.world"}

@@ -1,16 +1,17 @@
 """What a site opens from its configuration, and who closes it: :func:`open_site` gives a
-:class:`Site`, the robot model, its driver (with the world a simulated arm moves) and the EE
-camera. The controller (:class:`robot_site.control.controller.SiteController`) is handed them and
+:class:`Site`, the robot model, its driver (:func:`open_driver`, with the world a simulated arm
+moves) and the EE camera. The controller (:class:`robot_site.control.controller.SiteController`) is handed them and
 closes none; the :class:`Site`'s opener closes them (:meth:`Site.close`)."""
 
 from __future__ import annotations
 
+import importlib
 import logging
 from dataclasses import dataclass
 
 from robot_site.camera.ee_camera import EECamera, VideoCaptureCamera
-from robot_site.config import SiteConfig
-from robot_site.drivers import RobotDriver, open_driver
+from robot_site.config import DRIVERS, SiteConfig
+from robot_site.drivers.base import Backend, RobotDriver
 from robot_site.kinematics.loader import load_robot
 from robot_site.kinematics.model import RobotModel
 from robot_site.worlds.base import World
@@ -35,12 +36,24 @@ class Site:
         self.driver.close()
 
 
+def open_driver(config: SiteConfig, model: RobotModel) -> Backend:
+    """The driver of ``config.driver.kind`` (checked when the configuration was loaded) for
+    ``model``, commanded at ``config.control.rate_hz``, handed its own settings
+    (:meth:`~robot_site.config.DriverConfig.settings`) by the registry
+    :data:`robot_site.config.DRIVERS`. Its module is imported only when used (the FR3's processes
+    need pylibfranka). Raises ``ValueError`` for settings the driver cannot use,
+    :class:`~robot_site.drivers.base.ArmUnavailable` for a real arm that cannot be driven
+    (unreachable, in an error state, outside its limits)."""
+    module = importlib.import_module(DRIVERS[config.driver.kind].module)
+    return module.open_driver(config.driver.settings(), config, model)
+
+
 def open_site(config: SiteConfig) -> Site:
-    """The site on the arm of ``config.driver`` (:func:`robot_site.drivers.open_driver`): the
+    """The site on the arm of ``config.driver`` (:func:`open_driver`): the
     ``config.robot`` model, its driver at the control rate and the EE camera of
     ``config.camera.source`` (None: a real arm and ``source = "sim"``); with the world the driver
     moves (None for a real arm). Raises ``ConfigError``/``ValueError`` for unusable settings,
-    :class:`~robot_site.drivers.ArmUnavailable` for a real arm that cannot be driven."""
+    :class:`~robot_site.drivers.base.ArmUnavailable` for a real arm that cannot be driven."""
     r = config.robot
     model = load_robot(r.model, r.limits or None, r.tcp_frame, r.tcp_offset_m)
     backend = open_driver(config, model)

@@ -92,12 +92,18 @@ def require_choice(name: str, value: Any, choices: Iterable[str]) -> None:
 
 
 def _refuse_unknown_keys(cls: type, data: Any, origin: str, prefix: str = "") -> None:
-    """Name the first key that ``cls`` (or a nested dataclass of it) does not have."""
+    """Name the first key that ``cls`` (or a nested dataclass of it) does not have; a key in the
+    class's ``moved`` (a ``ClassVar`` mapping an old section to its new place, a dotted path from the top) is refused
+    with where it went."""
     if not isinstance(data, dict):
         return
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
+    moved = getattr(cls, "moved", {})
     for key, value in data.items():
+        if key in moved:
+            raise ConfigError(f"{origin}: section [{prefix}{key}] has moved to [{moved[key]}] (the same keys): "
+                              "rename it")
         if key not in names:
             where = f"section '{prefix[:-1]}'" if prefix else "top level"
             raise ConfigError(

@@ -30,7 +30,7 @@ class Rig:
     def __init__(self, robot: str = "grb3016", mapping: str = "direct", seed: int = 0, camera: bool = True,
                  config: SiteConfig | None = None):
         self.config = config or SiteConfig()
-        self.config.robot.model, self.config.amt.mapping, self.config.world.seed = robot, mapping, seed
+        self.config.robot.model, self.config.amt.mapping, self.config.driver.world.seed = robot, mapping, seed
         site = open_site(self.config)
         self.site = site
         self.model, self.driver, self.world = site.model, site.driver, site.world

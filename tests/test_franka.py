@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from experiment.franka_sim import FrankySim, free_loopback_host
 from robot_site.config import check_host
-from robot_site.drivers import ArmUnavailable
+from robot_site.drivers.base import ArmUnavailable
 from robot_site.drivers.franka import FrankaDriver
 from robot_site.kinematics.loader import load_robot
 from shared.messages import EStop, Mode

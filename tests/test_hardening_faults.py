@@ -158,7 +158,7 @@ def test_station_reports_a_stalled_kinect_publishes_not_tracking_and_recovers(ro
 @pytest.mark.slow
 def test_driver_fault_stops_the_site_safely_and_says_why(tmp_path):
     toml = tmp_path / "site.toml"
-    toml.write_text("[world]\ndrive_fault_after_s = 3.0\n")
+    toml.write_text("[driver.world]\ndrive_fault_after_s = 3.0\n")
     with LiveSite(tmp_path, "drv0", ["--config", str(toml)]) as live:
         station = Flooder(live.session, live.robot)
         try:
@@ -214,7 +214,8 @@ def test_a_control_cycle_that_raises_latches_fault_and_the_site_keeps_reporting(
 # -- bad configuration files ------------------------------------------------------------------------
 @pytest.mark.parametrize("text, names", [
     ("[control]\nrate_hz = \"fast\"\n", "key 'control.rate_hz': expected float"),
-    ("[world]\ndrive_fault_after_s = -1.0\n", "world.drive_fault_after_s: -1.0 must be >= 0"),
+    ("[driver.world]\ndrive_fault_after_s = -1.0\n", "driver.world.drive_fault_after_s: -1.0 must be >= 0"),
+    ("[world]\nkind = \"mujoco\"\n", "section [world] has moved to [driver.world] (the same keys): rename it"),
     ("[link]\ntimeout_s = 0.0\n", "link.timeout_s: must be > 0"),
 ])
 def test_site_bad_config_file_names_file_and_key_and_exits_2(tmp_path, caplog, text, names):

@@ -237,7 +237,7 @@ def _drive_at_the_table_and_the_base(robot: str, collision: bool, speed_m_s: flo
     the measurements with a contact (distance < 0), whether the damper acted and the site's
     smallest distance (m)."""
     config = SiteConfig()
-    config.world.kind = "mujoco"
+    config.driver.world.kind = "mujoco"
     config.control.floor_clearance_m = -0.05
     config.safety.collision = collision
     config.safety.workspace_x_m = config.safety.workspace_y_m = (-2.0, 2.0)

@@ -49,7 +49,7 @@ def test_a_refused_command_fault_is_recovered_from_the_measured_joints_with_no_s
 
 def test_a_fault_whose_cause_remains_is_refused_with_its_reason_in_the_telemetry():
     config = SiteConfig()
-    config.world.drive_fault_after_s = 0.5
+    config.driver.world.drive_fault_after_s = 0.5
     rig = Rig(camera=False, config=config)
     rig.run(1.0, lambda t: P0)
     assert rig.controller.mode == Mode.FAULT

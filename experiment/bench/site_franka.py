@@ -110,8 +110,8 @@ def simulated_fr3(model, who: str) -> Iterator:
     """The Franka driver at ``RATE_HZ`` on a franky-sim of its own; on exit the driver is closed and
     the simulator stopped. ``SystemExit("<who>: why")`` when the arm cannot be driven."""
     from experiment.franka_sim import FrankySim
-    from robot_site.config import FrankaConfig
-    from robot_site.drivers import ArmUnavailable
+    from robot_site.drivers.franka_config import FrankaConfig
+    from robot_site.drivers.base import ArmUnavailable
     from robot_site.drivers.franka import FrankaDriver
 
     with FrankySim() as sim:

@@ -36,7 +36,7 @@ def simulated_site(site: SimulatedSite, rate_hz: float):
     config = SiteConfig()
     config.robot.model = site.model
     config.amt.mapping = site.mapping
-    config.world.kind = site.world
+    config.driver.world.kind = site.world
     config.control.rate_hz = rate_hz
     config.safety.collision = site.collision
     opened = open_site(config)

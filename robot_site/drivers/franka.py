@@ -1,6 +1,6 @@
 """The Franka Research 3 (FR3) through libfranka: :class:`FrankaDriver`, the site's driver for a
 real arm (``hmi-site --driver franka:HOST``, ``driver.kind = "franka"``; its settings are
-:class:`robot_site.config.FrankaConfig`, ``[driver.franka]``).
+:class:`robot_site.drivers.franka_config.FrankaConfig`, ``[driver.franka]``).
 
 libfranka needs an answer every millisecond; a Python loop sharing the GIL with Zenoh's callbacks
 cannot promise that. So the 1 kHz loop is libfranka's own, in C++: ``pylibfranka``'s
@@ -48,8 +48,9 @@ import time
 
 import numpy as np
 
-from robot_site.config import FrankaConfig, SiteConfig, check_host
+from robot_site.config import SiteConfig, check_host
 from robot_site.drivers.base import ArmUnavailable, Backend
+from robot_site.drivers.franka_config import FrankaConfig
 from robot_site.drivers.franka_bridge import N_JOINTS, STATE_LEN, Kind, SharedState, Slot, machine_problem
 from robot_site.kinematics.model import RobotModel
 from robot_site.motion.limits import LimitGuard

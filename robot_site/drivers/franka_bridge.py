@@ -44,6 +44,8 @@ import time
 
 import numpy as np
 
+from robot_site.drivers.franka_config import FRANKA_REALTIME, FrankaConfig
+
 N_JOINTS = 7
 #: attempts of one seqlock read before it gives up (module docstring)
 MAX_READ_TRIES = 64
@@ -239,9 +241,9 @@ def main(argv: list[str] | None = None) -> None:
     arm = sub.add_parser("arm")
     arm.add_argument("host")
     arm.add_argument("--shm", required=True, help="the shared-memory file the site created")
-    arm.add_argument("--realtime", choices=("enforce", "ignore"), default="enforce")
+    arm.add_argument("--realtime", choices=FRANKA_REALTIME, default=FrankaConfig.realtime)
     arm.add_argument("--recover", action="store_true")
-    arm.add_argument("--period", type=float, default=0.002, metavar="S")
+    arm.add_argument("--period", type=float, default=FrankaConfig.period_s, metavar="S")
     arm.add_argument("--max-dq", type=float, nargs=N_JOINTS, required=True, metavar="RAD_S")
     hand = sub.add_parser("hand")
     hand.add_argument("host")

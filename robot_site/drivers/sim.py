@@ -1,4 +1,4 @@
-"""``driver.kind = "sim"``: the simulated arm, in the simulated world of ``[world]``.
+"""``driver.kind = "sim"``: the simulated arm, in the simulated world of ``[driver.world]``.
 
 :class:`SimDriver` is a kinematic arm: it follows each command exactly, and it checks each one
 on its own against the model's limits with the limit guard (:mod:`robot_site.motion.limits`),
@@ -14,7 +14,7 @@ drive) remains.
 (:class:`~robot_site.worlds.mujoco_world.MujocoWorld`): an accepted command goes to the servos,
 and ``read_joints`` gives MuJoCo's measured joints.
 
-:func:`open_driver` opens the world of ``world.kind`` (:mod:`robot_site.worlds`), its driver
+:func:`open_driver` opens the world of ``driver.world.kind`` (:mod:`robot_site.worlds`), its driver
 and the EE camera rendered from it.
 """
 
@@ -25,8 +25,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from robot_site.camera.ee_camera import SimulatedEECamera
-from robot_site.config import SiteConfig, WorldConfig
+from robot_site.config import SiteConfig
 from robot_site.drivers.base import Backend
+from robot_site.drivers.sim_config import WorldConfig
 from robot_site.kinematics.model import RobotModel
 from robot_site.motion.limits import LimitGuard
 from robot_site.worlds.kinematic import KinematicWorld
@@ -123,7 +124,7 @@ class MujocoDriver(SimDriver):
 
 
 def open_driver(w: WorldConfig, config: SiteConfig, model: RobotModel) -> Backend:
-    """The world of ``w.kind`` (the sim driver's settings, ``[world]``; checked when the
+    """The world of ``w.kind`` (the sim driver's settings, ``[driver.world]``; checked when the
     configuration was loaded) for ``model`` (block and target placed from ``w.seed``), its driver
     commanded at ``control.rate_hz`` and the EE camera rendered from it: MuJoCo's offscreen
     renderer in the MuJoCo world if GL works (else, logged, the built-in renderer, as in the

@@ -6,6 +6,6 @@
   (no contact, friction or gravity; the default, and the faster);
 * :mod:`~robot_site.worlds.mujoco_world` -- MuJoCo physics: servoed arm, parallel gripper, a block
   held by contact and friction, EE camera rendered offscreen;
-* :func:`robot_site.drivers.sim.open_driver` opens the world of ``world.kind``, its driver and
+* :func:`robot_site.drivers.sim.open_driver` opens the world of ``driver.world.kind``, its driver and
   its EE camera.
 """
