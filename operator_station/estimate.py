@@ -13,6 +13,9 @@ from operator_station.cameras.base import Frame
 from operator_station.tracker import RotatedRect
 from shared import messages
 
+#: the rows of every markers array (``HandEstimate.markers_m``, the filters', the detector's)
+PALM, THUMB, INDEX = 0, 1, 2
+
 
 @dataclass
 class HandEstimate:

@@ -349,9 +349,9 @@ class MarkerBridge(Protocol):
 
 @dataclass
 class FilteredMarkers:
-    """What the glove's filter stage gives the pose stage for one frame (capture time ``t_s``):
-    the filter's ``estimate``, the detections the gate ``accepted`` and the frame's evidence on
-    the hand's roll and place (``palm_normal``, ``glove_m``: the measurement's)."""
+    """What the glove's filter stage gives the pose stage (``pose.GlovePose``) for one frame
+    (capture time ``t_s``): the filter's ``estimate``, the detections the gate ``accepted`` and the
+    frame's evidence on the hand's roll and place (``palm_normal``, ``glove_m``: the measurement's)."""
 
     t_s: float
     estimate: FilterEstimate
@@ -364,9 +364,9 @@ class GloveFilter:
     """The glove's filter stage (§4) in one pass: gate → bridge → filter.
 
     ``update(t_s, measurement) -> FilteredMarkers``: the innovation gate (:meth:`_MarkerFilter.gate`)
-    on the detected markers, then ``bridge`` (the pose stage's hand model, which only the pose
-    stage teaches) writes pseudo-measurements of the hidden ones, then the marker filter
-    ``config.kind`` names updates with both.
+    on the detected markers, then ``bridge`` (the pose stage's hand model, which only the pose stage
+    teaches) writes pseudo-measurements of the hidden ones, then the marker filter ``config.kind``
+    names updates with both.
     """
 
     def __init__(self, config: FilterConfig, bridge: MarkerBridge) -> None:

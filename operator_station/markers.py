@@ -31,7 +31,7 @@ import numpy as np
 
 from operator_station.camera import back_project
 from operator_station.config import CameraIntrinsics, HsvRange, MarkerConfig
-from operator_station.pose import INDEX, PALM, THUMB
+from operator_station.estimate import INDEX, PALM, THUMB
 from operator_station.cameras.base import Frame
 from operator_station.tracker import TrackerResult, hsv_mask
 

@@ -38,13 +38,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from operator_station.config import GripperConfig, PoseConfig
+from operator_station.estimate import INDEX, PALM, THUMB
 from shared.geometry import matrix_from_rotation_vector
 
 if TYPE_CHECKING:
     from operator_station.filter import FilteredMarkers
 
-MARKER_NAMES = ("palm", "thumb", "index")
-PALM, THUMB, INDEX = 0, 1, 2
+MARKER_NAMES = ("palm", "thumb", "index")  # the rows PALM, THUMB, INDEX of every markers array
 
 _DEFAULT_POSE = PoseConfig()
 
