@@ -1,8 +1,9 @@
 """One cycle of the running site: :meth:`SiteCycle.step`, what ``hmi-site``'s fixed-rate loop
 (:class:`~robot_site.control.runtime.FixedRateLoop`) calls once per control period.
 
-A cycle reads the controller's clock, takes what the link admitted since the last cycle (the
-newest hand sample, the station's liveliness, the oldest pending e-stop and recovery request) and runs
+A cycle reads the controller's clock, takes what the link admitted since the last cycle (its
+``intake()``: the newest hand sample, the station's liveliness, the oldest pending e-stop and
+recovery request) and runs
 :meth:`SiteController.step <robot_site.control.controller.SiteController.step>` on it. A step that raises
 (a bug, a driver's I/O error) latches FAULT: no further command, the reason in the telemetry and
 the log; the site keeps running and reporting. The site never dies of its own reporting: a
@@ -70,13 +71,14 @@ class SiteCycle:
         now = self._clock()
         controller, link = self.controller, self.link
         try:
-            controller.step(now, link.take(), link.station_alive, link.take_estop(), link.take_recovery())
+            mode = controller.step(now, *link.intake()).mode
         except Exception as exc:  # the arm stops (FAULT), the site stays up and says why
             if controller.mode != Mode.FAULT:
                 log.exception("control cycle failed")
             controller.fault(f"control cycle failed: {type(exc).__name__}: {exc}")
-        if self.loop.cycles % self._telemetry_every == 0 or controller.mode != self._reported_mode:
-            self._reported_mode = controller.mode  # a mode change is reported at once
+            mode = Mode.FAULT
+        if self.loop.cycles % self._telemetry_every == 0 or mode != self._reported_mode:
+            self._reported_mode = mode  # a mode change is reported at once
             try:
                 self._report(now)
             except Exception as exc:  # a publisher, the world's snapshot, the camera's frames

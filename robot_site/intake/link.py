@@ -56,7 +56,7 @@ import collections
 import logging
 import threading
 import time
-from typing import Callable
+from typing import Callable, NamedTuple
 
 from robot_site.config import LinkConfig
 from shared import keys
@@ -149,6 +149,18 @@ class EStopAuthority:
             log.warning("e-stop released by %s; still engaged by %s", estop.source, self.holders())
             return False
         return True
+
+
+class Intake(NamedTuple):
+    """What one control cycle takes in (:meth:`HandLink.intake`), in the order of
+    :meth:`SiteController.step <robot_site.control.controller.SiteController.step>`'s arguments: the
+    newest admissible hand sample, the station's presence, the oldest pending e-stop and recovery
+    request (each None if there is none)."""
+
+    sample: HandSample | None
+    station_alive: bool
+    estop: EStop | None
+    recovery: EStop | None
 
 
 class HandLink:
@@ -295,6 +307,11 @@ class HandLink:
             samples.append(sample)
         self.received[key] += len(samples)
         return samples
+
+    def intake(self) -> Intake:
+        """Once per control cycle: :meth:`take`, the station's presence, :meth:`take_estop` and
+        :meth:`take_recovery`, as one value."""
+        return Intake(self.take(), self.station_alive, self.take_estop(), self.take_recovery())
 
     def take(self) -> HandSample | None:
         """The newest admissible sample not taken yet, or None (once per control cycle).
