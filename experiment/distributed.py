@@ -86,7 +86,7 @@ def site_toml(mapping: str, seed: int, path: Path, world: str = "kinematic") -> 
     """The site configuration of a trial (``trial.site_settings``), as a file for ``hmi-site --config``."""
     sections: dict[str, list[str]] = {}
     for dotted, value in trial.site_settings(mapping, seed, world).items():
-        section, key = dotted.split(".")
+        section, key = dotted.rsplit(".", 1)
         sections.setdefault(section, []).append(f"{key} = {json.dumps(value)}")
     path.write_text("".join(f"[{name}]\n" + "\n".join(lines) + "\n\n" for name, lines in sections.items()))
     return path
