@@ -17,7 +17,7 @@ from robot_site.control.controller import SiteController
 from robot_site.drivers.sim import SimDriver
 from robot_site.kinematics.loader import load_robot
 from robot_site.motion.limits import LimitGuard
-from robot_site.motion.trajectory import VelocityTrajectory
+from robot_site.motion.trajectory import CartesianScale, VelocityTrajectory
 from shared.messages import Mode
 from tests.franka_support import CHECK_RTOL, FR3_CARTESIAN, FR3_V_MAX, assert_within_fr3_limits
 from tests.franka_support import fr3_velocity_bounds as franka_bounds
@@ -173,3 +173,65 @@ def test_velocity_targets_that_push_into_the_joint_limits_slow_the_trajectory_wi
     twist = np.array([fr3.tcp_twist(x, v) for x, v in commands])
     assert np.linalg.norm(twist[:, :3], axis=1).max() <= FR3_CARTESIAN[0, 0]
     assert np.linalg.norm(twist[:, 3:], axis=1).max() <= FR3_CARTESIAN[0, 1]
+
+
+def test_the_posture_scale_bounds_the_tcp_acceleration_and_jerk_and_beats_the_posture_free_one(fr3):
+    """At random postures at rest, random joint accelerations and jerks inside the scaled limits
+    (corners of the box among them) keep ``J q̈`` and ``J q⃛`` within 0.8 of Franka's limits; the
+    factor is at least the posture-free one, and at home well above it."""
+    scale = CartesianScale(fr3)
+    rng = np.random.default_rng(7)
+    for q in rng.uniform(fr3.q_min, fr3.q_max, size=(40, 7)):
+        J = fr3.jacobian(q)
+        s_acc, s_jerk = scale.at(J, q, np.zeros(7))
+        assert s_acc >= scale.floor[0] and s_jerk >= scale.floor[1]
+        u = np.vstack([rng.choice([-1.0, 1.0], size=(200, 7)), rng.uniform(-1.0, 1.0, size=(200, 7))])
+        for limits, factor, order in ((fr3.ddq_max, s_acc, 1), (fr3.dddq_max, s_jerk, 2)):
+            tcp = (u * limits * factor) @ J.T
+            assert np.linalg.norm(tcp[:, :3], axis=1).max() <= 0.8 * FR3_CARTESIAN[order, 0] * (1 + CHECK_RTOL)
+            assert np.linalg.norm(tcp[:, 3:], axis=1).max() <= 0.8 * FR3_CARTESIAN[order, 1] * (1 + CHECK_RTOL)
+    home = scale.at(fr3.jacobian(fr3.q_home), fr3.q_home, np.zeros(7))
+    assert min(home) >= 2.0 * max(scale.floor)
+    # moving, the velocity-product term takes its share of the acceleration's budget
+    assert scale.at(fr3.jacobian(fr3.q_home), fr3.q_home, np.full(7, 1.0))[0] < home[0]
+
+
+def test_a_start_from_rest_at_home_is_sooner_with_the_posture_scale(fr3):
+    """The TCP 0.5 mm along +x from rest at home (the joints toward ``J⁺ [0.1 m/s, 0…]``): sooner
+    than with the posture-free factor on the joint limits, whose start is slower by its cube root."""
+    dq = np.linalg.pinv(fr3.jacobian(fr3.q_home)) @ np.array([0.1, 0, 0, 0, 0, 0])
+    start = fr3.fk(fr3.q_home)[0, 3]
+
+    def cycles_to_half_mm(trajectory) -> int:
+        trajectory.reset(fr3.q_home)
+        for k in range(1, 200):
+            out = trajectory.update(dq)
+            assert out.error is None, out.error
+            if fr3.fk(out.position)[0, 3] - start >= 0.5e-3:
+                return k
+        raise AssertionError("not 0.5 mm along in 0.4 s")
+
+    posture = cycles_to_half_mm(VelocityTrajectory(fr3, DT))
+    fixed = VelocityTrajectory(fr3, DT)
+    fixed._cartesian = None  # the posture-free factor every cycle, as before the posture scale
+    assert posture <= 0.85 * cycles_to_half_mm(fixed)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(q0=st.lists(st.floats(0.05, 0.95), min_size=7, max_size=7),
+       switches=st.lists(st.tuples(st.lists(st.sampled_from([-1.0, 0.0, 1.0]), min_size=7, max_size=7),
+                                   st.integers(1, 40)), min_size=3, max_size=12))
+def test_full_speed_reversals_anywhere_keep_the_tcp_within_frankas_limits(fr3, q0, switches):
+    """The trajectory alone from a random posture, its velocity target switched between the joint
+    speed limits' corners (the hardest accelerations) every 1–40 cycles: no command fails the
+    guard, and the commanded stream is within Franka's limits by finite differences of the TCP."""
+    q = fr3.q_min + np.array(q0) * (fr3.q_max - fr3.q_min)
+    trajectory = VelocityTrajectory(fr3, DT)
+    trajectory.reset(q)
+    commands = [q]
+    for signs, cycles in switches:
+        for _ in range(cycles):
+            out = trajectory.update(np.array(signs) * fr3.dq_max)
+            assert out.error is None, out.error
+            commands.append(out.position.copy())
+    assert_within_fr3_limits(fr3, np.array(commands), DT)

@@ -293,6 +293,14 @@ class RobotModel:
         """The TCP's twist (m/s, rad/s; linear first, base-aligned axes) at ``q`` moving at ``dq``."""
         return self.jacobian(q) @ np.asarray(dq, float)
 
+    def tcp_drift(self, q, dq) -> np.ndarray:
+        """The TCP's acceleration at ``q`` moving at ``dq`` with no joint acceleration, ``J̇(q, q̇) q̇``
+        (m/s², rad/s²; linear first, base-aligned axes: the point's classical acceleration)."""
+        v = np.zeros(self.model.nv)
+        v[self._q_index] = dq
+        pin.forwardKinematics(self.model, self.data, self._pin_q(q), v, np.zeros(self.model.nv))
+        return pin.getFrameClassicalAcceleration(self.model, self.data, self.tcp_frame_id, pin.LOCAL_WORLD_ALIGNED).vector
+
     def within_limits(self, q) -> bool:
         q = np.asarray(q, float)
         return bool(np.all(q >= self.q_min) and np.all(q <= self.q_max))

@@ -24,11 +24,19 @@ Why each limit holds, whatever the target:
 * **Cartesian limits** (where the model has them: the TCP's speed, acceleration, jerk) -- the
   target is scaled uniformly (direction kept) so the TCP's speed and rotation speed are at most
   :data:`CARTESIAN_MARGIN` of their limits; Ruckig's joint acceleration and jerk limits are
-  scaled once so that, on the bound ``‖J q̈‖ ≤ Σᵢ rᵢ |q̈ᵢ|`` (``rᵢ``: the length of the chain
-  from joint i to the TCP, bounding the distance of its axis; 1 for the rotation, whose Jacobian
-  columns are unit axes), even every joint at its limit keeps the TCP within
-  :data:`CARTESIAN_MARGIN` of its acceleration and jerk limits; the rest of the margin is for the
-  velocity-product terms (``J̇ q̇``), small at a hand's speeds;
+  scaled, each cycle, by the largest factor that keeps the TCP within :data:`CARTESIAN_MARGIN`
+  of its acceleration and jerk limits whatever the joints do inside them, at the command's
+  posture (:class:`CartesianScale`): the worst case of ``‖J q̈‖`` over the box ``|q̈ᵢ| ≤ q̈ᵢ,max``
+  is at one of its corners (a norm is convex), so it is the largest of ``‖J diag(q̈_max) σ‖`` over
+  the sign vectors σ, translation and rotation apart; the acceleration's budget is what the
+  velocity-product term ``J̇ q̇`` (:meth:`~robot_site.kinematics.model.RobotModel.tcp_drift`) leaves
+  of it. The factor is rounded down to :data:`SCALE_STEP` and never below the posture-free one
+  of :func:`cartesian_scale` (the bound ``‖J q̈‖ ≤ Σᵢ rᵢ |q̈ᵢ|``, ``rᵢ`` the length of the chain
+  from joint i to the TCP): the FR3's is 0.129 there, 0.31 at its home posture. A posture moves
+  little in a cycle, and a limit that falls below the acceleration a joint has is met at once
+  (Ruckig takes it back to the limit in that cycle, a jerk far inside the joint's); the rest of
+  the margin is for that and for the velocity-product terms of the jerk (``2 J̇ q̈ + J̈ q̇``), small
+  against Franka's 4500 m/s³ at an arm's speeds;
 * **position** -- Ruckig's velocity interface does not know positions, so the loop keeps the
   invariant "a full time-optimal brake from the current state stays inside the limits". A target
   is first capped by the braking curve ``q̇ ≤ √(2 · ½q̈_max · distance)`` (smooth approach);
@@ -36,7 +44,9 @@ Why each limit holds, whatever the target:
   rest from it (``Trajectory.position_extrema``). A joint whose brake would leave the limits is
   given the target 0 instead: its brake profile from the current state, which the invariant
   already proved safe (Bellman: the rest of a time-optimal brake is the time-optimal brake).
-  Synchronisation is off, so each joint's profile is independently time-optimal.
+  Synchronisation is off, so each joint's profile is independently time-optimal. The invariant
+  holds at the limits of the cycle that proved it: when a new cycle's Cartesian factor leaves a
+  joint's brake unsafe, that cycle is planned again at the last cycle's limits.
 
 Every command is re-checked by :class:`~robot_site.motion.limits.LimitGuard` (finite numbers,
 position, velocity, acceleration, jerk as ``Δq̈ / Δt``, at :data:`GUARD_RTOL`); one that fails
@@ -44,6 +54,9 @@ is the output's ``error``, and the controller sends it to no driver.
 """
 
 from __future__ import annotations
+
+import itertools
+import math
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization, Trajectory
@@ -63,6 +76,8 @@ BOUND_LOOKAHEAD_CYCLES = 2.0
 BRAKE_SAMPLES = 16
 #: Fraction of the Cartesian limits the trajectory plans to (module docstring).
 CARTESIAN_MARGIN = 0.8
+#: The per-cycle factor on the joint acceleration and jerk limits is rounded down to this step.
+SCALE_STEP = 0.01
 
 
 def cartesian_scale(model: RobotModel) -> tuple[float, float]:
@@ -83,6 +98,36 @@ def cartesian_scale(model: RobotModel) -> tuple[float, float]:
         scales.append(min(1.0, CARTESIAN_MARGIN * linear / float(reach @ limits),
                           CARTESIAN_MARGIN * angular / float(limits.sum())))
     return scales[0], scales[1]
+
+
+class CartesianScale:
+    """``at(J, q, dq) -> (acceleration, jerk)``: the factors, at most 1, on the joint limits that
+    keep the TCP within :data:`CARTESIAN_MARGIN` of the model's Cartesian limits at the posture
+    ``q`` (rad) with Jacobian ``J``, moving at ``dq`` (rad/s), whatever the joints do within the
+    scaled limits; never below :func:`cartesian_scale`'s (module docstring)."""
+
+    def __init__(self, model: RobotModel):
+        self.model, c = model, model.cartesian
+        self.floor = cartesian_scale(model)
+        # the corners of the box of joint accelerations (jerks), one of each ±σ pair
+        signs = np.array(list(itertools.product((1.0, -1.0), repeat=model.n - 1)))
+        signs = np.hstack([np.ones((len(signs), 1)), signs])
+        self._corners = np.vstack([signs * model.ddq_max, signs * model.dddq_max])
+        self._parts = np.repeat(np.eye(2), 3, axis=0)  # sums a twist's squares: translation, rotation
+        self._budgets = ((CARTESIAN_MARGIN * c.tcp_acceleration_m_s2, CARTESIAN_MARGIN * c.rotation_acceleration_rad_s2),
+                         (CARTESIAN_MARGIN * c.tcp_jerk_m_s3, CARTESIAN_MARGIN * c.rotation_jerk_rad_s3))
+
+    def at(self, J: np.ndarray, q: np.ndarray, dq: np.ndarray) -> tuple[float, float]:
+        # the TCP's acceleration, then jerk, at each corner: the largest norms (translation, rotation)
+        (acc_lin, acc_rot), (jerk_lin, jerk_rot) = np.sqrt(
+            (np.square(self._corners @ J.T) @ self._parts).reshape(2, -1, 2).max(axis=1)).tolist()
+        drift_lin, drift_rot = np.sqrt(np.square(self.model.tcp_drift(q, dq)) @ self._parts).tolist()
+        (b_acc_lin, b_acc_rot), (b_jerk_lin, b_jerk_rot) = self._budgets
+        acc = min(1.0, max(b_acc_lin - drift_lin, 0.0) / max(acc_lin, 1e-12),
+                  max(b_acc_rot - drift_rot, 0.0) / max(acc_rot, 1e-12))
+        jerk = min(1.0, b_jerk_lin / max(jerk_lin, 1e-12), b_jerk_rot / max(jerk_rot, 1e-12))
+        return (max(math.floor(acc / SCALE_STEP) * SCALE_STEP, self.floor[0]),
+                max(math.floor(jerk / SCALE_STEP) * SCALE_STEP, self.floor[1]))
 
 
 class TrajectoryOutput:
@@ -110,9 +155,10 @@ class VelocityTrajectory:
         self.q_lo = model.q_min + LIMIT_EPS_RAD
         self.q_hi = model.q_max - LIMIT_EPS_RAD
         self.dq_max = model.dq_max
-        #: the joint acceleration and jerk limits Ruckig plans with (rad/s², rad/s³)
-        scale_acc, scale_jerk = cartesian_scale(model)
-        self.ddq_max, self.dddq_max = model.ddq_max * scale_acc, model.dddq_max * scale_jerk
+        self._cartesian = None if model.cartesian is None else CartesianScale(model)
+        #: the factors on the joint acceleration and jerk limits (:meth:`_use_scales`)
+        self._scales = (1.0, 1.0) if self._cartesian is None else self._cartesian.floor
+        self.ddq_max, self.dddq_max = model.ddq_max * self._scales[0], model.dddq_max * self._scales[1]
         self._brake_decel = 0.5 * self.ddq_max  # braking curve of the target cap
         self._bounded = model.spec.joint_velocity_bound is not None
         self._otg = Ruckig(n, dt_s)
@@ -162,8 +208,13 @@ class VelocityTrajectory:
             target = np.zeros(self.n)
         elif peak > 1.0:
             target = target / peak
-        if self.model.cartesian is not None:
-            target = target * self._cartesian_speed_scale(q, target)
+        previous = self._scales
+        if self._cartesian is not None:
+            J = self.model.jacobian(q)
+            target = target * self._cartesian_speed_scale(J @ target)
+            scales = self._cartesian.at(J, q, out.velocity)
+            if scales != previous:
+                self._use_scales(scales)
         # braking curve toward each limit: v ≤ √(2 a d)
         v_hi = np.sqrt(2.0 * self._brake_decel * np.maximum(self.q_hi - q, 0.0))
         v_lo = np.sqrt(2.0 * self._brake_decel * np.maximum(q - self.q_lo, 0.0))
@@ -177,6 +228,11 @@ class VelocityTrajectory:
         if not self._step():
             return out
         unsafe = self._unsafe_brakes()
+        if unsafe.any() and self._scales != previous:  # the invariant holds at the last limits
+            self._use_scales(previous)
+            if not self._step():
+                return out
+            unsafe = self._unsafe_brakes()
         out.braking[:] = unsafe
         if unsafe.any():
             target[unsafe] = 0.0
@@ -202,11 +258,19 @@ class VelocityTrajectory:
             return False
         return True
 
-    def _cartesian_speed_scale(self, q: np.ndarray, target: np.ndarray) -> float:
-        """The factor (at most 1) that keeps the TCP's speed and rotation speed at ``target``
-        within :data:`CARTESIAN_MARGIN` of their limits."""
+    def _use_scales(self, scales: tuple[float, float]) -> None:
+        """Plan (and brake) with the joint acceleration and jerk limits scaled by ``scales``."""
+        self._scales = scales
+        self.ddq_max, self.dddq_max = self.model.ddq_max * scales[0], self.model.dddq_max * scales[1]
+        self._brake_decel = 0.5 * self.ddq_max
+        for inp in (self._inp, self._brake_inp):
+            inp.max_acceleration = self.ddq_max.tolist()
+            inp.max_jerk = self.dddq_max.tolist()
+
+    def _cartesian_speed_scale(self, twist: np.ndarray) -> float:
+        """The factor (at most 1) that keeps the TCP's speed and rotation speed at ``twist`` (the
+        target's) within :data:`CARTESIAN_MARGIN` of their limits."""
         c = self.model.cartesian
-        twist = self.model.tcp_twist(q, target)
         speed, rotation = np.linalg.norm(twist[:3]), np.linalg.norm(twist[3:])
         return min(1.0, CARTESIAN_MARGIN * c.tcp_speed_m_s / max(speed, 1e-12),
                    CARTESIAN_MARGIN * c.rotation_speed_rad_s / max(rotation, 1e-12))
