@@ -235,3 +235,20 @@ def test_full_speed_reversals_anywhere_keep_the_tcp_within_frankas_limits(fr3, q
             assert out.error is None, out.error
             commands.append(out.position.copy())
     assert_within_fr3_limits(fr3, np.array(commands), DT)
+
+
+def test_a_joint_reversing_under_full_speed_keeps_the_tcp_rotation_within_its_limit(fr3):
+    """Joints 1, 3 and 7 at full speed, then joint 3 reversed: on the way its motion of the TCP
+    no longer cancels the others', so scaling only the target's twist let the TCP turn at
+    2.5 rad/s and fail the guard; the whole way is bounded (0.8 of 2.5 rad/s)."""
+    trajectory = VelocityTrajectory(fr3, DT)
+    q = fr3.q_home.copy()
+    q[4] = fr3.q_min[4] + 0.25
+    trajectory.reset(q)
+    peak = 0.0
+    for push in ((1.0, 0, 1.0, 0, 0, 0, 0.5), (1.0, 0, -1.0, 0, 0, 0, 0.5)):
+        for _ in range(int(1.2 * RATE_HZ)):
+            out = trajectory.update(np.array(push) * fr3.dq_max)
+            assert out.error is None, out.error
+            peak = max(peak, np.linalg.norm(fr3.tcp_twist(out.position, out.velocity)[3:]))
+    assert 1.9 < peak <= 0.8 * FR3_CARTESIAN[0, 1] * 1.01

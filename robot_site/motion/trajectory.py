@@ -23,7 +23,9 @@ Why each limit holds, whatever the target:
   tightest position), so a joint that could not stop within them is braked instead;
 * **Cartesian limits** (where the model has them: the TCP's speed, acceleration, jerk) -- the
   target is scaled uniformly (direction kept) so the TCP's speed and rotation speed are at most
-  :data:`CARTESIAN_MARGIN` of their limits; Ruckig's joint acceleration and jerk limits are
+  :data:`CARTESIAN_MARGIN` of their limits on the whole way from the current velocity to it, not
+  only at it (:meth:`CartesianScale.speed_factor`: the joints reach their targets at different
+  times, and a 7-joint arm's joints can cancel each other's motion of the TCP); Ruckig's joint acceleration and jerk limits are
   scaled, each cycle, by the largest factor that keeps the TCP within :data:`CARTESIAN_MARGIN`
   of its acceleration and jerk limits whatever the joints do inside them, at the command's
   posture (:class:`CartesianScale`): the worst case of ``‖J q̈‖`` over the box ``|q̈ᵢ| ≤ q̈ᵢ,max``
@@ -114,6 +116,9 @@ class CartesianScale:
         signs = np.hstack([np.ones((len(signs), 1)), signs])
         self._corners = np.vstack([signs * model.ddq_max, signs * model.dddq_max])
         self._parts = np.repeat(np.eye(2), 3, axis=0)  # sums a twist's squares: translation, rotation
+        #: every corner of the box between two joint velocities: 1 takes the current one
+        self._keep = np.array(list(itertools.product((1.0, 0.0), repeat=model.n)))
+        self._speeds = CARTESIAN_MARGIN * np.array([c.tcp_speed_m_s, c.rotation_speed_rad_s])
         self._budgets = ((CARTESIAN_MARGIN * c.tcp_acceleration_m_s2, CARTESIAN_MARGIN * c.rotation_acceleration_rad_s2),
                          (CARTESIAN_MARGIN * c.tcp_jerk_m_s3, CARTESIAN_MARGIN * c.rotation_jerk_rad_s3))
 
@@ -128,6 +133,23 @@ class CartesianScale:
         jerk = min(1.0, b_jerk_lin / max(jerk_lin, 1e-12), b_jerk_rot / max(jerk_rot, 1e-12))
         return (max(math.floor(acc / SCALE_STEP) * SCALE_STEP, self.floor[0]),
                 max(math.floor(jerk / SCALE_STEP) * SCALE_STEP, self.floor[1]))
+
+
+    def speed_factor(self, J: np.ndarray, dq: np.ndarray, target: np.ndarray) -> float:
+        """The largest factor ``s`` (at most 1) on the joint velocity ``target`` (rad/s) for which
+        no corner of the box between ``dq`` and ``s · target`` has the TCP (Jacobian ``J``) faster
+        than :data:`CARTESIAN_MARGIN` of its speed limits, or than that corner with the target 0,
+        translation and rotation apart: each joint's velocity goes from ``dq`` toward its target
+        on its own profile (no synchronisation), so the velocities on the way are in that box, and
+        the TCP's speed, convex in them, is largest at a corner."""
+        a = (self._keep * dq) @ J.T  # each corner's current part, and its target part
+        b = ((1.0 - self._keep) * target) @ J.T
+        aa, ab, bb = ((a * a) @ self._parts, (a * b) @ self._parts, (b * b) @ self._parts)
+        # ‖a + s b‖² ≤ max(L², ‖a‖²): feasible on [0, root]
+        room = np.maximum(self._speeds ** 2 - aa, 0.0)
+        moving = bb > 1e-18
+        root = (np.sqrt(ab * ab + bb * room) - ab)[moving] / bb[moving]
+        return float(min(1.0, root.min(initial=1.0)))
 
 
 class TrajectoryOutput:
@@ -211,7 +233,6 @@ class VelocityTrajectory:
         previous = self._scales
         if self._cartesian is not None:
             J = self.model.jacobian(q)
-            target = target * self._cartesian_speed_scale(J @ target)
             scales = self._cartesian.at(J, q, out.velocity)
             if scales != previous:
                 self._use_scales(scales)
@@ -224,6 +245,8 @@ class VelocityTrajectory:
             v_hi = np.minimum(v_hi, np.maximum(hi - BOUND_MARGIN_RAD_S, 0.0))
             v_lo = np.minimum(v_lo, np.maximum(-lo - BOUND_MARGIN_RAD_S, 0.0))
         target = np.minimum(np.maximum(target, -v_lo), v_hi)
+        if self._cartesian is not None:
+            target = target * self._cartesian.speed_factor(J, out.velocity, target)
         self._inp.target_velocity = target.tolist()
         if not self._step():
             return out
@@ -266,14 +289,6 @@ class VelocityTrajectory:
         for inp in (self._inp, self._brake_inp):
             inp.max_acceleration = self.ddq_max.tolist()
             inp.max_jerk = self.dddq_max.tolist()
-
-    def _cartesian_speed_scale(self, twist: np.ndarray) -> float:
-        """The factor (at most 1) that keeps the TCP's speed and rotation speed at ``twist`` (the
-        target's) within :data:`CARTESIAN_MARGIN` of their limits."""
-        c = self.model.cartesian
-        speed, rotation = np.linalg.norm(twist[:3]), np.linalg.norm(twist[3:])
-        return min(1.0, CARTESIAN_MARGIN * c.tcp_speed_m_s / max(speed, 1e-12),
-                   CARTESIAN_MARGIN * c.rotation_speed_rad_s / max(rotation, 1e-12))
 
     def _unsafe_brakes(self, slack: float = 0.0, velocities: bool = True) -> np.ndarray:
         """Joints whose time-optimal brake from the candidate state would leave the limits
