@@ -89,3 +89,23 @@ def test_stamps_are_ordered_only_along_the_path_and_the_summary_counts_what_was_
     assert figures["moves"] == 1 and figures["missed"] == 1 and figures["out_of_order"] == 0
     assert figures["median_ms"] == 40.0 and figures["limit_ms"] == 20.0 and figures["latency_over_limit"] == 2.0
     assert set(figures["stages"]) == set(good) and latency_budget.MOVED_M > 0
+
+
+def test_a_lockstep_move_is_stamped_in_order_from_franky_sims_start_posture():
+    """``--lockstep``'s one move (simulated clock): every stage from the capture on, in order, the
+    capture within a frame of the onset, and the limit computed at the posture it starts from;
+    that posture is franky-sim's own start."""
+    from experiment.bench import latency_lockstep
+    from experiment.franka_sim import START_Q_RAD
+    from robot_site.config import SiteConfig
+
+    franky_sim = pytest.importorskip("franky_sim")
+    assert START_Q_RAD == tuple(franky_sim.DEFAULT_INITIAL_JOINT_POS)
+    model = load_robot("fr3")
+    config = SiteConfig()
+    config.robot.model = "fr3"
+    move = latency_lockstep.one_move(model, config, np.asarray(START_Q_RAD), 0.1, 0.4, 0.5, 0.5e-3, 500.0, 30.0)
+    stamps = move["stamps"]
+    assert list(stamps) == ["capture", "mapping", "ruckig_start", "command_at_d", "arm_at_d"]
+    assert ordered(stamps) and 0.0 <= stamps["capture"] < 1.0 / 30.0
+    assert move["limit_s"] == pytest.approx(limit_s(model, np.asarray(START_Q_RAD), np.array([1.0, 0.0, 0.0]), 0.5e-3, 30.0), rel=0.05)

@@ -79,6 +79,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--picture", default="latency.png", metavar="PNG",
                         help="where to write the waterfall picture (default latency.png; '' writes none)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the onsets' phases (default 0)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="instead: the site's stages on a simulated clock, which the host's load does not move "
+                             "(kinematic driver, at the model's home and at franky-sim's start posture; no processes)")
 
 
 class _Move:
@@ -231,6 +234,20 @@ def _drive(driver_name: str, driver, model, config, endpoint: str, args) -> dict
     return out
 
 
+def _lockstep(args, model, config, load_before: float) -> dict:
+    """``--lockstep``: :mod:`experiment.bench.latency_lockstep` at both postures."""
+    from experiment.bench import latency_lockstep
+    from experiment.franka_sim import START_Q_RAD
+
+    kinds = [("step", args.speed, STEP_S), ("reach", args.reach_speed, REACH_S)]
+    postures = {"home": model.q_home, "franky_sim_start": np.asarray(START_Q_RAD, float)}
+    results = latency_lockstep.run(model, config, postures, kinds, args.distance_mm * 1e-3, RATE_HZ, CAMERA_HZ)
+    return {"benchmark": "latency", "lockstep": True, "model": MODEL, "mapping": args.mapping, "rate_hz": RATE_HZ,
+            "camera_hz": CAMERA_HZ, "distance_mm": args.distance_mm, "speed_m_s": args.speed,
+            "reach_speed_m_s": args.reach_speed, "moves_per_kind": latency_lockstep.PHASES,
+            "load_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)], **results}
+
+
 def run(args: argparse.Namespace) -> dict:
     drivers = [d for d in args.drivers.split(",") if d]
     if not drivers or set(drivers) - set(DRIVERS):
@@ -247,6 +264,8 @@ def run(args: argparse.Namespace) -> dict:
     config.robot.model, config.amt.mapping, config.control.rate_hz = MODEL, args.mapping, RATE_HZ
     model = load_robot(MODEL)
     load_before = os.getloadavg()[0]
+    if args.lockstep:
+        return _lockstep(args, model, config, load_before)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     results = {}
     with Router(listen=[endpoint]):
