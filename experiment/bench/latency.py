@@ -30,7 +30,8 @@ to the measured arm ``d`` along, in the simulator's own time (wall time × the f
 before and after. A driver that faults (franky-sim starved past ``state_timeout_s``) says so in
 ``fault``; its moves after the fault are ``moves_not_run``. ``--picture`` writes the waterfall
 (one bar per stage, median and p95, the drivers side by side). Stage and key names are stable
-(``docs/latency.md``).
+(``docs/latency.md``). ``--lockstep`` runs none of this: the site's stages on a simulated clock
+(:mod:`experiment.bench.latency_lockstep`), which the host's load does not move.
 """
 
 from __future__ import annotations
