@@ -25,10 +25,10 @@ Why each limit holds, whatever the target:
   target is scaled uniformly (direction kept) so the TCP's speed and rotation speed are at most
   :data:`CARTESIAN_MARGIN` of their limits on the whole way from the current velocity to it, not
   only at it (:meth:`CartesianScale.speed_factor`: the joints reach their targets at different
-  times, and a 7-joint arm's joints can cancel each other's motion of the TCP); Ruckig's joint acceleration and jerk limits are
-  scaled, each cycle, by the largest factor that keeps the TCP within :data:`CARTESIAN_MARGIN`
-  of its acceleration and jerk limits whatever the joints do inside them, at the command's
-  posture (:class:`CartesianScale`): the worst case of ``‖J q̈‖`` over the box ``|q̈ᵢ| ≤ q̈ᵢ,max``
+  times, and a 7-joint arm's joints can cancel each other's motion of the TCP); Ruckig's joint
+  acceleration and jerk limits are scaled, each cycle, by the largest factor that keeps the TCP
+  within :data:`CARTESIAN_MARGIN` of its acceleration and jerk limits whatever the joints do
+  inside them, at the command's posture (:class:`CartesianScale`): the worst case of ``‖J q̈‖`` over the box ``|q̈ᵢ| ≤ q̈ᵢ,max``
   is at one of its corners (a norm is convex), so it is the largest of ``‖J diag(q̈_max) σ‖`` over
   the sign vectors σ, translation and rotation apart; the acceleration's budget is what the
   velocity-product term ``J̇ q̇`` (:meth:`~robot_site.kinematics.model.RobotModel.tcp_drift`) leaves
@@ -133,7 +133,6 @@ class CartesianScale:
         jerk = min(1.0, b_jerk_lin / max(jerk_lin, 1e-12), b_jerk_rot / max(jerk_rot, 1e-12))
         return (max(math.floor(acc / SCALE_STEP) * SCALE_STEP, self.floor[0]),
                 max(math.floor(jerk / SCALE_STEP) * SCALE_STEP, self.floor[1]))
-
 
     def speed_factor(self, J: np.ndarray, dq: np.ndarray, target: np.ndarray) -> float:
         """The largest factor ``s`` (at most 1) on the joint velocity ``target`` (rad/s) for which
