@@ -118,6 +118,7 @@ class CartesianScale:
         self._parts = np.repeat(np.eye(2), 3, axis=0)  # sums a twist's squares: translation, rotation
         #: every corner of the box between two joint velocities: 1 takes the current one
         self._keep = np.array(list(itertools.product((1.0, 0.0), repeat=model.n)))
+        self._move = 1.0 - self._keep
         self._speeds = CARTESIAN_MARGIN * np.array([c.tcp_speed_m_s, c.rotation_speed_rad_s])
         self._budgets = ((CARTESIAN_MARGIN * c.tcp_acceleration_m_s2, CARTESIAN_MARGIN * c.rotation_acceleration_rad_s2),
                          (CARTESIAN_MARGIN * c.tcp_jerk_m_s3, CARTESIAN_MARGIN * c.rotation_jerk_rad_s3))
@@ -141,9 +142,12 @@ class CartesianScale:
         translation and rotation apart: each joint's velocity goes from ``dq`` toward its target
         on its own profile (no synchronisation), so the velocities on the way are in that box, and
         the TCP's speed, convex in them, is largest at a corner."""
-        a = (self._keep * dq) @ J.T  # each corner's current part, and its target part
-        b = ((1.0 - self._keep) * target) @ J.T
-        aa, ab, bb = ((a * a) @ self._parts, (a * b) @ self._parts, (b * b) @ self._parts)
+        peak = np.maximum(np.abs(dq), np.abs(target))
+        if np.all(np.sqrt(self._parts.T @ (J * J)) @ peak <= self._speeds):
+            return 1.0  # even with every joint's share of the TCP's motion added up: the usual case
+        a = self._keep @ (J * dq).T  # each corner's current part, and its target part
+        b = self._move @ (J * target).T
+        aa, ab, bb = np.stack([a * a, a * b, b * b]) @ self._parts
         # ‖a + s b‖² ≤ max(L², ‖a‖²): feasible on [0, root]
         room = np.maximum(self._speeds ** 2 - aa, 0.0)
         moving = bb > 1e-18
