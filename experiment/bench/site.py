@@ -6,7 +6,9 @@
    ``rate/50``-th cycle) in simulated time, with a hand moving on a 5 cm circle at 30 Hz, timed
    cycle by cycle on ``perf_counter``. Quoted: median and p99 over all cycles, over the cycles
    without the camera, and over the camera cycles; plus the two big stages alone (``ik.solve``,
-   ``VelocityTrajectory.update``).
+   ``VelocityTrajectory.update``), and the bare stack under them in the same run
+   (:mod:`experiment.bench.site_bare`: Pinocchio's pose and Jacobian, a DLS solve, a Ruckig
+   update) with the step's median over it (``step_over_bare``).
 2. Deadline misses: the CLI's :class:`~robot_site.control.runtime.FixedRateLoop` at 500 Hz and at 1 kHz for
    ``--seconds`` each, running the same step plus the CLI's 50 Hz telemetry (RobotState and
    SceneState built and encoded), with samples arriving at 30 Hz
@@ -31,8 +33,8 @@ import time
 
 import numpy as np
 
-from experiment.arms import ARMS
-from experiment.bench import site_collision
+from experiment.arms import ARMS, arm_model
+from experiment.bench import site_bare, site_collision
 from experiment.bench.site_loop import SimulatedSite, deadline_misses, simulated_site, timed_steps
 from experiment.bench.stats import stats_us
 from shared.geometry import matrix_from_rotation_vector
@@ -44,7 +46,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=30.0,
                         help="real-time run per rate for the deadline-miss rate (default 30)")
     parser.add_argument("--cycles", type=int, default=20000, help="cycles timed for the compute time (default 20000)")
-    parser.add_argument("--model", default="grb3016", help="robot model (default grb3016)")
+    parser.add_argument("--model", default="grb3016",
+                        help=f"robot model: a shipped robot, a URDF's path, or one of {', '.join(ARMS)} "
+                        "(ur5 and panda: example-robot-data's URDFs; default grb3016)")
     parser.add_argument("--mapping", default="amt", choices=["amt", "direct"], help="hand mapping (default amt)")
     parser.add_argument("--world", default="kinematic", choices=["kinematic", "mujoco"],
                         help="simulated world the driver moves (default kinematic)")
@@ -56,7 +60,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _site(args: argparse.Namespace) -> SimulatedSite:
-    return SimulatedSite(args.model, args.mapping, args.world)
+    return SimulatedSite(arm_model(args.model) if args.model in ARMS else args.model, args.mapping, args.world)
 
 
 def _compute_time(args) -> dict:
@@ -80,8 +84,12 @@ def _compute_time(args) -> dict:
             call()
             samples.append(time.perf_counter() - start)
         stage[name] = stats_us(samples, "max_us", "n")
+    step = stats_us(times[warm], "max_us", "n")
+    bare = site_bare.bare_cycles(model, q, controller.dt_s, 5000)
     return {
-        "step": stats_us(times[warm], "max_us", "n"),
+        "step": step,
+        "bare_stack": bare,
+        "step_over_bare": round(step["median_us"] / bare["median_us"], 2),
         "step_without_camera": stats_us(times[warm & ~camera], "max_us", "n"),
         "step_with_camera": stats_us(times[warm & camera], "max_us", "n"),
         "stages": stage,
