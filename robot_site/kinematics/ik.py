@@ -37,6 +37,7 @@ enforced downstream by :mod:`robot_site.motion.trajectory`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,6 +84,9 @@ class DampedLeastSquaresIK:
         self._eye = np.eye(6)
         self._rhs = np.zeros((6, 2))
         self._approach_decel = APPROACH_DECEL * model.ddq_max
+        self._k = self.config.gain_1_s
+        self._reach = ((slice(0, 3), self.config.max_error_m), (slice(3, 6), self.config.max_error_rad))
+        self._across, self._decel = np.zeros(model.n), np.zeros(model.n)  # _approach's scratch
 
     def damping_for(self, manipulability: float) -> float:
         """λ(w) = λ_max (1 − w/w₀) below the threshold w₀, else 0."""
@@ -96,16 +100,15 @@ class DampedLeastSquaresIK:
         J = self.model.jacobian(q)
         rhs = self._rhs
         rhs[:, 0] = error = pose_error(pose, target)
-        c = self.config
-        for rows, reach in ((slice(0, 3), c.max_error_m), (slice(3, 6), c.max_error_rad)):
-            size = float(np.linalg.norm(error[rows]))
+        for rows, reach in self._reach:
+            size = math.sqrt(error[rows] @ error[rows])  # the 2-norm, as np.linalg.norm computes it
             if size > reach:  # a goal further away: aim at the point on the way within reach
                 rhs[rows, 0] *= reach / size
         rhs[:, 1] = 0.0 if twist_ff is None else twist_ff
         JJt = J @ J.T
-        w = float(np.sqrt(max(np.linalg.det(JJt), 0.0)))
+        w = math.sqrt(max(np.linalg.det(JJt), 0.0))
         damping = lam = self.damping_for(w)
-        steps = J.T @ np.linalg.solve(JJt + (lam * lam) * self._eye, rhs)
+        steps = J.T @ np.linalg.solve(JJt + (lam * lam) * self._eye if lam else JJt, rhs)
         dq = self._approach(steps[:, 0], steps[:, 1])
         weights = self._limit_weights(q, dq)
         if weights is not None:
@@ -114,22 +117,22 @@ class DampedLeastSquaresIK:
             JW = J * weights
             steps = JW.T @ np.linalg.solve(JW @ J.T + (lam * lam) * self._eye, rhs)
             dq = self._approach(steps[:, 0], steps[:, 1])
-        k = self.config.gain_1_s
-        clipped = np.clip(dq, -k * (q - self.model.q_min), k * (self.model.q_max - q))
-        return IKResult(clipped, J, weights is not None or bool(np.any(clipped != dq)), damping, w)
+        clipped = np.minimum(np.maximum(dq, self._k * (self.model.q_min - q)), self._k * (self.model.q_max - q))
+        return IKResult(clipped, J, weights is not None or bool((clipped != dq).any()), damping, w)
 
     def _approach(self, dq_error: np.ndarray, dq_ff: np.ndarray) -> np.ndarray:
         """``dq_ff + k_p · δq``, scaled down (keeping its direction) onto the braking curve
         ``|q̇| ≤ √(2 A d)`` toward the goal (module docstring)."""
-        dq = dq_ff + self.config.gain_1_s * dq_error
-        speed = float(np.linalg.norm(dq))
+        dq = dq_ff + self._k * dq_error
+        speed = math.sqrt(dq @ dq)
         if speed == 0.0:
             return dq
         u = dq / speed
         ahead = max(float(dq_error @ u), 0.0)
-        with np.errstate(divide="ignore"):
-            decel = float(np.min(self._approach_decel / np.abs(u)))
-        limit = np.sqrt(2.0 * decel * ahead)
+        across, decel = np.abs(u, out=self._across), self._decel
+        decel.fill(np.inf)  # a joint with u_i = 0 bounds no deceleration
+        np.divide(self._approach_decel, across, out=decel, where=across > 0.0)
+        limit = math.sqrt(2.0 * float(decel.min()) * ahead)
         return dq * (limit / speed) if speed > limit else dq
 
     def _limit_weights(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
