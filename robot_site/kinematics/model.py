@@ -196,6 +196,8 @@ class RobotModel:
         self._velocity_bound = None if vb is None else (
             np.array([vb.q_upper_rad, [-x for x in vb.q_lower_rad]]), np.array([[1.0], [-1.0]]),
             2.0 * np.asarray(vb.deceleration_rad_s2, float), np.asarray(vb.offset_rad_s, float), vb.margin_rad_s)
+        #: velocity_bounds at one posture without a [joint_velocity_bound]: fixed, read-only
+        self._constant_bounds = (np.broadcast_to(-self.dq_max, self.n), np.broadcast_to(self.dq_max.copy(), self.n))
         tool = pin.SE3(rpy_matrix(*rad(spec.tool.rpy_deg)), np.asarray(spec.tool.xyz_m, float))
         self.tool = tool.homogeneous
         flange = model.frames[flange_frame_id]
@@ -281,6 +283,8 @@ class RobotModel:
         :class:`VelocityBoundSpec`'s where the file gives them, else ``∓q̇_max``."""
         if self._velocity_bound is None:
             shape = np.shape(q)
+            if shape == self._constant_bounds[0].shape:  # one posture: the same read-only pair every cycle
+                return self._constant_bounds
             return np.broadcast_to(-self.dq_max, shape), np.broadcast_to(self.dq_max, shape)
         edges, sign, two_decel, offset, margin = self._velocity_bound
         q = np.asarray(q, float)[..., None, :]
