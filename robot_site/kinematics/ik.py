@@ -139,6 +139,8 @@ class DampedLeastSquaresIK:
         """Weights (distance/margin)² for joints inside the margin moving toward the limit."""
         to_max = self.model.q_max - q
         to_min = q - self.model.q_min
+        if min(to_max.min(), to_min.min()) >= self._margin:  # no joint inside its margin
+            return None
         near = ((to_max < self._margin) & (dq > 0)) | ((to_min < self._margin) & (dq < 0))
         if not near.any():
             return None

@@ -284,6 +284,7 @@ class CollisionModel:
         self._names = [p.name for p in self.pairs]
         self._margin = np.array([p.stop_margin_m for p in self.pairs])
         self._held = np.array([HELD in (p.a, p.b) for p in self.pairs], bool)
+        self._held_index = self._held.nonzero()[0]
         moved = np.array([[j in model.supports[b][1:] for j in joints] for b in body], float)  # robot's order
         self._moved = np.stack([moved[[j for _, j, _ in pairs]], moved[[i for i, _, _ in pairs]]])  # (b, a)
         self._distance, self._clearance = np.zeros(len(pairs)), np.zeros(len(pairs))
@@ -366,7 +367,7 @@ class CollisionModel:
         return list(zip(inside[0], inside[1:].mean(axis=0)))
 
     def _set_holding(self, holding: bool) -> None:
-        for k in np.flatnonzero(self._held):
+        for k in self._held_index.tolist():
             (self._geometry_data.activateCollisionPair if holding else
              self._geometry_data.deactivateCollisionPair)(int(k))
         self._holding = holding
@@ -383,30 +384,34 @@ class CollisionModel:
         d[:] = [r.min_distance for r in self._results]
         np.subtract(d, self._margin, out=c)
         if not holding:
-            c[self._held] = np.inf
+            c[self._held_index] = np.inf
         closest = c.argmin()
         out.min_clearance_m, out.min_distance_m = c[closest].item(), d[closest].item()
         out.closest_pair = self._names[closest]
         near = (c < within_m).nonzero()[0]
-        k, near_list = len(near), near.tolist()
+        k = len(near)
+        out.rate_rows = self._rows[:k]
+        if not k:  # nothing near: empty views, no gathering
+            out.names.clear()
+            out.clearance_m, out.distance_m, out.stop_margin_m = self._near[:, :0]
+            return out
+        near_list = near.tolist()
         out.names[:] = [self._names[i] for i in near_list]
         out.clearance_m = c.take(near, out=self._near[0, :k])
         out.distance_m = d.take(near, out=self._near[1, :k])
         out.stop_margin_m = self._margin.take(near, out=self._near[2, :k])
-        out.rate_rows = self._rows[:k]
-        if k:
-            J = pin.computeJointJacobians(self._model, self._data)  # world frame, at computeDistances' q
-            if self._reorder:
-                J = J[:, self._v_index]
-            results, w = self._results, self._witness  # [n̂; p × n̂] of each witness point: b's rows, then a's
-            for row, i in enumerate(near_list):
-                r = results[i]
-                nx, ny, nz = r.normal.tolist()
-                x, y, z = r.getNearestPoint2().tolist()
-                w[row] = (nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx)
-                x, y, z = r.getNearestPoint1().tolist()
-                w[k + row] = (nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx)
-            rates = np.matmul(w[:2 * k], J, out=self._rates[:2 * k]).reshape(2, k, -1)
-            rates *= self._moved[:, near]
-            np.subtract(rates[0], rates[1], out=out.rate_rows)
+        J = pin.computeJointJacobians(self._model, self._data)  # world frame, at computeDistances' q
+        if self._reorder:
+            J = J[:, self._v_index]
+        results, w = self._results, self._witness  # [n̂; p × n̂] of each witness point: b's rows, then a's
+        for row, i in enumerate(near_list):
+            r = results[i]
+            nx, ny, nz = r.normal.tolist()
+            x, y, z = r.getNearestPoint2().tolist()
+            w[row] = (nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx)
+            x, y, z = r.getNearestPoint1().tolist()
+            w[k + row] = (nx, ny, nz, y * nz - z * ny, z * nx - x * nz, x * ny - y * nx)
+        rates = np.matmul(w[:2 * k], J, out=self._rates[:2 * k]).reshape(2, k, -1)
+        rates *= self._moved[:, near]
+        np.subtract(rates[0], rates[1], out=out.rate_rows)
         return out
