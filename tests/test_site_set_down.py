@@ -38,10 +38,12 @@ def _posture(model, height_m: float, box_m) -> np.ndarray:
     return q
 
 
-def _descend(site, q, speed_m_s: float, holding: bool, seconds: float):
+def _descend(site, q, speed_m_s: float, holding: bool, seconds: float, safety=None):
     """Ask the TCP to go straight down at ``speed_m_s`` for ``seconds``: the heights (m) of the
-    held box's lowest corner over the table that the arm passes, and its last joints."""
-    _, model, safety = site
+    held box's lowest corner over the table that the arm passes, and its last joints
+    (``safety``: a stage of its own instead of the module's)."""
+    _, model, shared = site
+    safety = safety or shared
     heights = [safety.set_down.rows(model.fk(q), model.jacobian(q))[0].min()]
     for _ in range(round(seconds / DT_S)):
         J = model.jacobian(q)
@@ -93,3 +95,34 @@ def test_with_nothing_held_the_tool_keeps_its_own_stop_margin(site):
     near = safety.collision.update(q, False, np.inf)
     assert near.closest_pair == "tool–table"
     assert near.min_clearance_m >= 0.0
+
+
+@pytest.mark.parametrize("grasp_below_middle_m", [0.006, -0.006])
+def test_a_box_grasped_off_its_middle_is_set_down_on_its_own_bottom(site, grasp_below_middle_m):
+    """The gripper closes on a box standing on the table with the TCP 6 mm below (or above) its
+    middle: the held box is attached with its bottom on the table, not centred on the TCP, so that
+    lifted 4 cm and asked down at 0.3 m/s the real box meets the table no faster than the set-down
+    speed and comes to rest on it, within the press allowance."""
+    config, model, _ = site
+    box, speed = config.safety.held_box_m, config.safety.set_down_speed_m_s
+    safety = MotionSafety(model, config.safety, config.ik)
+    q = _posture(model, -grasp_below_middle_m, box)  # a box centred on the TCP would stand this low
+    safety.filter(q, model.jacobian(q), np.zeros(model.n), holding=True)  # the grasp closes here
+    bottom_at_grasp = safety.set_down.rows(model.fk(q), model.jacobian(q))[0].min()
+    assert bottom_at_grasp == pytest.approx(0.0, abs=1e-9)
+    lifted, q = _descend(site, q, -0.2, holding=True, seconds=0.2, safety=safety)
+    assert lifted[-1] == pytest.approx(0.04, abs=1e-3)
+    bottom, _ = _descend(site, q, 0.3, holding=True, seconds=2.0, safety=safety)
+    descent_m_s = -np.diff(bottom) / DT_S
+    assert descent_m_s[np.flatnonzero(bottom[:-1] <= 0.0)].max() <= speed * (1 + 1e-3)
+    assert -SET_DOWN_PRESS_M <= bottom[-1] <= 0.0
+    assert descent_m_s[-50:].max() < 1e-4
+
+
+def test_a_box_grasped_high_above_the_table_stays_centred_on_the_tcp(site):
+    config, model, _ = site
+    safety = MotionSafety(model, config.safety, config.ik)
+    q = _posture(model, 0.05, config.safety.held_box_m)
+    safety.filter(q, model.jacobian(q), np.zeros(model.n), holding=True)
+    assert safety.set_down.offset_m == pytest.approx(np.zeros(3))
+    assert safety.set_down.rows(model.fk(q), model.jacobian(q))[0].min() == pytest.approx(0.05, abs=1e-9)

@@ -18,7 +18,7 @@ the table and the cell's obstacles, and how fast each distance changes; one call
   ``obstacle`` boxes and cylinders of :class:`~robot_site.config.SafetyConfig`.
 * On the TCP frame: the tool, a ``tool_box_m`` box centred at ``tool_box_offset_m`` (the
   simulated gripper's bounding box), and while the gripper is closed the held object, a
-  ``held_box_m`` box centred on the TCP.
+  ``held_box_m`` box on the TCP where the gripper closed on it (:meth:`CollisionModel.attach_held`).
 
 **Pairs.** Geometry on one Pinocchio joint moves rigidly and is never paired with itself (the
 tool and the held object are geometry of the TCP's joint). A body's *parent* is the nearest body
@@ -241,6 +241,7 @@ class CollisionModel:
         self._v_index = np.array([model.joints[j].idx_v for j in joints])
         self._reorder = not np.array_equal(self._v_index, np.arange(model.nv))
         geometry, names, roles = self._objects(robot, config)
+        self._tcp_placement = model.frames[robot.tcp_frame_id].placement
         body = [o.parentJoint for o in geometry.geometryObjects]
         margin = {PairKind.SELF: config.self_stop_margin_m, PairKind.SCENE: config.scene_stop_margin_m,
                   PairKind.TOOL_TABLE: config.tool_table_stop_margin_m}
@@ -364,6 +365,12 @@ class CollisionModel:
             pin.computeDistances(self._model, self._data, geometry, data, self._q)
             inside[s] = np.array([r.min_distance for r in results]) < margins
         return list(zip(inside[0], inside[1:].mean(axis=0)))
+
+    def attach_held(self, offset_m: np.ndarray) -> None:
+        """Place the held object's box with its centre at ``offset_m`` (m) in the TCP frame
+        (:meth:`robot_site.safety.set_down.SetDown.attach`: where the gripper closed on it)."""
+        held = self._geometry.geometryObjects[self._geometry.getGeometryId(HELD)]
+        held.placement = self._tcp_placement * pin.SE3(np.eye(3), np.asarray(offset_m, float))
 
     def _set_holding(self, holding: bool) -> None:
         for k in np.flatnonzero(self._held):

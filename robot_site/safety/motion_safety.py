@@ -196,16 +196,27 @@ class MotionSafety:
         self.set_down = SetDown(config.held_box_m, model.cell.table_z_m, config.set_down_speed_m_s, ik.gain_1_s)
         self._zero = np.zeros(model.n)
         self._warned_infeasible = False
+        self._holding = False
+
+    def _grasp(self, q: np.ndarray, holding: bool) -> None:
+        """The gripper closed at ``q``: attach the held object's box where it closed on it (set_down)."""
+        if holding and not self._holding:
+            offset_m = self.set_down.attach(self.model.fk(q))
+            if self.collision is not None:
+                self.collision.attach_held(offset_m)
+        self._holding = holding
 
     def observe(self, q: np.ndarray, holding: bool) -> SafetyResult:
         """The collision model's distances at ``q`` without filtering (HOLD, ESTOP): the target
         is rest."""
+        self._grasp(q, holding)
         near = self._distances(q, holding)
         return SafetyResult(self._zero, (), *near)
 
     def filter(self, q: np.ndarray, J: np.ndarray, dq_d: np.ndarray, holding: bool) -> SafetyResult:
         """The joint velocity target (rad/s) the arm may follow at ``q`` toward the IK's ``dq_d``
         (``J``: the TCP Jacobian at ``q``; ``holding``: the gripper is closed)."""
+        self._grasp(q, holding)
         slowed = []
         min_distance_m, closest_pair, holds_back = None, "", False
         s = self.singularity.scale(q, J, dq_d)
