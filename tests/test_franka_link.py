@@ -8,7 +8,8 @@ FAULT within ``state_timeout_s`` while the loop keeps stepping; a bridge killed 
 FAULT at once, from its pipe closing, not from the age of its state. Recovery on request: a
 killed bridge is replaced (libfranka's automatic error recovery) and the site tracks again from
 the measured joints, no command step beyond the limits; a bridge still stopped is refused (the
-cause remains), then recovered once its state is fresh.
+cause remains), then recovered once its state is fresh; a killed Franka Hand process is started
+again by the same request, and the hand follows the glove again.
 """
 
 from __future__ import annotations
@@ -186,3 +187,30 @@ def test_a_bridge_still_stopped_is_refused_recovery_and_recovered_once_its_state
     site.run(1.0, circle(0.03, 4.0))
     assert site.log[-1][1] == Mode.TRACK and site.driver.violations == 0
     assert site.controller.refused_recoveries == 1 and site.controller.recoveries == 1
+
+
+@pytest.mark.slow
+@needs_sim
+def test_a_recovery_starts_a_killed_hand_process_again_and_the_hand_then_follows_the_glove(loaded_site):
+    """The arm's and the Franka Hand's libfranka processes killed: the recovery request starts
+    both again (the arm's recovery does not wait for the hand), and the hand then closes on the
+    glove's grip as before the kill."""
+    from tests.franka_support import circle
+
+    site = loaded_site
+    driver = site.driver
+    _track(site)
+    old_hand = driver._hand.process
+    open_width_m = driver.gripper_width_m
+    old_hand.kill()
+    driver._arm.process.kill()
+    site.run(1.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.FAULT)
+    assert site.log[-1][1] == Mode.FAULT
+    site.run(0.01, circle(0.03, 4.0), recover=_recovery_request())
+    site.run(10.0, circle(0.03, 4.0), until=lambda out: out.mode != Mode.FAULT)
+    assert site.log[-1][1] == Mode.HOLD, site.controller.reason
+    assert driver.hand_restarts == 1 and driver._hand.process is not old_hand and driver._hand.alive()
+    site.run(3.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.TRACK)
+    site.run(4.0, circle(0.03, 4.0), grip=lambda t: True,
+             until=lambda out: driver.gripper_width_m is not None and driver.gripper_width_m < 0.5 * open_width_m)
+    assert driver.gripper_closed and driver.gripper_width_m < 0.5 * open_width_m, (driver.gripper_width_m, open_width_m)

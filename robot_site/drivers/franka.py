@@ -29,7 +29,10 @@ driver reads and writes its shared memory and never waits for the arm.
   ``connect_timeout_s`` to end; it is carried out across cycles (``recovering``), never waiting in
   the loop. With the bridge still running, a state fresh again clears the fault and a stale one
   is refused (the cause remains; a lost arm ends the bridge within libfranka's 1 s timeout, and
-  the next request restarts it). Either way the arm starts again from its measured joints.
+  the next request restarts it). Either way the arm starts again from its measured joints. A
+  Franka Hand process that ended or lost its gripper (its last answer an error) is started again
+  by the same request, without waiting: until it answers ready the hand takes no command, then
+  it is sent the site's gripper state (the arm's recovery does not wait for the hand).
 * ``read_joints``: the measured joints (the state libfranka last read, at most ``period_s`` old).
 * The Franka Hand: ``gripper_closed`` becoming true grasps (``grasp_width_m``, ``grasp_force_n``,
   any width within ``grasp_epsilon_m`` of it counts), false opens to ``open_width_m``.
@@ -139,6 +142,10 @@ class FrankaDriver:
         self.gripper_closed = False
         self.gripper_width_m: float | None = None
         self._hand_busy = False
+        #: the hand's last answer was an error (its gripper lost): a recovery restarts its process
+        self._hand_failed = False
+        #: Franka Hand processes started again by recoveries
+        self.hand_restarts = 0
         try:
             q0 = self._start_arm()
             self._guard.reset(q0)
@@ -231,6 +238,7 @@ class FrankaDriver:
     def recover(self) -> str | None:
         if self.recovering:
             return None
+        self._restart_hand_if_lost()
         if self._fault is None:  # the site's own fault: start again where the arm is
             self._restart_at(self.read_joints()[0])
             return None
@@ -271,6 +279,18 @@ class FrankaDriver:
             return
         self._bridge_failed = False
         self._restart_at(q)
+
+    def _restart_hand_if_lost(self) -> None:
+        """Start the Franka Hand's process again if it ended or lost its gripper (module docstring)."""
+        hand = self._hand
+        if not self.config.hand or (hand is not None and hand.alive() and not self._hand_failed):
+            return
+        if hand is not None:
+            hand.close(grace_s=0.0)
+        self._hand, self._hand_busy, self._hand_failed = _Bridge("hand", self.host), True, False  # busy until ready
+        self.hand_restarts += 1
+        log.warning("Franka Hand: its process is started again (it %s)", "lost its gripper" if hand is not None
+                    and hand.alive() else "had ended")
 
     def _restart_at(self, q: np.ndarray) -> None:
         """Clear the fault: the arm at rest at its measured joints ``q``, the limit guard from there."""
@@ -331,8 +351,14 @@ class FrankaDriver:
         if self._hand_busy and (answer := self._hand.receive()) is not None:
             self._hand_busy = False
             kind, *detail = answer
+            self._hand_failed = kind == Kind.ERROR
             if kind == Kind.ERROR:
                 log.error("Franka Hand: %s", detail[0])
+                return
+            if kind == Kind.READY:  # started again by a recovery: now the site's gripper state
+                self.gripper_width_m = float(detail[0])
+                log.info("Franka Hand: ready again, width %.4f m", self.gripper_width_m)
+                self._request_hand()
                 return
             ok, self.gripper_width_m = detail
             log.info("Franka Hand: %s %s, width %.4f m", kind, "done" if ok else "missed (no object?)",
@@ -349,7 +375,7 @@ class FrankaDriver:
                               if self.gripper_closed else (Kind.MOVE, c.open_width_m, c.gripper_speed_m_s)))
             self._hand_busy = True
         except OSError as exc:  # its process ended (logged when its answer was collected)
-            log.error("Franka Hand: no longer commanded (%s)", exc)
+            log.error("Franka Hand: no longer commanded until a recovery (%s)", exc)
             self._hand = None
 
 
