@@ -160,3 +160,22 @@ def test_velocity_targets_that_push_into_the_joint_limits_slow_the_trajectory_wi
     twist = np.array([fr3.tcp_twist(x, v) for x, v in commands])
     assert np.linalg.norm(twist[:, :3], axis=1).max() <= FR3_CARTESIAN[0, 0]
     assert np.linalg.norm(twist[:, 3:], axis=1).max() <= FR3_CARTESIAN[0, 1]
+
+
+@pytest.mark.parametrize("speed_rad_s, stop_s", [(0.1, 0.08), (0.5, 0.39)])
+def test_the_sites_stop_on_the_fr3_is_its_jerk_limited_ramp(fr3, speed_rad_s, stop_s):
+    """The site's part of an e-stop's time to rest (docs/franka.md): from a steady joint speed, the
+    trajectory's target 0 brings every joint to rest within ``stop_s`` (the FR3's deceleration
+    and jerk, scaled for its Cartesian limits), and not much sooner (no step to rest)."""
+    for joint in range(fr3.n):
+        trajectory = VelocityTrajectory(fr3, DT)
+        trajectory.reset(fr3.q_home.copy())
+        target = np.zeros(fr3.n)
+        target[joint] = speed_rad_s
+        for _ in range(round(1.5 / DT)):
+            trajectory.update(target)
+        assert trajectory.update(target).velocity[joint] == pytest.approx(speed_rad_s)
+        cycles = 1
+        while np.abs(trajectory.update(np.zeros(fr3.n)).velocity).max() > 1e-9:
+            cycles += 1
+        assert 0.8 * stop_s <= cycles * DT <= stop_s + 1e-9, (joint, cycles * DT)
