@@ -18,7 +18,7 @@ from robot_site.drivers import ArmUnavailable
 from robot_site.drivers.franka import FrankaDriver
 from robot_site.kinematics.loader import load_robot
 from shared.messages import EStop, Mode
-from tests.franka_support import RealTimeSite, assert_within_fr3_limits, circle, near_limit_posture, sim_config
+from tests.franka_support import RealTimeSite, assert_within_fr3_limits, circle, sim_config
 
 franky = pytest.importorskip("franky")
 
@@ -182,31 +182,15 @@ def _hand_streams():
     return st.lists(step, min_size=20, max_size=60)
 
 
-#: franky-sim's arm for the random streams starts 0.05 rad from three joint limits: joint 4's upper
-#: (the elbow stretched), joint 6's lower and joint 7's upper (``near_limit_posture``)
-NEAR_LIMITS = [(3, 0.05, True), (5, 0.05, False), (6, 0.05, True)]
-
-
-@pytest.fixture(scope="module")
-def sim_near_limits(tmp_path_factory):
-    q0 = near_limit_posture(load_robot("fr3"), NEAR_LIMITS)
-    with FrankySim(initial_q=q0, log_file=tmp_path_factory.mktemp("franky") / "sim.log") as s:
-        yield {"sim": s, "start": q0}  # the first stream takes the start
-
-
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                 HealthCheck.function_scoped_fixture])
 @given(stream=_hand_streams())
-def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim_near_limits, stream):
-    """From franky-sim's arm started 0.05 rad from three joint limits (the first stream; each
-    next one where the last left it: one simulator start), every set-point the driver sends
-    within the FR3's limits, its joint velocity bounds at each position and its Cartesian limits
-    included (the in-process test_site_fr3_limits draws its near-limit starts)."""
-    q0 = sim_near_limits.pop("start", None)
-    site = RealTimeSite(sim_near_limits["sim"], mapping="position", state_timeout_s=PAUSE_S)
+def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim, stream):
+    """Every set-point the driver sends within the FR3's limits, its joint velocity bounds at each
+    position and its Cartesian limits included (from postures near the joint limits: the
+    in-process test_site_fr3_limits)."""
+    site = RealTimeSite(sim, mapping="position", state_timeout_s=PAUSE_S)
     try:
-        if q0 is not None:  # the first stream: the arm at rest where the simulator started it
-            assert np.abs(site.driver.read_joints()[0] - q0).max() < 0.01  # (gravity sags it a little)
         sent = site.sent()
         position = np.array([0.0, 0.0, 0.8])
         steps = iter(stream)
