@@ -5,6 +5,8 @@ out independently of the robot file."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -252,3 +254,33 @@ def test_a_joint_reversing_under_full_speed_keeps_the_tcp_rotation_within_its_li
             assert out.error is None, out.error
             peak = max(peak, np.linalg.norm(fr3.tcp_twist(out.position, out.velocity)[3:]))
     assert 1.9 < peak <= 0.8 * FR3_CARTESIAN[0, 1] * 1.01
+
+def _ramp_to_rest_s(speed: float, acceleration: float, jerk: float) -> float:
+    """The time-optimal jerk-limited ramp from a steady ``speed`` to rest (rad/s, rad/s², rad/s³)."""
+    if speed * jerk >= acceleration ** 2:
+        return speed / acceleration + acceleration / jerk
+    return 2.0 * math.sqrt(speed / jerk)
+
+
+@pytest.mark.parametrize("speed_rad_s", [0.1, 0.5])
+def test_the_sites_stop_on_the_fr3_is_its_jerk_limited_ramp(fr3, speed_rad_s):
+    """The site's part of an e-stop's time to rest (docs/franka.md): from a steady joint speed, the
+    trajectory's target 0 brings every joint to rest no later than the jerk-limited ramp at the
+    posture-free Cartesian factor (the slowest the trajectory ever plans) and no sooner than the
+    ramp at the joints' full limits (no step to rest)."""
+    floor_acc, floor_jerk = CartesianScale(fr3).floor
+    for joint in range(fr3.n):
+        trajectory = VelocityTrajectory(fr3, DT)
+        trajectory.reset(fr3.q_home.copy())
+        target = np.zeros(fr3.n)
+        target[joint] = speed_rad_s
+        for _ in range(round(1.5 / DT)):
+            trajectory.update(target)
+        assert trajectory.update(target).velocity[joint] == pytest.approx(speed_rad_s)
+        cycles = 1
+        while np.abs(trajectory.update(np.zeros(fr3.n)).velocity).max() > 1e-9:
+            cycles += 1
+        a, j = fr3.ddq_max[joint], fr3.dddq_max[joint]
+        fastest = _ramp_to_rest_s(speed_rad_s, a, j)
+        slowest = _ramp_to_rest_s(speed_rad_s, a * floor_acc, j * floor_jerk)
+        assert fastest - DT <= cycles * DT <= slowest + DT, (joint, cycles * DT, fastest, slowest)
