@@ -18,8 +18,8 @@
 3. Collision checking (:mod:`experiment.bench.site_collision`): per arm of ``--arms``, the step
    with ``safety.collision`` on and off in the same run, and the collision model alone.
 
-Targets: median ≤ 100 µs; misses ≤ 0.1 % at 500 Hz and ≤ 1 % at 1 kHz; the collision check
-≤ 100 µs per cycle.
+Targets (:data:`TARGETS`), with the safety stage on: median ≤ 300 µs; misses ≤ 0.5 % at 500 Hz
+and ≤ 1 % at 1 kHz; the collision check ≤ 100 µs per cycle, median and p99.
 
 ``--driver franka`` runs the site on the Franka driver against franky-sim instead, beside the
 kinematic sim driver on the same FR3 model (:mod:`experiment.bench.site_franka`).
@@ -37,9 +37,13 @@ from experiment.arms import ARMS, arm_model
 from experiment.bench import site_bare, site_collision
 from experiment.bench.site_loop import SimulatedSite, deadline_misses, simulated_site, timed_steps
 from experiment.bench.stats import stats_us
+from robot_site.drivers.sim_config import WORLD_KINDS
 from shared.geometry import matrix_from_rotation_vector
 
 log = logging.getLogger("hmi.bench.site")
+
+#: the step with the safety stage on, per 500 Hz cycle (docs/benchmarks.md); 1 kHz is a stretch
+TARGETS = {"median_us": 300.0, "miss_pct_500hz": 0.5, "miss_pct_1khz": 1.0}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -50,7 +54,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"robot model: a shipped robot, a URDF's path, or one of {', '.join(ARMS)} "
                         "(ur5 and panda: example-robot-data's URDFs; default grb3016)")
     parser.add_argument("--mapping", default="amt", choices=["amt", "direct"], help="hand mapping (default amt)")
-    parser.add_argument("--world", default="kinematic", choices=["kinematic", "mujoco"],
+    parser.add_argument("--world", default="kinematic", choices=WORLD_KINDS,
                         help="simulated world the driver moves (default kinematic)")
     parser.add_argument("--arms", default=",".join(ARMS), metavar="A,B,...",
                         help=f"arms of the collision on/off comparison (default {','.join(ARMS)}; '' skips it)")
@@ -124,11 +128,11 @@ def run(args: argparse.Namespace) -> dict:
         "compute": compute,
         "deadline": misses,
         "collision": collision,
-        "targets": {"median_us": 100.0, "miss_pct_500hz": 0.1, "miss_pct_1khz": 1.0},
+        "targets": TARGETS,
         "met": {
-            "median": compute["step"]["median_us"] <= 100.0,
-            "misses_500hz": misses[0]["miss_pct"] <= 0.1,
-            "misses_1khz": misses[1]["miss_pct"] <= 1.0,
+            "median": compute["step"]["median_us"] <= TARGETS["median_us"],
+            "misses_500hz": misses[0]["miss_pct"] <= TARGETS["miss_pct_500hz"],
+            "misses_1khz": misses[1]["miss_pct"] <= TARGETS["miss_pct_1khz"],
             "collision_check_fits_500hz": None if collision is None else
             all(a["check_fits_500hz"] for a in collision["arms"].values()),
         },
