@@ -69,6 +69,23 @@ def test_the_franka_driver_refuses_a_model_that_is_not_the_fr3(tmp_path, caplog)
     assert "give --model fr3" in caplog.text
 
 
+#: how long the station drives the arm at least, from the site's first TRACK (s): the wave's
+#: first pinch closes the hand within 4 s; the TRACK share is judged on every state from 5 s
+#: after the site's first, the station's start-up included
+TRACKED_S = 12.0
+
+
+def _hand_widths(log_text: str) -> list[tuple[str, float]]:
+    """The hand's (grasp | move, width m) answers the site logged, as libfranka read them back."""
+    return [(kind, float(w)) for kind, w in re.findall(r"Franka Hand: (grasp|move) \S+.*?, width ([0-9.]+) m", log_text)]
+
+
+def _closed_then_opened(widths: list[tuple[str, float]]) -> bool:
+    """A grasp closed on nothing (< 1 cm) and, after it, a move that opened the hand (> 7 cm)."""
+    closed = [i for i, (kind, w) in enumerate(widths) if kind == "grasp" and w < 0.01]
+    return bool(closed) and any(kind == "move" and w > 0.07 for kind, w in widths[closed[0]:])
+
+
 @pytest.mark.slow
 def test_a_station_drives_the_simulated_fr3_through_a_router_and_its_hand_closes_and_opens(router_endpoint,
                                                                                             tmp_path):
@@ -92,8 +109,14 @@ def test_a_station_drives_the_simulated_fr3_through_a_router_and_its_hand_closes
             assert states, (tmp_path / "site.log").read_text()
             first = states[-1]
             station.start()
+            # until the site has tracked for TRACKED_S and the hand has closed on nothing and opened
+            # again (the station's wave lasts 25 s: the upper bound)
             deadline = time.monotonic() + 40.0
             while time.monotonic() < deadline and station.alive():
+                tracked = [s.t for s in list(states) if s.mode == Mode.TRACK]
+                if tracked and tracked[-1] - tracked[0] >= TRACKED_S and \
+                        _closed_then_opened(_hand_widths((tmp_path / "site.log").read_text())):
+                    break
                 time.sleep(0.2)
         finally:
             station.stop()
@@ -112,9 +135,7 @@ def test_a_station_drives_the_simulated_fr3_through_a_router_and_its_hand_closes
     assert {s.gripper_closed for s in tracking} == {True, False}
     # the hand's widths after each grasp and release, as the driver read them back through libfranka
     # (franky-sim's hand serves one client: the site's)
-    answers = re.findall(r"Franka Hand: (grasp|move) \S+.*?, width ([0-9.]+) m", log_text)
-    widths = [(kind, float(w)) for kind, w in answers]
-    closed = [i for i, (kind, w) in enumerate(widths) if kind == "grasp" and w < 0.01]
-    assert closed and any(kind == "move" and w > 0.07 for kind, w in widths[closed[0]:]), widths
+    widths = _hand_widths(log_text)
+    assert _closed_then_opened(widths), widths
     lines = (tmp_path / "telemetry.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["counters"]["violations"] == 0
