@@ -30,6 +30,9 @@ With a ``[cell]`` but no ``home_q_deg``, home is solved above that cell's middle
 
 from __future__ import annotations
 
+import copy
+import hashlib
+import json
 import logging
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -46,6 +49,10 @@ log = logging.getLogger(__name__)
 ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
 DEFAULT_ACCEL_TIME_S = 0.4
 DEFAULT_JERK_TIME_S = 0.1
+#: the cells this process has placed, by the URDF's content and the robot file's data: placing
+#: one solves a few thousand IK problems (a second or more), and a process that builds the same
+#: arm again (the tests, the benchmarks' in-process sites) gets the same placement
+_PLACED: dict[tuple[str, str], workspace.Placement] = {}
 
 
 def available_robots() -> list[str]:
@@ -106,7 +113,7 @@ def load_urdf(path: Path, limits_toml: str | Path | None = None, tcp_frame: str 
         robot = RobotModel.from_urdf(spec, model)
         robot.urdf_path = path
         if place_cell:
-            placed = workspace.place_cell(robot)
+            placed = _place_cell(robot, path, data)
             robot.place(robot.q_home if not place_home else placed.q_home, placed.cell)
         elif place_home:
             c = robot.cell
@@ -125,6 +132,15 @@ def load_urdf(path: Path, limits_toml: str | Path | None = None, tcp_frame: str 
              np.round(np.degrees(robot.q_home), 2).tolist(), " (solved)" if place_home else "",
              c.table_z_m, list(c.region_x_m), list(c.region_y_m), " (placed)" if place_cell else "")
     return robot
+
+
+def _place_cell(robot: RobotModel, path: Path, data: dict) -> workspace.Placement:
+    """:func:`workspace.place_cell` of ``robot``, built from the URDF at ``path`` and ``data``;
+    once per process for the same URDF and data (a copy each time)."""
+    key = (hashlib.sha256(path.read_bytes()).hexdigest(), json.dumps(data, sort_keys=True, default=str))
+    if key not in _PLACED:
+        _PLACED[key] = workspace.place_cell(robot)
+    return copy.deepcopy(_PLACED[key])
 
 
 def _read_urdf(path: Path) -> dict:
