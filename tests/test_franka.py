@@ -182,13 +182,15 @@ def _hand_streams():
     return st.lists(step, min_size=20, max_size=60)
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                 HealthCheck.function_scoped_fixture])
 @given(stream=_hand_streams())
 def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim, stream):
     """Every set-point the driver sends within the FR3's limits, its joint velocity bounds at each
     position and its Cartesian limits included (from postures near the joint limits: the
-    in-process test_site_fr3_limits)."""
+    in-process test_site_fr3_limits). Three streams, each a few seconds of real time: the limit
+    guard under random streams is the in-process tests' (25 examples there), what this adds is
+    libfranka's path from the guard to the simulated arm."""
     site = RealTimeSite(sim, mapping="position", state_timeout_s=PAUSE_S)
     try:
         sent = site.sent()

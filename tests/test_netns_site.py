@@ -38,6 +38,9 @@ RATE_HZ, RADIUS_M, PERIOD_S = 30.0, 0.05, 4.0  # hand path of the scripted stati
 HAND_SPEED_M_S = 2 * math.pi * RADIUS_M / PERIOD_S
 HOLD_WITHIN_S = 0.200
 RESUME_WITHIN_S = 3.0
+#: how long the station goes on once the site tracks again after a repair (s): the 50 states
+#: at 50 Hz that must all be TRACK, with a margin for a loaded host
+TRACKED_AFTER_S = 1.5
 
 
 class Deployed:
@@ -91,9 +94,25 @@ class Deployed:
         t_repair_begun = time.time()
         repair()
         t_repaired = time.time()
-        time.sleep(RESUME_WITHIN_S + 1.0)
+        # the site's TRACK again (judged: within RESUME_WITHIN_S), then a second of it (50 states)
+        self.site_state("TRACK", t_repair_begun, RESUME_WITHIN_S + 1.0)
+        time.sleep(TRACKED_AFTER_S)
         self.topo.stop(station)
         return self.finish(), t_fault, (t_repair_begun, t_repaired)
+
+    def site_state(self, mode: str, since: float, timeout_s: float) -> dict | None:
+        """The first state in ``mode`` stamped at or after ``since`` in the site's own telemetry log."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in self.telemetry.read_text().splitlines():
+                try:
+                    state = json.loads(line)["state"]
+                except (ValueError, KeyError):
+                    continue  # the line being written
+                if state["t"] >= since and state["mode"] == mode:
+                    return state
+            time.sleep(0.05)
+        return None
 
     def finish(self) -> list[dict]:
         """Stop the site (it then closes its telemetry log); the site's states, in order."""
