@@ -235,7 +235,7 @@ def _drive_at_the_table_and_the_base(robot: str, collision: bool, speed_m_s: flo
     workspace box is the whole reach and the floor clearance 5 cm below the table, so only the
     collision avoidance keeps the arm off. Returns MuJoCo's smallest distance (m) and its pair,
     the measurements with a contact (distance < 0), whether the damper acted and the site's
-    smallest distance (m)."""
+    smallest distance (m). With ``collision`` off the drive ends at its first contact."""
     config = SiteConfig()
     config.world.kind = "mujoco"
     config.control.floor_clearance_m = -0.05
@@ -269,6 +269,8 @@ def _drive_at_the_table_and_the_base(robot: str, collision: bool, speed_m_s: flo
         out["slowed"] |= SlowDown.COLLISION in rig.controller.out.slowed
         if rig.controller.out.min_distance_m is not None:
             out["site_smallest_m"] = min(out["site_smallest_m"], rig.controller.out.min_distance_m)
+        if not collision and out["contacts"]:
+            break  # with the check off, a contact is all that is asked: the rest of the drive adds none
     assert rig.controller.mode != "ESTOP" and rig.driver.violations == 0
     return out
 
