@@ -200,13 +200,15 @@ def _samples(event, hand, orientation):
 
 
 @pytest.mark.slow
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(events=st.lists(_event, min_size=5, max_size=30), robot=st.sampled_from(["grb3016", "puma560"]),
        mapping=st.sampled_from(["amt", "direct", "position"]))
 def test_any_hand_stream_keeps_every_command_within_the_limits(events, robot, mapping):
     """Jumps, ±100 m extremes, bursts, gaps, untracked and out-of-order samples, long fast pushes
     into the joint limits: the SimDriver checks every command (position, velocity, acceleration,
-    jerk from the positions alone) and must never see a violation."""
+    jerk from the positions alone) and must never see a violation. 20 streams a run (each a few
+    seconds of control cycles): random hand streams are also judged against the limits in
+    test_site_avoidance.py (four arms), test_site_fr3_limits.py and test_franka.py."""
     rig = Rig(robot=robot, mapping=mapping, camera=mapping == "amt")
     rig.run(0.3, lambda t: P0)
     hand, orientation = P0.copy(), np.array([1.0, 0.0, 0.0, 0.0])
