@@ -59,6 +59,20 @@ class LinkedDeployed(Deployed):
         assert done.returncode == 0, done.stderr
         return json.loads(done.stdout.splitlines()[-1]), started
 
+    def site_state(self, mode: str, since: float, timeout_s: float) -> dict | None:
+        """The first state in ``mode`` stamped at or after ``since`` in the site's own telemetry log."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in self.telemetry.read_text().splitlines():
+                try:
+                    state = json.loads(line)["state"]
+                except (ValueError, KeyError):
+                    continue  # the line being written
+                if state["t"] >= since and state["mode"] == mode:
+                    return state
+            time.sleep(0.05)
+        return None
+
 
 @pytest.fixture
 def deployed(linked_topology, linked_deployment, tmp_path):

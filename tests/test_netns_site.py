@@ -38,9 +38,6 @@ RATE_HZ, RADIUS_M, PERIOD_S = 30.0, 0.05, 4.0  # hand path of the scripted stati
 HAND_SPEED_M_S = 2 * math.pi * RADIUS_M / PERIOD_S
 HOLD_WITHIN_S = 0.200
 RESUME_WITHIN_S = 3.0
-#: how many states the site logs after it tracks again, after a repair, before the station
-#: stops: the 50 that must all be TRACK (assert_holds_then_resumes) and a few more
-TRACKED_AFTER = 60
 
 
 class Deployed:
@@ -94,39 +91,9 @@ class Deployed:
         t_repair_begun = time.time()
         repair()
         t_repaired = time.time()
-        # until the site's log has the states after its TRACK again that are judged, at most
-        # as long as the resume may take and a second more
-        deadline = time.monotonic() + RESUME_WITHIN_S + 1.0
-        while time.monotonic() < deadline and not self._tracked_again(t_repair_begun):
-            time.sleep(0.05)
+        time.sleep(RESUME_WITHIN_S + 1.0)
         self.topo.stop(station)
         return self.finish(), t_fault, (t_repair_begun, t_repaired)
-
-    def _tracked_again(self, since: float) -> bool:
-        """The log has TRACKED_AFTER states from the site's first TRACK at or after ``since`` on."""
-        states = [s for s in self.logged() if s["t"] >= since]
-        resumed = next((k for k, s in enumerate(states) if s["mode"] == "TRACK"), None)
-        return resumed is not None and len(states) - resumed >= TRACKED_AFTER
-
-    def logged(self) -> list[dict]:
-        """The states in the site's own telemetry log so far."""
-        states = []
-        for line in self.telemetry.read_text().splitlines():
-            try:
-                states.append(json.loads(line)["state"])
-            except (ValueError, KeyError):
-                continue  # the line being written
-        return states
-
-    def site_state(self, mode: str, since: float, timeout_s: float) -> dict | None:
-        """The first state in ``mode`` stamped at or after ``since`` in the site's own telemetry log."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for state in self.logged():
-                if state["t"] >= since and state["mode"] == mode:
-                    return state
-            time.sleep(0.05)
-        return None
 
     def finish(self) -> list[dict]:
         """Stop the site (it then closes its telemetry log); the site's states, in order."""
