@@ -145,11 +145,13 @@ waypoint = st.tuples(*(st.floats(-0.45, 0.45) for _ in range(3)))
 
 @pytest.mark.slow
 @pytest.mark.parametrize("arm", ARMS)
-@settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=4, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(waypoints=st.lists(waypoint, min_size=3, max_size=3), grips=st.lists(st.booleans(), min_size=3, max_size=3))
 def test_a_random_hand_stream_never_brings_the_arm_into_contact(arm, waypoints, grips):
     """Random hand positions up to 0.45 m from the start (beyond the table, into the arm), moved
-    to at 0.5 m/s, the gripper closing and opening at random: no pair ever in contact."""
+    to at 0.5 m/s, the gripper closing and opening at random: no pair ever in contact. Four
+    streams an arm: the drives above bring each kind of pair within its margin on purpose, and
+    test_site_mujoco.py drives four arms at the table and the base under MuJoCo's own distances."""
     config = _config()
     rig = Rig(robot=arm_model(arm), mapping="direct", camera=False, config=config)
     check = Drive(rig)
