@@ -17,7 +17,7 @@ file (``.toml``, :mod:`robot_site.kinematics.model`) or a URDF (``.urdf``). A UR
   shipped robot files (PUMA 560: 120 °/s, 300 °/s², 3000 °/s³), and for the Panda below its
   datasheet's acceleration (7.5–20 rad/s²) and jerk (3750–10000 rad/s³) limits.
 * **Home and cell**: :func:`robot_site.kinematics.workspace.place_cell` (the tool pointing down above the
-  middle of a cell placed within reach).
+  middle of a cell placed within reach), once per process for the same URDF and robot-file data.
 * **Collision geometry** (:func:`collision_geometry`, for :mod:`robot_site.safety.collision`): the
   URDF's ``<collision>`` elements, reduced with the same locked joints; ``package://`` meshes are
   looked up in the URDF's parent directories.
