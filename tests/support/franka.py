@@ -1,0 +1,147 @@
+"""Helpers for the tests of the Franka driver against franky-sim (a separate process, as the
+router is): the simulator, the driver on it, and the site's controller run in real time on it."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from experiment.franka_sim import FrankySim
+from robot_site.config import FrankaConfig, SiteConfig
+from robot_site.control.controller import SiteController
+from robot_site.drivers.franka import FrankaDriver
+from robot_site.kinematics.loader import load_robot
+from robot_site.kinematics.model import RobotModel
+from shared.messages import EStop
+from tests.support.site import hand_sample
+
+RATE_HZ = 500.0
+
+# Franka's "Limits for Franka Research 3" as libfranka's rate_limiting.h computes them
+# (computeUpperLimitsJointVelocity / computeLowerLimitsJointVelocity, kLimitEps = 0.001), written
+# out here apart from the robot file: upper(q) = min(v, max(0, -o + sqrt(c (u - q)))) - 0.001,
+# lower(q) = max(-v, min(0, o - sqrt(c (q - l)))) + 0.001
+FR3_V_MAX = np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
+FR3_OFFSET = np.array([0.30, 0.20, 0.20, 0.30, 0.35, 0.35, 0.35])
+FR3_COEFF = np.array([12.0, 5.17, 7.0, 8.0, 34.0, 11.0, 34.0])
+FR3_UPPER = np.array([2.75010, 1.79180, 2.90650, -0.1458, 2.81010, 4.52050, 3.01960])
+FR3_LOWER = np.array([-2.750100, -1.791800, -2.906500, -3.048100, -2.810100, 0.54092, -3.019600])
+FR3_EPS = 0.001
+#: translation (m) and rotation (rad): speed, acceleration, jerk
+FR3_CARTESIAN = np.array([[3.0, 2.5], [9.0, 17.0], [4500.0, 8500.0]])
+#: rounding in the checks (relative)
+CHECK_RTOL = 1e-6
+
+
+def fr3_velocity_bounds(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) joint velocity limits (rad/s) at ``q`` (rad), Franka's formula; 0 where
+    the formula gives the wrong sign (standing still, libfranka's limiter moves back at 1 mrad/s)."""
+    upper = np.minimum(FR3_V_MAX, np.maximum(0.0, -FR3_OFFSET + np.sqrt(np.maximum(0.0, FR3_COEFF * (FR3_UPPER - q)))))
+    lower = np.maximum(-FR3_V_MAX, np.minimum(0.0, FR3_OFFSET - np.sqrt(np.maximum(0.0, FR3_COEFF * (q - FR3_LOWER)))))
+    return np.minimum(lower + FR3_EPS, 0.0), np.maximum(upper - FR3_EPS, 0.0)
+
+
+def _rotation_rates(R: np.ndarray, dt: float) -> np.ndarray:
+    """The angular velocities (rad/s, base frame) from each rotation to the next."""
+    return np.array([R[i] @ pin.log3(R[i].T @ R[i + 1]) for i in range(len(R) - 1)]) / dt
+
+
+def assert_within_fr3_limits(model: RobotModel, q: np.ndarray, dt: float, dq: np.ndarray | None = None) -> None:
+    """A stream of set-points ``q`` (one per ``dt``; with their velocities ``dq``) within the FR3's
+    position limits, its joint velocity bounds (``dq`` at each position; each step at the
+    position it starts from, the loosest along it) and, by finite differences of the TCP's
+    poses (which bound the derivatives), its Cartesian speed, acceleration and jerk limits."""
+    tol = CHECK_RTOL * FR3_V_MAX + 1e-9
+    assert np.all((q >= model.q_min) & (q <= model.q_max))
+    if dq is not None:
+        lo, hi = fr3_velocity_bounds(q)
+        assert np.all((dq >= lo - tol) & (dq <= hi + tol))
+    lo, hi = fr3_velocity_bounds(q[:-1])
+    step = np.diff(q, axis=0) / dt
+    assert np.all((step >= lo - tol) & (step <= hi + tol))
+    poses = np.array([model.fk(x) for x in q])
+    rates = [np.diff(poses[:, :3, 3], axis=0) / dt, _rotation_rates(poses[:, :3, :3], dt)]
+    for order in range(3):
+        for part in range(2):
+            peak = np.linalg.norm(rates[part], axis=1).max(initial=0.0)
+            assert peak <= FR3_CARTESIAN[order, part] * (1 + CHECK_RTOL), (order, part, peak)
+            rates[part] = np.diff(rates[part], axis=0) / dt
+
+
+def sim_config(**overrides) -> FrankaConfig:
+    """The driver's settings for the simulator: no realtime kernel here."""
+    return FrankaConfig(realtime="ignore", **overrides)
+
+
+def circle(radius_m: float = 0.04, period_s: float = 4.0, centre=(0.0, 0.0, 0.8)):
+    """The synthetic hand's circle in the console's x-y plane: ``path(t_s) -> position``."""
+    c = np.asarray(centre, float)
+
+    def path(t_s: float) -> np.ndarray:
+        a = 2 * np.pi * t_s / period_s
+        return c + radius_m * np.array([np.cos(a) - 1.0, np.sin(a), 0.0])
+
+    return path
+
+
+class RealTimeSite:
+    """The site's controller on the FR3 driver, stepped at ``RATE_HZ`` on the wall clock, fed
+    synthetic hand samples at 30 Hz. ``record`` keeps, per cycle: the mode, the site's command,
+    the measured joints (libfranka's state), libfranka's own commanded joints and the hand's width."""
+
+    def __init__(self, sim: FrankySim, mapping: str = "direct", **driver_settings):
+        self.model = load_robot("fr3")
+        self.config = SiteConfig()
+        self.config.robot.model, self.config.amt.mapping = "fr3", mapping
+        self.driver = FrankaDriver(self.model, sim.host, sim_config(**driver_settings), RATE_HZ)
+        self.controller = SiteController(self.config, self.model, self.driver)
+        self.seq = 0
+        self.log: list[tuple] = []
+
+    def run(self, duration_s: float, path=None, grip=lambda t: False, sample_hz: float = 30.0,
+            station_alive: bool = True, until=None, estop: EStop | None = None, recover: EStop | None = None) -> None:
+        """Step for ``duration_s`` (or until ``until(out)`` is true); ``path(t) -> position``
+        (None: no samples) sampled at ``sample_hz``; ``estop`` and the recovery request ``recover``
+        arrive with the first cycle."""
+        period = 1.0 / RATE_HZ
+        start = release = time.perf_counter()
+        next_sample = start
+        while (now := time.perf_counter()) - start < duration_s:
+            if now < release:
+                time.sleep(release - now)
+            t_rel = time.perf_counter() - start
+            sample = None
+            if path is not None and time.perf_counter() >= next_sample:
+                self.seq += 1
+                sample = hand_sample(self.seq, time.time(), path(t_rel), grip_closed=grip(t_rel))
+                next_sample += 1.0 / sample_hz
+            out = self.controller.step(time.time(), sample, station_alive, estop, recover)
+            estop = recover = None
+            q, _ = self.driver.read_joints()
+            self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q,
+                             self.driver.commanded_joints(), self.driver.gripper_width_m))
+            release += period
+            if until is not None and until(out):
+                return
+
+    def tcp_error_mm(self, mode=None) -> np.ndarray:
+        """Per cycle (of ``mode``, or all): distance (mm) from the measured TCP to the TCP of the
+        site's command."""
+        return np.array([1e3 * np.linalg.norm(self.model.fk(measured)[:3, 3] - self.model.fk(commanded)[:3, 3])
+                         for _, m, _, commanded, measured, *_ in self.log if mode is None or m == mode])
+
+    def sent(self) -> list[np.ndarray]:
+        """Spy on the set-points the driver actually sends to libfranka (the call goes through)."""
+        sent, send = [], self.driver._send_target
+
+        def record(q):
+            sent.append(np.array(q, float))
+            send(q)
+
+        self.driver._send_target = record
+        return sent
+
+    def close(self) -> None:
+        self.driver.close()
