@@ -14,12 +14,12 @@ import time
 
 import numpy as np
 import pytest
-from tests.process.test_estop_cli import estop
 
 from experiment.franka_sim import FrankySim
 from experiment.processes import Process
 from shared import keys, messages, session
 from shared.messages import Mode
+from tests.support.processes import estop
 
 if importlib.util.find_spec("pylibfranka") is None or importlib.util.find_spec("franky_sim") is None:
     pytest.skip("pylibfranka and franky-sim (the franka and test extras) are needed", allow_module_level=True)

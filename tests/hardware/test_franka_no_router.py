@@ -13,10 +13,10 @@ import time
 from pathlib import Path
 
 import pytest
-from tests.process.test_no_router import STOP_BOUND_S, WAITING, _site, _stop_time_s, _wait_log
 
 from experiment.franka_sim import FrankySim
 from experiment.processes import free_port
+from tests.process.test_no_router import STOP_BOUND_S, WAITING, _site, _stop_time_s, _wait_log
 
 if importlib.util.find_spec("pylibfranka") is None or importlib.util.find_spec("franky_sim") is None:
     pytest.skip("pylibfranka and franky-sim (the franka and test extras) are needed", allow_module_level=True)

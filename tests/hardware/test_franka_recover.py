@@ -18,11 +18,10 @@ import time
 from pathlib import Path
 
 import pytest
-from tests.process.test_estop_authority import secure_router  # noqa: F401 (the fixture)
-from tests.process.test_estop_cli import estop, wait_mode
 
 from experiment.franka_sim import FrankySim
 from experiment.processes import Process
+from tests.support.processes import estop, wait_mode
 
 if importlib.util.find_spec("pylibfranka") is None or importlib.util.find_spec("franky_sim") is None:
     pytest.skip("pylibfranka and franky-sim (the franka and test extras) are needed", allow_module_level=True)
@@ -57,7 +56,7 @@ def _wait(telemetry: Path, after_t: float, mode: str, timeout_s: float) -> dict 
 
 
 def test_hmi_estop_recover_through_the_secure_router_restarts_the_fr3_from_its_measured_joints(
-        secure_router, tmp_path):  # noqa: F811
+        secure_router, tmp_path):
     clients = secure_router
     toml = tmp_path / "site.toml"
     toml.write_text(SIM_TOML)

@@ -13,7 +13,8 @@ import time
 
 import pytest
 
-from tests.support.namespaces import TCP_PORT, TLS_PORT, connect_error, deployment, start_router, tool, topology  # noqa: F401
+from tests.support.processes import TCP_PORT, TLS_PORT, connect_error, start_router, tool
+
 
 pytestmark = pytest.mark.netns
 

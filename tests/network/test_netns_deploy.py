@@ -19,9 +19,9 @@ import json5
 import pytest
 import zenoh
 
-from tests.support.namespaces import DEPLOY
 from shared import keys
 from shared.router import downsampling_caps, tightest_cap_hz
+from tests.support.deployment import DEPLOY
 
 ZENOH_FILES = ["router.json5", "router-secure.json5", "router-station-side.json5", "router-site-side.json5",
                "router-per-robot.json5",

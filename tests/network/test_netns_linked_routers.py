@@ -22,8 +22,8 @@ import time
 
 import pytest
 
-from tests.support.namespaces import TLS_PORT, VENV_BIN, linked_deployment, linked_topology, start_router  # noqa: F401
 from robot_site.config import LinkConfig
+from tests.support.processes import TLS_PORT, VENV_BIN, start_router
 from test_netns_site import (RESUME_WITHIN_S, Deployed, assert_holds_then_resumes, assert_no_ee_jump,
                              assert_within_limits, first_at_or_after, mean_direction_agreement, started)
 

@@ -14,7 +14,8 @@ import time
 
 import pytest
 
-from tests.support.namespaces import VENV_BIN, connect_error, tool, topology  # noqa: F401
+from tests.support.processes import VENV_BIN, connect_error, tool
+
 
 pytestmark = pytest.mark.netns
 

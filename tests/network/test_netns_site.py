@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.support.namespaces import TLS_PORT, VENV_BIN, deployment, start_router, tool, topology  # noqa: F401
 from robot_site.config import AMTConfig
 from robot_site.kinematics.loader import load_robot
+from tests.support.processes import TLS_PORT, VENV_BIN, start_router, tool
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
 

@@ -12,20 +12,17 @@ two stations (user ``station``) and as the override identity (user ``safety``).
 from __future__ import annotations
 
 import json
-import secrets
 
-import json5
 import pytest
-from tests.process.test_estop_cli import TIMEOUT_S, estop, wait_mode
 
-from experiment.processes import Process, Router, free_port
+from experiment.processes import Process
 from robot_site.config import LinkConfig
 from robot_site.intake.link import MAX_ESTOP_SOURCES, HandLink
 from robot_site.intake.modes import ModeMachine
 from shared.messages import EStop, Mode
+from tests.support.processes import TIMEOUT_S, estop, wait_mode
 
 NOW = 1_700_000_000.0
-DEPLOY = __import__("pathlib").Path(__file__).resolve().parents[2] / "deploy"
 
 
 class Intake:
@@ -82,28 +79,6 @@ def test_more_engaged_sources_than_are_named_leave_only_the_override():
     assert rig.mode() == Mode.ESTOP and len(rig.link.authority.engaged) == 0
     rig.send("safety", engage=False, override=True)
     assert rig.mode() == Mode.HOLD
-
-
-@pytest.fixture
-def secure_router(tmp_path):
-    """``deploy/router-secure.json5`` on a free loopback port with fresh passwords; (endpoint, client configs)."""
-    users = ("station", "site", "safety")
-    passwords = {u: secrets.token_urlsafe(12) for u in users}
-    (tmp_path / "users.txt").write_text("".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
-    cfg = json5.loads((DEPLOY / "router-secure.json5").read_text())
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg["listen"]["endpoints"] = [endpoint]
-    del cfg["transport"]["link"]["tls"]  # no TLS listener here; the login and the ACL are the file's
-    cfg["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "users.txt")
-    (tmp_path / "router.json5").write_text(json.dumps(cfg))
-    clients = {}
-    for user, password in passwords.items():
-        clients[user] = tmp_path / f"{user}.json5"
-        clients[user].write_text(json.dumps({"mode": "client", "connect": {"endpoints": [endpoint]},
-                                             "scouting": {"multicast": {"enabled": False}},
-                                             "transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}))
-    with Router(listen=[endpoint], log_file=tmp_path / "router.log", extra=["--config", str(tmp_path / "router.json5")]):
-        yield clients
 
 
 def _modes(telemetry) -> list[tuple[str, str]]:

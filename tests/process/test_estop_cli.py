@@ -9,39 +9,12 @@ site's own network while the routers' link is cut is in ``tests/test_netns_linke
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from experiment.processes import Process, free_port
-
-BIN = Path(sys.executable).parent
-TIMEOUT_S = 60.0  # generous: a slow machine imports Zenoh in a few seconds
-
-
-def estop(*args: str) -> tuple[int, dict | None, str]:
-    done = subprocess.run([str(BIN / "hmi-estop"), *args], capture_output=True, text=True, timeout=TIMEOUT_S)
-    lines = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
-    return done.returncode, (lines[-1] if lines else None), done.stderr
-
-
-def wait_mode(telemetry: Path, mode: str, timeout_s: float) -> dict | None:
-    """The first telemetry state in ``mode`` (from the start of the log), waiting up to ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if telemetry.exists():
-            for line in telemetry.read_text().splitlines():
-                try:
-                    state = json.loads(line)["state"]
-                except (ValueError, KeyError):
-                    continue  # a line being written
-                if state["mode"] == mode:
-                    return state
-        time.sleep(0.05)
-    return None
+from tests.support.processes import TIMEOUT_S, estop, wait_mode
 
 
 @pytest.mark.slow

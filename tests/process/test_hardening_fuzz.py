@@ -7,13 +7,13 @@ from __future__ import annotations
 import collections
 
 import pytest
-from tests.support.site import hand_sample
 
 from experiment.hardening import fuzz, fuzz_oracle, fuzz_payloads
 from experiment.live import LiveSite
 from robot_site.config import LinkConfig
 from robot_site.intake.link import MAX_ESTOP_SOURCES, MAX_PENDING_ESTOPS, HandLink
 from shared.messages import EStop, Rejection
+from tests.support.site import hand_sample
 
 NOW = 1_700_000_000.0
 

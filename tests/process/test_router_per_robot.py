@@ -19,7 +19,9 @@ import json5
 import pytest
 
 from experiment.processes import Router, free_port
-from tests.support.namespaces import DEPLOY, TOOLS, JsonLines
+from tests.support.deployment import DEPLOY
+from tests.support.json_lines import JsonLines
+from tests.support.processes import TOOLS
 
 pytestmark = pytest.mark.slow
 

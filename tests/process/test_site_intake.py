@@ -8,12 +8,12 @@ import contextlib
 import time
 
 import zenoh
-from tests.support.site import hand_sample
 
 from robot_site.config import LinkConfig
 from robot_site.intake.link import HAND_RING_CAPACITY, MAX_HAND_DECODES_PER_CYCLE, HandLink
 from shared import keys, session
 from shared.messages import EStop, HandSample
+from tests.support.site import hand_sample
 
 
 @contextlib.contextmanager

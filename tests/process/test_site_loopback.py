@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.support.site import StateLog
 
 from experiment.processes import Process
 from robot_site.cli import main as site_main
 from robot_site.config import AMTConfig
 from shared import keys, messages, session
+from tests.support.site import StateLog
 
 ROBOT = "loop0"
 #: this module run as the station (``python -m`` from the repository, where ``tests.support`` imports)

@@ -23,7 +23,8 @@ from robot_site.worlds.mjcf import link_geom
 from robot_site.worlds.mujoco_world import MujocoWorld, open_camera
 from shared.geometry import rpy_matrix
 from shared.messages import SlowDown
-from tests.support.site import Rig, example_urdf
+from experiment.arms import example_urdf
+from tests.support.site import Rig
 
 DT = 0.002
 HALF_HEIGHT = BLOCK_SIZE_M[2] / 2

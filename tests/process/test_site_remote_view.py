@@ -11,7 +11,6 @@ import cv2
 import msgpack
 import numpy as np
 import pytest
-from tests.support.site import write_urdf_arm
 
 from experiment.processes import Process
 from robot_site.camera.ee_camera import SimulatedEECamera
@@ -23,6 +22,7 @@ from robot_site.worlds.kinematic import KinematicWorld
 from shared import keys, messages, session
 from shared import robot_description as rd
 from shared.geometry import matrix_from_quat
+from tests.support.site import write_urdf_arm
 
 
 def _placement(p: rd.Placement) -> np.ndarray:

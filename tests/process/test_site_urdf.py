@@ -23,7 +23,7 @@ from robot_site.kinematics.workspace import HOME_HEIGHT_M
 from shared import session
 from shared.config import ConfigError
 from shared.geometry import rpy_matrix
-from tests.support.site import EXAMPLE_URDFS, example_urdf
+from experiment.arms import EXAMPLE_URDFS, example_urdf
 
 ARMS = {"ur5_robot.urdf": ("tool0", 6), "panda.urdf": ("panda_hand_tcp", 7)}
 

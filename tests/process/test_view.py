@@ -18,9 +18,6 @@ import aiohttp
 import cv2
 import numpy as np
 import pytest
-from tests.support.page import (StateWatcher, canvas, change, decode_png, drawn, page_only_from_the_station,
-                          page_text)
-from tests.support.site import write_urdf_arm
 
 from experiment.processes import Process, Router, free_port, wait_for_port
 from operator_station.cli import main
@@ -37,6 +34,9 @@ from robot_site.config import EECameraConfig
 from robot_site.kinematics.loader import load_robot
 from robot_site.model_server import describe
 from shared import keys, messages, session
+from tests.support.page import (StateWatcher, canvas, change, decode_png, drawn, page_only_from_the_station,
+                                page_text)
+from tests.support.site import write_urdf_arm
 
 try:
     from selenium.webdriver import ActionChains

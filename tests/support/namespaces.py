@@ -15,39 +15,31 @@ does not forward IP packets: station and site reach each other only through the
 Zenoh router process. Each namespace also has its own loopback.
 
 Needs root and iproute2's ``ip netns``; :func:`unavailable_reason` says why not.
-
-Also here: :func:`make_deployment` and :func:`make_linked_deployment` (certificates from
-``deploy/make-certs.sh``, fresh passwords, configs from the shipped ``deploy/*.json5``), :func:`start_router` and
-:func:`tool` (processes inside a namespace), :class:`JsonLines` (their output), and
-the pytest fixtures ``topology``, ``deployment``, ``linked_topology`` and ``linked_deployment``
-(module-scoped; the namespaces and every process started in them are removed even when a test
-fails).
+The deployments' files are :mod:`tests.support.deployment`'s, the processes started in the
+namespaces :mod:`tests.support.processes`', the fixtures ``tests/network/conftest.py``'s.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import random
-import secrets
 import shutil
 import signal
 import subprocess
 import sys
-import threading
-import time
 import uuid
 from dataclasses import dataclass, field
-from pathlib import Path
-
-import json5
-import pytest
 
 IP = shutil.which("ip")
 
 
 def _ip(*args: str, timeout_s: float = 10.0) -> subprocess.CompletedProcess:
     return subprocess.run([IP or "ip", *args], capture_output=True, text=True, timeout=timeout_s)
+
+
+def listed() -> set[str]:
+    """What ``ip netns list`` shows (the namespaces' names among its words)."""
+    return set(_ip("netns", "list").stdout.split())
 
 
 def unavailable_reason() -> str | None:
@@ -150,7 +142,7 @@ class Topology:
                 except ProcessLookupError:
                     pass
             deleted = _ip("netns", "del", ns)
-            if deleted.returncode != 0 and ns in _ip("netns", "list").stdout.split():
+            if deleted.returncode != 0 and ns in listed():
                 problems.append(f"cannot delete namespace {ns}: {deleted.stderr.strip()}")
         return problems
 
@@ -251,254 +243,3 @@ def make_linked_topology(prefix: str) -> LinkedTopology:
         (topo.router, "to-b", topo.router_a_link_ip, topo.router_b, "to-a", topo.router_b_link_ip),
         (topo.router_b, "to-site", topo.router_site_ip, topo.site, "to-router", topo.site_ip),
     ])
-
-
-# ---------------------------------------------------------------------------
-# A deployment's files, made the way the README's "Across networks" section tells an operator to
-# ---------------------------------------------------------------------------
-REPO = Path(__file__).resolve().parents[2]
-DEPLOY = REPO / "deploy"
-TOOLS = Path(__file__).resolve().parents[1] / "tools"
-USERS = ("station", "site", "monitor")
-
-
-@dataclass
-class Deployment:
-    """Certificates, password dictionary and Zenoh configs of one test deployment.
-
-    The configs are the shipped ``deploy/`` files with only what an operator edits
-    replaced: file paths, the router's address, and the passwords.
-    """
-
-    directory: Path
-    router_ips: tuple[str, ...]
-    passwords: dict[str, str]
-    router_config: Path
-
-    def client_config(self, user: str, endpoint: str, password: str | None = None, ca: bool = True) -> Path:
-        """Client config for ``user`` connecting to ``endpoint`` (e.g. ``tls/10.1.2.1:7448``).
-
-        Made from ``deploy/site-zenoh.json5`` for the site user, from
-        ``deploy/station-zenoh.json5`` for the others; ``password`` replaces the right one;
-        ``ca=False`` leaves the deployment's CA out (the client then trusts only the
-        public web PKI roots).
-        """
-        template = DEPLOY / ("site-zenoh.json5" if user == "site" else "station-zenoh.json5")
-        cfg = json5.loads(template.read_text())
-        cfg["connect"]["endpoints"] = [endpoint]
-        if ca:
-            cfg["transport"]["link"]["tls"]["root_ca_certificate"] = str(self.directory / "certs" / "ca.pem")
-        else:
-            del cfg["transport"]["link"]["tls"]["root_ca_certificate"]
-        cfg["transport"]["auth"]["usrpwd"] = {"user": user, "password": password or self.passwords[user]}
-        path = self.directory / f"{user}-{uuid.uuid4().hex[:6]}.json5"
-        path.write_text(json.dumps(cfg, indent=2))
-        return path
-
-
-def _make_certs(certs: Path, ips: tuple[str, ...], name: str | None = None) -> None:
-    named = ["-n", name] if name else []
-    made = subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), "-o", str(certs), *named, *ips],
-                          capture_output=True, text=True, timeout=60)
-    if made.returncode != 0:
-        raise RuntimeError(f"make-certs.sh failed: {made.stderr}")
-
-
-def _users_file(path: Path, users: tuple[str, ...]) -> dict[str, str]:
-    """A password dictionary with a fresh password for each of ``users``; the passwords."""
-    passwords = {user: secrets.token_urlsafe(12) for user in users}
-    path.write_text("".join(f"{u}:{pw}\n" for u, pw in passwords.items()))
-    return passwords
-
-
-def _router_config(template: str, certs: Path, cert: str, users_file: Path) -> dict:
-    """The shipped router config ``template`` with this deployment's certificate and users."""
-    cfg = json5.loads((DEPLOY / template).read_text())
-    cfg["transport"]["link"]["tls"].update(listen_certificate=str(certs / f"{cert}.pem"),
-                                           listen_private_key=str(certs / f"{cert}.key"))
-    cfg["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(users_file)
-    return cfg
-
-
-def make_deployment(directory: Path, router_ips: tuple[str, ...]) -> Deployment:
-    """Run ``deploy/make-certs.sh`` for ``router_ips``, write a dictionary with fresh
-    passwords and the router config from ``deploy/router-secure.json5``."""
-    certs = directory / "certs"
-    _make_certs(certs, router_ips)
-    users_file = directory / "users.txt"
-    passwords = _users_file(users_file, USERS)
-    router_config = directory / "router.json5"
-    router_config.write_text(json.dumps(_router_config("router-secure.json5", certs, "router", users_file), indent=2))
-    return Deployment(directory, router_ips, passwords, router_config)
-
-
-@dataclass
-class LinkedDeployment(Deployment):
-    """Two linked routers' files: ``router_config`` is the station-side router's
-    (``deploy/router-station-side.json5``), ``site_router_config`` the site-side router's
-    (``deploy/router-site-side.json5``), linking to the station-side one."""
-
-    site_router_config: Path | None = None
-
-
-def make_linked_deployment(directory: Path, station_router_ips: tuple[str, ...],
-                           site_router_ips: tuple[str, ...], link_endpoint: str) -> LinkedDeployment:
-    """Certificates of both routers under one CA (``make-certs.sh -n station-router`` and
-    ``-n site-router``), a dictionary per router with fresh passwords, and their configs; the
-    site-side router connects to ``link_endpoint`` as ``site-router``."""
-    certs = directory / "certs"
-    _make_certs(certs, station_router_ips, "station-router")
-    _make_certs(certs, site_router_ips, "site-router")
-    station_users, site_users = directory / "users-station-side.txt", directory / "users-site-side.txt"
-    passwords = _users_file(station_users, ("station", "monitor", "site-router"))
-    passwords |= _users_file(site_users, ("site", "estop"))
-    station_side = _router_config("router-station-side.json5", certs, "station-router", station_users)
-    site_side = _router_config("router-site-side.json5", certs, "site-router", site_users)
-    site_side["connect"]["endpoints"] = [link_endpoint]
-    site_side["transport"]["link"]["tls"]["root_ca_certificate"] = str(certs / "ca.pem")
-    site_side["transport"]["auth"]["usrpwd"].update(user="site-router", password=passwords["site-router"])
-    configs = directory / "router-station-side.json5", directory / "router-site-side.json5"
-    for path, cfg in zip(configs, (station_side, site_side)):
-        path.write_text(json.dumps(cfg, indent=2))
-    return LinkedDeployment(directory, station_router_ips + site_router_ips, passwords, configs[0],
-                            site_router_config=configs[1])
-
-
-# ---------------------------------------------------------------------------
-# Reading the JSON lines of a tool running in a namespace
-# ---------------------------------------------------------------------------
-class JsonLines:
-    """Collects the JSON lines a subprocess prints, in a thread, each with its arrival time."""
-
-    def __init__(self, proc: subprocess.Popen):
-        self.proc = proc
-        self.lines: list[dict] = []
-        self._changed = threading.Condition()
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-
-    def _read(self) -> None:
-        for raw in self.proc.stdout:
-            try:
-                doc = json.loads(raw)
-            except ValueError:
-                continue
-            with self._changed:
-                self.lines.append(doc)
-                self._changed.notify_all()
-        with self._changed:
-            self._changed.notify_all()
-
-    def wait_for(self, predicate, timeout_s: float) -> dict | None:
-        """The first line (from the start) for which ``predicate`` holds, waiting up to ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        seen = 0
-        with self._changed:
-            while True:
-                for doc in self.lines[seen:]:
-                    if predicate(doc):
-                        return doc
-                seen = len(self.lines)
-                left = deadline - time.monotonic()
-                if left <= 0 or (self.proc.poll() is not None and not self._thread.is_alive()):
-                    return None
-                self._changed.wait(min(left, 0.1))
-
-    def snapshot(self) -> list[dict]:
-        with self._changed:
-            return list(self.lines)
-
-
-# ---------------------------------------------------------------------------
-# Processes of the system inside the namespaces
-# ---------------------------------------------------------------------------
-VENV_BIN = Path(sys.executable).parent
-TLS_PORT = 7448  # deploy/router-secure.json5: tls/[::]:7448 and quic/[::]:7448
-TCP_PORT = 7447  # deploy/router-secure.json5: tcp/127.0.0.1:7447
-
-
-def start_router(topo: Topology, deployment: Deployment, log: Path, timeout_s: float = 10.0,
-                 ns: str | None = None, config: Path | None = None, probe_ip: str | None = None,
-                 extra: tuple[str, ...] = ()) -> subprocess.Popen:
-    """``hmi-router --config <config> <extra>`` in namespace ``ns``, once it listens on TLS at
-    ``probe_ip`` (default: the deployment's router config in the router namespace, probed at the
-    station's side)."""
-    ns, config = ns or topo.router, config or deployment.router_config
-    with open(log, "ab") as out:
-        proc = topo.popen(ns, str(VENV_BIN / "hmi-router"), "--config", str(config), *extra,
-                          stdout=out, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"hmi-router exited with {proc.returncode}: {log.read_text()[-2000:]}")
-        if connect_error(topo, ns, probe_ip or topo.router_station_ip, TLS_PORT) == "ok":
-            return proc
-        time.sleep(0.1)
-    raise TimeoutError(f"hmi-router not listening on TLS port {TLS_PORT} after {timeout_s} s")
-
-
-def tool(topo: Topology, ns: str, name: str, *args: str, log: Path | None = None) -> tuple[subprocess.Popen, JsonLines]:
-    """Run ``tests/tools/<name>.py`` inside ``ns``; its JSON stdout lines are collected."""
-    err = open(log, "ab") if log else subprocess.DEVNULL
-    proc = topo.popen(ns, sys.executable, str(TOOLS / f"{name}.py"), *args,
-                      stdout=subprocess.PIPE, stderr=err, text=True)
-    if log:
-        err.close()
-    return proc, JsonLines(proc)
-
-
-def connect_error(topo: Topology, ns: str, host: str, port: int) -> str:
-    """Try a TCP connection from ``ns``: ``"ok"`` or the errno name (ENETUNREACH, ECONNREFUSED...)."""
-    probe = (
-        "import errno, socket, sys\n"
-        "try:\n"
-        f"    socket.create_connection(({host!r}, {port}), timeout=2).close(); print('ok')\n"
-        "except OSError as e:\n"
-        "    print(errno.errorcode.get(e.errno, 'timeout') if e.errno else 'timeout')\n"
-    )
-    return topo.run(ns, sys.executable, "-c", probe).stdout.strip()
-
-
-# ---------------------------------------------------------------------------
-# pytest fixtures (import them into a test module to use them)
-# ---------------------------------------------------------------------------
-def _namespaces_for_module(make):
-    reason = unavailable_reason()
-    if reason:
-        pytest.skip(reason)
-    topo = make()
-    try:
-        yield topo
-    finally:
-        problems = topo.remove()
-        left = set(_ip("netns", "list").stdout.split()) & set(topo.namespaces)
-        assert not left, f"namespaces not removed: {left}"
-        if problems:
-            print("netns teardown:", "; ".join(problems))
-
-
-@pytest.fixture(scope="module")
-def topology():
-    """Fresh station/router/site namespaces for one test module; always removed after it."""
-    yield from _namespaces_for_module(make_topology)
-
-
-@pytest.fixture(scope="module")
-def deployment(topology, tmp_path_factory):
-    """Certificates for both router addresses, fresh passwords, the router config."""
-    return make_deployment(tmp_path_factory.mktemp("deployment"),
-                           (topology.router_station_ip, topology.router_site_ip))
-
-
-@pytest.fixture(scope="module")
-def linked_topology():
-    """Fresh station / router A / router B / site namespaces (prefix ``hmi17-``)."""
-    yield from _namespaces_for_module(lambda: make_linked_topology("hmi17-"))
-
-
-@pytest.fixture(scope="module")
-def linked_deployment(linked_topology, tmp_path_factory):
-    """Both routers' certificates, users and configs; router B links to A over TLS."""
-    t = linked_topology
-    return make_linked_deployment(tmp_path_factory.mktemp("linked"), (t.router_station_ip, t.router_a_link_ip),
-                                  (t.router_site_ip,), f"tls/{t.router_a_link_ip}:{TLS_PORT}")

@@ -6,7 +6,6 @@ import threading
 import time
 import numpy as np
 
-from experiment.arms import EXAMPLE_URDFS, example_urdf  # noqa: F401 (the tests import them from here)
 from robot_site.config import SiteConfig
 from robot_site.control.controller import SiteController
 from robot_site.site import open_site

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.support.site import hand_sample
 
 from robot_site.config import AMTConfig
 from robot_site.mapping.amt import AdaptiveMultispaceTransform, amt_rotation_scale, amt_scale
 from shared.config import ConfigError, from_dict
 from shared.geometry import (matrix_from_quat, matrix_from_rotation_vector, quat_from_matrix, rotation_vector,
                              rpy_matrix)
+from tests.support.site import hand_sample
 
 DT = 1.0 / 30.0
 

@@ -15,16 +15,16 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from tests.support.collision import smallest_per_kind
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from tests.support.site import Rig
 
 from experiment.arms import arm_model
 from robot_site.config import SiteConfig
 from robot_site.safety.collision import PairKind
 from shared.geometry import quat_from_matrix
 from shared.messages import Mode, SlowDown
+from tests.support.collision import smallest_per_kind
+from tests.support.site import Rig
 
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 ARMS = ("grb3016", "puma560", "ur5", "panda")

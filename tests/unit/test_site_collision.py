@@ -11,12 +11,12 @@ import time
 import numpy as np
 import pytest
 
-from tests.support.collision import pair_distances, smallest_per_kind
 from robot_site.config import ObstacleConfig, SafetyConfig
 from robot_site.kinematics.loader import load_robot
 from robot_site.kinematics.workspace import solve_pose, tool_down
 from robot_site.safety.collision import HELD, TABLE, TOOL, CollisionModel, PairKind
-from tests.support.site import example_urdf
+from experiment.arms import example_urdf
+from tests.support.collision import pair_distances, smallest_per_kind
 
 DH_ARMS = ("grb3016", "puma560", "fr3")
 URDF_ARMS = ("ur5_robot.urdf", "panda.urdf")

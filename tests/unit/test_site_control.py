@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from tests.support.site import T0, Rig, hand_sample
 
 from robot_site.mapping.amt import amt_scale
 from shared.geometry import matrix_from_quat, matrix_from_rotation_vector, quat_from_matrix
 from shared.messages import EStop, Mode, RobotState, decode
+from tests.support.site import T0, Rig, hand_sample
 
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 

@@ -10,7 +10,6 @@ import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from tests.support.site import T0, hand_sample
 
 from robot_site.config import SiteConfig
 from robot_site.control.controller import SiteController
@@ -21,6 +20,7 @@ from robot_site.motion.trajectory import VelocityTrajectory
 from shared.messages import Mode
 from tests.support.franka import CHECK_RTOL, FR3_CARTESIAN, FR3_V_MAX, assert_within_fr3_limits
 from tests.support.franka import fr3_velocity_bounds as franka_bounds
+from tests.support.site import T0, hand_sample
 
 RATE_HZ = 500.0
 DT = 1.0 / RATE_HZ

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from ruckig import InputParameter, Ruckig, Trajectory
-from tests.support.site import Rig
 
 from robot_site.kinematics.loader import load_robot
 from robot_site.mapping.lead import cartesian_limits, lead_bound
+from tests.support.site import Rig
 
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import msgpack
-from tests.support.site import hand_sample
 
 from robot_site.config import LinkConfig
 from robot_site.intake.link import HandLink
 from robot_site.intake.modes import ModeMachine
 from shared.messages import EStop, Mode
+from tests.support.site import hand_sample
 
 NOW = 1_700_000_000.0
 

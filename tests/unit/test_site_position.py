@@ -4,10 +4,10 @@ hand's displacement, 1:1, re-referenced when tracking restarts; same IK, Ruckig 
 from __future__ import annotations
 
 import numpy as np
-from tests.support.site import Rig
 
 from shared.geometry import matrix_from_rotation_vector, quat_from_matrix
 from shared.messages import Mode
+from tests.support.site import Rig
 
 P0 = np.array([0.0, 0.0, 0.8])  # hand at rest, console frame
 

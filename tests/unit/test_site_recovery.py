@@ -7,11 +7,11 @@ with the reason in the telemetry and counted; the link admits requests on their 
 from __future__ import annotations
 
 import numpy as np
-from tests.support.site import T0, Rig
 
 from robot_site.config import SiteConfig
 from robot_site.intake.link import MAX_PENDING_RECOVERIES, HandLink
 from shared.messages import EStop, Mode, Rejection
+from tests.support.site import T0, Rig
 
 P0 = np.array([0.0, 0.0, 0.8])
 

@@ -8,11 +8,10 @@ import io
 import json
 import threading
 
-from tests.support.site import Rig
-
 from robot_site.control.cycle import SiteCycle
 from robot_site.intake.link import HandLink
 from robot_site.control.runtime import FixedRateLoop
+from tests.support.site import Rig
 
 
 class Sink:

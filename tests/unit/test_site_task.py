@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from tests.support.site import Rig
 
 from robot_site.worlds.base import placement_error
 from shared.geometry import matrix_from_rotation_vector, quat_from_matrix
+from tests.support.site import Rig
 
 P0 = np.array([0.0, 0.0, 0.8])
 

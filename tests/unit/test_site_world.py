@@ -16,7 +16,7 @@ from robot_site.worlds.base import BLOCK_SIZE_M, placement_error
 from robot_site.worlds.kinematic import KinematicWorld
 from shared.geometry import rpy_matrix
 from shared.messages import SceneState, decode
-from tests.support.site import example_urdf
+from experiment.arms import example_urdf
 
 
 @pytest.fixture(scope="module")
