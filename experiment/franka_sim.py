@@ -11,7 +11,7 @@ shares the host with the site under test, and at the normal priority a busy host
 state for up to 0.6 s (a robot that does not answer). As root it runs at nice :data:`SIM_NICE`, so
 that the site's processes do not starve the arm they are tested against.
 
-Used by the tests (``tests/franka_support.py``) and the benchmark, as :class:`~experiment.processes.Router` is.
+Used by the tests (``tests/support/franka.py``) and the benchmark, as :class:`~experiment.processes.Router` is.
 """
 
 from __future__ import annotations

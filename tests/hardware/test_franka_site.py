@@ -18,7 +18,7 @@ from shared import keys, messages, session
 from shared.messages import Mode
 
 # the franka extra, used by the driver's own processes: not imported here (pylibfranka and franky,
-# which tests/test_franka.py imports, cannot share one process: both register libfranka's types)
+# which tests/hardware/test_franka.py imports, cannot share one process: both register libfranka's types)
 if importlib.util.find_spec("pylibfranka") is None:
     pytest.skip("pylibfranka (the franka extra) is not installed", allow_module_level=True)
 

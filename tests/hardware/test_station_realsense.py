@@ -104,7 +104,7 @@ def test_no_camera_or_a_bad_record_path_exits_2(tmp_path, caplog):
     assert "no such directory" in caplog.text
 
 
-# --- recordings as a D435 and realsense-viewer make them (tests/realsense_support.py) ----------
+# --- recordings as a D435 and realsense-viewer make them (tests/support/realsense.py) ----------
 SDK_FRAMES = 60  # 2 s of the wave scenario
 
 

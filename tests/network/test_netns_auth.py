@@ -1,6 +1,6 @@
 """Across networks: isolation, transports, login and access control.
 
-Three network namespaces (tests/netns.py): the station and the site each reach only
+Three network namespaces (tests/support/namespaces.py): the station and the site each reach only
 the router's namespace, where the real ``hmi-router`` runs with the shipped
 ``deploy/router-secure.json5`` (TLS + QUIC + loopback TCP, user/password, ACL).
 Clients are real Zenoh sessions in tool processes inside the namespaces, with

@@ -1,6 +1,6 @@
 """Linked routers: a station LAN and a site LAN joined by two routers over TLS.
 
-Four network namespaces (``tests/netns.py``, :class:`~netns.LinkedTopology`), in a line:
+Four network namespaces (``tests/support/namespaces.py``, :class:`~tests.support.namespaces.LinkedTopology`), in a line:
 station — router A (``deploy/router-station-side.json5``) — router B
 (``deploy/router-site-side.json5``, which links to A over TLS -- or QUIC, with
 ``hmi-router --connect`` -- as user ``site-router`` and knows A by its certificate's common name)

@@ -1,6 +1,6 @@
 """The router is closed by default: ``hmi-router`` without a config listens on the loopback only.
 
-In the namespaces of tests/netns.py the real ``hmi-router`` runs in the router namespace as a
+In the namespaces of tests/support/namespaces.py the real ``hmi-router`` runs in the router namespace as a
 user would start it (no arguments, then ``--listen`` on every interface); a real Zenoh client in
 the station namespace tries to reach it across the veth link. Listening on another address
 without client authentication is refused unless ``--insecure-no-auth`` is given, and then the

@@ -1,5 +1,5 @@
 """The CLIs start without their heaviest imports (the suite starts them as processes many times:
-tests/test_cli_arguments.py alone 33), and ``hmi-bench``'s static table is the benchmark modules."""
+tests/process/test_cli_arguments.py alone 33), and ``hmi-bench``'s static table is the benchmark modules."""
 
 from __future__ import annotations
 

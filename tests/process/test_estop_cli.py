@@ -2,8 +2,8 @@
 
 The command a hardware e-stop button's script runs: it engages the site's ESTOP, releases it,
 and says by its exit status whether a subscriber (the site) was there and a router reachable.
-Bad arguments (exit 2, before Zenoh) are in ``tests/test_cli_arguments.py``; the e-stop on the
-site's own network while the routers' link is cut is in ``tests/test_netns_linked_routers.py``.
+Bad arguments (exit 2, before Zenoh) are in ``tests/process/test_cli_arguments.py``; the e-stop on the
+site's own network while the routers' link is cut is in ``tests/network/test_netns_linked_routers.py``.
 """
 
 from __future__ import annotations

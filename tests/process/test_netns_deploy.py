@@ -3,7 +3,7 @@
 The network-namespace tests use these files with only paths, addresses and passwords
 replaced; here they are checked as shipped: Zenoh's own parser reads them, the
 access-control policies name existing rules and subjects, every router config caps the hand
-stream and nothing else where it should (``tests/test_router_caps.py`` runs the caps), ``make-certs.sh`` makes
+stream and nothing else where it should (``tests/process/test_router_caps.py`` runs the caps), ``make-certs.sh`` makes
 certificates that a TLS client accepts for exactly the given names and refuses bad
 arguments without writing anything, and the systemd units pass ``systemd-analyze verify``.
 """

@@ -175,12 +175,12 @@ def test_the_mujoco_driver_refuses_commands_beyond_the_limits(arm):
 
 @pytest.mark.slow
 def test_a_lockstep_trial_completes_in_the_mujoco_world():
-    """Seed 2 with AMT, within the kinematic world's tolerances (tests/test_experiment.py). The
+    """Seed 2 with AMT, within the kinematic world's tolerances (tests/process/test_experiment.py). The
     operator judges a grasp only once the claws look still (``SceneState.gripper_opening_m``):
     MuJoCo's fingers take about 0.1 s to close, and an operator who looked earlier saw "closed,
     nothing held", opened again and never completed (docs/worlds.md). One mapping: what this
     checks is the grasp and release in the physics; the mappings are compared in the kinematic
-    world (tests/test_site_task.py runs each)."""
+    world (tests/unit/test_site_task.py runs each)."""
     r = lockstep.run_trial("amt", seed=2, max_time_s=120.0, world="mujoco")
     assert r.completed, r.summary()
     assert r.error_x_mm < 3.0 and r.error_y_mm < 3.0 and r.error_rotation_deg < 1.5, r.summary()

@@ -1,4 +1,4 @@
-"""Helpers for the operator page's tests in Chromium (tests/test_view.py): the site's state as
+"""Helpers for the operator page's tests in Chromium (tests/process/test_view.py): the site's state as
 the test reads it from Zenoh, and the page's text and images as WebDriver gets them."""
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ pair's stop margin short of contact and moves away freely afterwards. A random h
 (hypothesis) never brings it into contact.
 
 Every check is independent of the site's collision code: plain ``coal.distance`` on geometry
-rebuilt from the driver's joint positions (tests/collision_support.py: each of the URDF's meshes
+rebuilt from the driver's joint positions (tests/support/collision.py: each of the URDF's meshes
 replaced by its own convex hull, computed there, not the site's one hull per link; the DH capsules
 from forward kinematics). A hull contains its mesh, so a margin held on the hulls holds on the
 meshes.

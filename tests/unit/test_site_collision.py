@@ -1,6 +1,6 @@
 """The arm's collision model (:mod:`robot_site.safety.collision`) on the five arms: which pairs it
 checks, clear at home, distances against an independent check on the raw geometry
-(``collision_support``), the rate rows against finite differences, penetration, the held object,
+(``tests.support.collision``), the rate rows against finite differences, penetration, the held object,
 obstacles, and the cost of one update."""
 
 from __future__ import annotations
