@@ -18,8 +18,12 @@ TOOLS = Path(__file__).resolve().parents[1] / "tools"
 VENV_BIN = Path(sys.executable).parent
 TLS_PORT = 7448  # deploy/router-secure.json5: tls/[::]:7448 and quic/[::]:7448
 TCP_PORT = 7447  # deploy/router-secure.json5: tcp/127.0.0.1:7447
+TIMEOUT_S = 60.0  # generous: a slow machine imports Zenoh in a few seconds
 
 
+# ---------------------------------------------------------------------------
+# Inside a network namespace
+# ---------------------------------------------------------------------------
 def start_router(topo: Topology, deployment: Deployment, log: Path, timeout_s: float = 10.0,
                  ns: str | None = None, config: Path | None = None, probe_ip: str | None = None,
                  extra: tuple[str, ...] = ()) -> subprocess.Popen:
@@ -65,10 +69,8 @@ def connect_error(topo: Topology, ns: str, host: str, port: int) -> str:
 # ---------------------------------------------------------------------------
 # On loopback: hmi-estop and a site's telemetry
 # ---------------------------------------------------------------------------
-TIMEOUT_S = 60.0  # generous: a slow machine imports Zenoh in a few seconds
-
-
 def estop(*args: str) -> tuple[int, dict | None, str]:
+    """Run ``hmi-estop <args>`` to its end: (exit status, its last JSON line or None, its stderr)."""
     done = subprocess.run([str(VENV_BIN / "hmi-estop"), *args], capture_output=True, text=True, timeout=TIMEOUT_S)
     lines = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
     return done.returncode, (lines[-1] if lines else None), done.stderr
