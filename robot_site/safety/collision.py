@@ -17,8 +17,10 @@ the table and the cell's obstacles, and how fast each distance changes; one call
 * The cell: the table, a ``TABLE_SIZE_M`` box whose top is ``cell.table_z_m``, and the
   ``obstacle`` boxes and cylinders of :class:`~robot_site.config.SafetyConfig`.
 * On the TCP frame: the tool, a ``tool_box_m`` box centred at ``tool_box_offset_m`` (the
-  simulated gripper's bounding box), and while the gripper is closed the held object, a
-  ``held_box_m`` box on the TCP where the gripper closed on it (:meth:`CollisionModel.attach_held`).
+  simulated gripper's bounding box), and the held object, a ``held_box_m`` box on the TCP where
+  the gripper closed on it (:meth:`CollisionModel.attach_held`): against the cell only while the
+  gripper is closed, against the arm itself always, so that the arm never folds the space its
+  gripper holds an object in into itself and a box closed on there never starts inside the arm.
 
 **Pairs.** Geometry on one Pinocchio joint moves rigidly and is never paired with itself (the
 tool and the held object are geometry of the TCP's joint). A body's *parent* is the nearest body
@@ -229,7 +231,7 @@ def _set_pairs(geometry: pin.GeometryModel, pairs: list[tuple[int, int, PairKind
 class CollisionModel:
     """Distances and rate rows of the arm's pairs (module docstring); :meth:`update` once a cycle.
 
-    ``pairs`` lists the checked pairs (the held object's count only while holding), ``disabled``
+    ``pairs`` lists the checked pairs (the held object's with the cell count only while holding), ``disabled``
     the arm pairs left out and why ("adjacent", "home", "always", "srdf")."""
 
     def __init__(self, robot: RobotModel, config: SafetyConfig):
@@ -285,7 +287,10 @@ class CollisionModel:
         self._names = [p.name for p in self.pairs]
         self._margin = np.array([p.stop_margin_m for p in self.pairs])
         self._held = np.array([HELD in (p.a, p.b) for p in self.pairs], bool)
-        self._held_index = self._held.nonzero()[0]
+        #: the held object's pairs that count only while holding: those with the cell. Its pairs with
+        #: the arm itself count open or closed (the space the gripper holds an object in is kept clear
+        #: of the arm, or a box closed on there would start inside it)
+        self._held_index = (self._held & np.array([p.kind is not PairKind.SELF for p in self.pairs])).nonzero()[0]
         moved = np.array([[j in model.supports[b][1:] for j in joints] for b in body], float)  # robot's order
         self._moved = np.stack([moved[[j for _, j, _ in pairs]], moved[[i for i, _, _ in pairs]]])  # (b, a)
         self._distance, self._clearance = np.zeros(len(pairs)), np.zeros(len(pairs))

@@ -152,7 +152,7 @@ def pair_distances(robot: RobotModel, config: SafetyConfig, pairs: list[Pair], q
 def smallest_per_kind(robot: RobotModel, config: SafetyConfig, pairs: list[Pair], q: np.ndarray,
                       holding: bool) -> dict[PairKind, float]:
     """The smallest distance (m) of each kind over ``pairs`` at ``q`` (the held object's pairs
-    only when ``holding``)."""
-    pairs = [p for p in pairs if holding or HELD not in (p.a, p.b)]
+    with the cell only when ``holding``, with the arm itself always)."""
+    pairs = [p for p in pairs if holding or HELD not in (p.a, p.b) or p.kind is PairKind.SELF]
     distances = pair_distances(robot, config, pairs, q)
     return {kind: min((distances[p.name] for p in pairs if p.kind is kind), default=np.inf) for kind in PairKind}

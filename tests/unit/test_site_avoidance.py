@@ -152,6 +152,18 @@ def test_a_random_hand_stream_never_brings_the_arm_into_contact(arm, waypoints, 
     to at 0.5 m/s, the gripper closing and opening at random: no pair ever in contact. Four
     streams an arm: the drives above bring each kind of pair within its margin on purpose, and
     test_site_mujoco.py drives four arms at the table and the base under MuJoCo's own distances."""
+    _stream_never_in_contact(arm, waypoints, grips)
+
+
+@pytest.mark.parametrize("waypoint", [(0.0, 0.327, -0.089), (0.0, 0.375, -0.125)])
+def test_a_gripper_closed_with_the_tcp_folded_at_the_base_holds_nothing_inside_the_arm(waypoint):
+    """The streams hypothesis found on the GRB3016: the open gripper driven down at the base,
+    stopped by the tool's margin, then closed. The held object's box must not start inside the
+    base or the shoulder (its pairs with the arm itself count with the gripper open too)."""
+    _stream_never_in_contact("grb3016", [waypoint, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)], [False, True, False])
+
+
+def _stream_never_in_contact(arm: str, waypoints, grips) -> None:
     config = _config()
     rig = Rig(robot=arm_model(arm), mapping="direct", camera=False, config=config)
     check = Drive(rig)

@@ -86,7 +86,9 @@ def test_home_is_clear(name, holding):
     assert p.min_clearance_m > 0, p.closest_pair
     assert np.all(p.clearance_m > 0)
     assert p.min_clearance_m == pytest.approx(p.clearance_m.min())
-    assert (HELD in " ".join(p.names)) == holding
+    held = {n for n in p.names if HELD in n}
+    assert held == {q.name for q in collision_model(name).pairs
+                    if HELD in (q.a, q.b) and (holding or q.kind is PairKind.SELF)}
 
 
 @pytest.mark.parametrize("name", URDF_ARMS)
@@ -159,14 +161,22 @@ def test_penetration_is_negative_and_its_rate_points_out():
     assert p.rate_rows[k] @ dq == pytest.approx(1.0, abs=1e-6)
 
 
-def test_held_object_only_while_holding():
+def test_held_object_against_the_cell_only_while_holding_against_the_arm_always():
+    """With an obstacle, so that the held object has pairs with the cell: those count only while
+    holding; its pairs with the arm itself count open or closed (a box closed on where the arm
+    folds would start inside it)."""
     name = "grb3016"
-    r, model = robot(name), collision_model(name)
-    q = r.q_home
-    assert not any(HELD in n for n in model.update(q, False, np.inf).names)
-    held = model.update(q, True, np.inf)
-    assert sorted(n for n in held.names if HELD in n) == sorted(p.name for p in model.pairs if HELD in (p.a, p.b))
-    assert not any(HELD in n for n in model.update(q, False, np.inf).names)  # and off again
+    r = robot(name)
+    T = r.fk(r.q_home)
+    config = SafetyConfig(obstacle=[ObstacleConfig(name="post", shape="cylinder", radius_m=0.04, length_m=0.6,
+                                                   xyz_m=(T[0, 3] + 0.3, T[1, 3], 0.3))])
+    config.validate()
+    model, q = CollisionModel(r, config), r.q_home
+    with_arm = {p.name for p in model.pairs if HELD in (p.a, p.b) and p.kind is PairKind.SELF}
+    with_cell = {p.name for p in model.pairs if HELD in (p.a, p.b) and p.kind is not PairKind.SELF}
+    assert with_arm and with_cell
+    for holding, expected in ((False, with_arm), (True, with_arm | with_cell), (False, with_arm)):  # and off again
+        assert {n for n in model.update(q, holding, np.inf).names if HELD in n} == expected, holding
 
 
 def test_obstacles_from_the_config():
