@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pinocchio as pin
+from hypothesis import strategies as st
 
 from experiment.franka_sim import FrankySim
 from robot_site.config import FrankaConfig, SiteConfig
@@ -68,6 +69,21 @@ def assert_within_fr3_limits(model: RobotModel, q: np.ndarray, dt: float, dq: np
             peak = np.linalg.norm(rates[part], axis=1).max(initial=0.0)
             assert peak <= FR3_CARTESIAN[order, part] * (1 + CHECK_RTOL), (order, part, peak)
             rates[part] = np.diff(rates[part], axis=0) / dt
+
+
+def near_limit_starts():
+    """Starts near the joint limits: up to three joints (of 7), each ``(joint, gap_rad,
+    toward_max)``, this far from its upper (or lower) position limit (:func:`near_limit_posture`)."""
+    return st.lists(st.tuples(st.integers(0, 6), st.floats(0.03, 0.4), st.booleans()), min_size=1, max_size=3,
+                    unique_by=lambda t: t[0])
+
+
+def near_limit_posture(model: RobotModel, start) -> np.ndarray:
+    """The home posture with the joints of ``start`` (:func:`near_limit_starts`) near their limits."""
+    q = model.q_home.copy()
+    for k, gap, up in start:
+        q[k] = model.q_max[k] - gap if up else model.q_min[k] + gap
+    return q
 
 
 def sim_config(**overrides) -> FrankaConfig:

@@ -21,7 +21,8 @@ from robot_site.kinematics.loader import load_robot
 from robot_site.motion.limits import LimitGuard
 from robot_site.motion.trajectory import CartesianScale, VelocityTrajectory
 from shared.messages import Mode
-from tests.franka_support import CHECK_RTOL, FR3_CARTESIAN, FR3_V_MAX, assert_within_fr3_limits
+from tests.franka_support import (CHECK_RTOL, FR3_CARTESIAN, FR3_V_MAX, assert_within_fr3_limits,
+                                  near_limit_posture, near_limit_starts)
 from tests.franka_support import fr3_velocity_bounds as franka_bounds
 
 RATE_HZ = 500.0
@@ -86,20 +87,6 @@ def test_the_guard_refuses_tcp_speed_and_acceleration_beyond_frankas_cartesian_l
     assert guard.check(q, dq) is None
 
 
-def _near_limit_start(fr3, which: list[int], gaps: list[float], toward_max: list[bool]) -> np.ndarray:
-    """The home posture with the joints ``which`` moved to ``gap`` (rad) from a position limit."""
-    q = fr3.q_home.copy()
-    for k, gap, up in zip(which, gaps, toward_max):
-        q[k] = fr3.q_max[k] - gap if up else fr3.q_min[k] + gap
-    return q
-
-
-def _starts():
-    joint = st.integers(0, 6)
-    return st.lists(st.tuples(joint, st.floats(0.03, 0.4), st.booleans()), min_size=1, max_size=3,
-                    unique_by=lambda t: t[0])
-
-
 def _hand_streams():
     """Hand jumps up to 0.3 m a sample (far beyond a hand's speed), at 30 Hz, and the hand
     turning up to 0.6 rad a sample about a random axis."""
@@ -109,13 +96,13 @@ def _hand_streams():
 
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                  HealthCheck.function_scoped_fixture])
-@given(start=_starts(), stream=_hand_streams())
+@given(start=near_limit_starts(), stream=_hand_streams())
 def test_random_hand_streams_near_the_joint_limits_never_make_a_command_beyond_the_fr3_limits(fr3, start, stream):
     """From a posture near up to three joint limits, a random hand stream (position mapping) for
     its length at 30 Hz, then 1 s: every command the driver receives is within Franka's joint
     velocity bounds at its position and, from the TCP's commanded poses, its speed, acceleration
     and jerk; the driver refused none and the site never faulted (it slowed instead)."""
-    q0 = _near_limit_start(fr3, *map(list, zip(*start)))
+    q0 = near_limit_posture(fr3, start)
     config = SiteConfig()
     config.robot.model, config.amt.mapping = "fr3", "position"
     driver = SimDriver(fr3, None, RATE_HZ, q0=q0)
@@ -151,13 +138,13 @@ def test_random_hand_streams_near_the_joint_limits_never_make_a_command_beyond_t
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(start=_starts(), pushes=st.lists(st.tuples(*[st.floats(-1.0, 1.0)] * 7), min_size=2, max_size=5))
+@given(start=near_limit_starts(), pushes=st.lists(st.tuples(*[st.floats(-1.0, 1.0)] * 7), min_size=2, max_size=5))
 def test_velocity_targets_that_push_into_the_joint_limits_slow_the_trajectory_within_the_fr3_bounds(fr3, start, pushes):
     """The trajectory stage alone, as an IK without joint-limit avoidance would drive it: from a
     posture near up to three limits, each push (a fraction of the joint speed limits, toward or
     away from the limits, for 0.3 s) is followed, and every command stays within Franka's bounds
     at its position and the TCP's speed limits, and none fails the guard: the arm slows."""
-    q0 = _near_limit_start(fr3, *map(list, zip(*start)))
+    q0 = near_limit_posture(fr3, start)
     trajectory = VelocityTrajectory(fr3, DT)
     trajectory.reset(q0)
     commands = []

@@ -113,3 +113,23 @@ def test_recovery_is_refused_while_the_measured_joints_are_outside_the_limits():
     rig.run(2.0, lambda t: P0 + np.array([0.0, 0.1 * t, 0.0]))
     assert rig.controller.mode == Mode.TRACK and d.violations == 1  # every command since within the limits
     assert rig.controller.refused_recoveries == 1 and rig.controller.recoveries == 1
+
+
+def test_the_site_restarts_where_the_driver_holds_the_arm_not_where_it_was_last_measured():
+    """MuJoCo's servoed FR3 lags its set-point while it moves: after a recovery from the site's own
+    fault the trajectory restarts at the driver's held set-point (where its limit guard stands),
+    not at the lagging measured joints, and every command since passes the guard."""
+    config = SiteConfig()
+    config.driver.world.kind = "mujoco"
+    rig = Rig(robot="fr3", camera=False, config=config)
+    _moving(rig)
+    rig.controller.fault("a cycle raised (drill)")
+    assert rig.step().mode == Mode.FAULT
+    d = rig.driver
+    held, measured = d.held_joints(), d.read_joints()[0]
+    assert np.abs(held - measured).max() > 1e-4  # the arm behind its set-point
+    out = rig.step(recover=_request(rig.now))
+    assert out.mode == Mode.HOLD and out.commanded
+    assert np.abs(out.q - held).max() < 1e-9 and np.abs(out.dq).max() < 1e-9  # from there, at rest
+    rig.run(1.0, lambda t: P0 + np.array([0.0, 0.1 * t, 0.0]))
+    assert rig.controller.mode == Mode.TRACK and d.violations == 0 and d.fault() is None

@@ -35,9 +35,11 @@ A command that fails the limit check, a Ruckig error or a driver fault latches F
 further command is sent, until an authorised recovery request (``step(recover=...)``, from
 ``hmi/<robot>/estop/recover``) finds the cause gone: the driver clears its fault
 (``RobotDriver.recover``, for the FR3 libfranka's automatic error recovery, its process restarted
-if it ended), then the trajectory, its limit guard and the virtual pose restart at rest at the
-*measured* joints (never a jump toward the last command) in HOLD, and TRACK follows fresh
-samples as after any hold. While the cause remains the request is refused: logged, counted
+if it ended), then the trajectory, its limit guard and the virtual pose restart at rest in HOLD
+where the driver now holds the arm (``RobotDriver.held_joints``: for the FR3 its *measured*
+joints, never a jump toward the last command), and TRACK follows fresh samples as after any
+hold. The site starts there too: from the driver's held set-point, which the driver's limit
+check stands at, so that the first command is judged as every later one. While the cause remains the request is refused: logged, counted
 (``refused_recoveries``) and its reason added to the mode's.
 """
 
@@ -103,7 +105,7 @@ class SiteController:
         log.info("the virtual pose leads the arm by at most %.3f m, %.3f rad (what it closes in %g s at its limits)",
                  lead.linear_m, lead.angular_rad, c.catch_up_s)
         box = workspace_box(model, config.safety, c)
-        q, _ = driver.read_joints()
+        q = self._start_joints()
         self.trajectory.reset(q)  # raises ValueError outside the limits
         self._q_cmd = self.trajectory.output.position
         self.virtual = VirtualPose(model.fk(q), lead, box, self.dt_s)
@@ -206,9 +208,9 @@ class SiteController:
         why = driver.fault()
         if why is not None:
             return self._refuse(request, why)
-        q, _ = driver.read_joints()
+        q = self._start_joints()
         try:
-            self.trajectory.reset(q)  # at rest at the measured joints: the limit guard too
+            self.trajectory.reset(q)  # at rest where the driver holds the arm: the limit guard too
         except ValueError as exc:  # the measured joints outside the limits
             return self._refuse(request, str(exc))
         self._q_cmd = self.trajectory.output.position
@@ -216,6 +218,16 @@ class SiteController:
         self.mapping.reset()
         self.recoveries += 1
         return wd.recovered(request.source)
+
+    def _start_joints(self) -> np.ndarray:
+        """Where the trajectory starts (rad): the set-point the driver holds the arm at, which its
+        limit check stands at (``RobotDriver.held_joints``), not a later reading of the arm, which
+        may have moved a little since (the first command would step by that much)."""
+        q = self._driver.held_joints()
+        measured, _ = self._driver.read_joints()
+        log.info("starting at the driver's held set-point %s deg (the measured joints at most %.2f mrad from it)",
+                 np.round(np.degrees(q), 2).tolist(), 1e3 * np.abs(measured - q).max())
+        return q
 
     def _refuse(self, request: EStop, why: str) -> Mode:
         self.refused_recoveries += 1

@@ -5,14 +5,22 @@ A driver streams joint positions at the control rate over its arm's own interfac
 exactly this of it:
 
 * ``read_joints() -> (q_rad, dq_rad_s)``: the measured joints;
+* ``held_joints() -> q_rad``: the set-point the driver holds the arm at, where its limit check
+  stands (the last set-point it accepted or re-based on, at rest): the site starts its
+  trajectory there, at start and after a recovery, so that its first command is judged against
+  the very point the limit check holds, as every later one is. Starting from a fresh reading of
+  the arm instead would step from the held point by however far the arm moved between the two
+  readings (franky-sim's arm sags under gravity before control starts): near a limit, where the
+  velocity bound is small, a step the check refuses;
 * ``command(q_rad, dq_rad_s, gripper_closed)``: the next joint set-point, once per cycle;
 * ``fault() -> str | None``: why the arm cannot move (None when it can); the controller latches
   FAULT on it;
 * ``recover() -> str | None``: begin clearing the fault on an authorised request (the site in
   FAULT, whether the driver's or the site's own): why it cannot while the cause remains, or None
   when clearing is done or under way; ``recovering`` is true while it is under way, and then
-  ``fault()`` says how it ended (None: cleared, the arm at rest at its measured joints, its limit
-  check restarted there);
+  ``fault()`` says how it ended (None: cleared, the arm at rest, its limit check and
+  ``held_joints`` restarted where it is held: the FR3 at its measured joints, a simulated arm
+  at its last accepted set-point);
 * ``close()``;
 * ``commands``: set-points accepted so far, and ``violations``: set-points refused for breaking a
   limit (both in the telemetry and the ``--jsonl`` counters).
@@ -47,6 +55,8 @@ class RobotDriver(Protocol):
     recovering: bool
 
     def read_joints(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def held_joints(self) -> np.ndarray: ...
 
     def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None: ...
 

@@ -15,7 +15,17 @@ driver reads and writes its shared memory and never waits for the arm.
 * Start-up: connect (``connect_timeout_s``, default 4 s; an unreachable arm is a clear error),
   refuse an arm in an error state (``recover = true`` or ``hmi-site --recover`` runs libfranka's
   ``automatic_error_recovery`` first: an explicit operator request, never automatic) or with its
-  joints outside the model's limits; the site then starts from the measured joints (no jump).
+  joints outside the model's limits. The bridge's first message carries the joints it measured
+  before control started; the driver sets libfranka's target there and starts its limit guard
+  there: that is the set-point it holds (``held_joints``), and the site starts from it, not
+  from a later reading of the arm. The rule, and why it lets no jump through: the guard and
+  the target are re-based together, only on the arm's measured joints at a start or a
+  recovery, never on anything the site sends, and the site's first command continues from
+  that very set-point, so it passes the same step check as every later one. A real FR3 holds
+  still once its brakes open, but franky-sim's idle arm sags under gravity until control
+  starts: a site starting from a second reading stepped from the guard's set-point by what it
+  sagged in between (3.55 mrad at joint 6), and near joint 6's limit, where the
+  position-dependent velocity bound is small, its first command was refused.
 * ``command``: every set-point is checked against the model's limits by the limit guard
   (:mod:`robot_site.motion.limits`: position, velocity, and the step from the previous one)
   before it goes out; one that fails is refused, counted in
@@ -33,7 +43,9 @@ driver reads and writes its shared memory and never waits for the arm.
   Franka Hand process that ended or lost its gripper (its last answer an error) is started again
   by the same request, without waiting: until it answers ready the hand takes no command, then
   it is sent the site's gripper state (the arm's recovery does not wait for the hand).
-* ``read_joints``: the measured joints (the state libfranka last read, at most ``period_s`` old).
+* ``read_joints``: the measured joints (the state libfranka last read, at most ``period_s`` old);
+  ``held_joints``: the last target sent to libfranka (the guard's last accepted or re-based
+  set-point).
 * The Franka Hand: ``gripper_closed`` becoming true grasps (``grasp_width_m``, ``grasp_force_n``,
   any width within ``grasp_epsilon_m`` of it counts), false opens to ``open_width_m``.
 """
@@ -124,6 +136,7 @@ class FrankaDriver:
         #: state reads that met a write under way every try (the last whole state was used)
         self.torn_reads = 0
         self._state_block = np.full(STATE_LEN, np.nan)
+        self._target = np.full(N_JOINTS, np.nan)  # the last target sent: none before the bridge is ready
         if (problem := machine_problem()) is not None:
             raise ValueError(problem)
         shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None  # memory, not disk, where there is one
@@ -201,6 +214,10 @@ class FrankaDriver:
     def read_joints(self) -> tuple[np.ndarray, np.ndarray]:
         q_dq = self._state(Slot.Q, 2 * N_JOINTS)  # one snapshot: Q then DQ
         return q_dq[:N_JOINTS], q_dq[N_JOINTS:]
+
+    def held_joints(self) -> np.ndarray:
+        """The set-point the arm is held at (rad): the last target sent (module docstring)."""
+        return self._target.copy()
 
     def commanded_joints(self) -> np.ndarray:
         """The joint positions libfranka last commanded the arm (its ``q_d``, rad)."""
@@ -330,7 +347,8 @@ class FrankaDriver:
         return self._state_block[i:i + n].copy()
 
     def _send_target(self, q: np.ndarray) -> None:
-        self._shared.write(Slot.TARGET_SEQ, {Slot.TARGET: q})
+        self._target = np.array(q, float)
+        self._shared.write(Slot.TARGET_SEQ, {Slot.TARGET: self._target})
 
     def _latch(self, reason: str) -> None:
         if self._fault is None:

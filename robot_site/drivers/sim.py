@@ -76,6 +76,11 @@ class SimDriver:
     def read_joints(self) -> tuple[np.ndarray, np.ndarray]:
         return self.q.copy(), self.dq.copy()
 
+    def held_joints(self) -> np.ndarray:
+        """The last accepted set-point (rad), where the limit guard stands: the kinematic arm's
+        joints; MuJoCo's arm is servoed toward it (``read_joints`` lags it while it moves)."""
+        return self.q.copy()
+
     def command(self, q_rad: np.ndarray, dq_rad_s: np.ndarray, gripper_closed: bool) -> None:
         q = np.array(q_rad, float)
         problem = self._guard.check(q, np.asarray(dq_rad_s, float))
