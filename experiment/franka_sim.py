@@ -11,11 +11,17 @@ shares the host with the site under test, and at the normal priority a busy host
 state for up to 0.6 s (a robot that does not answer). As root it runs at nice :data:`SIM_NICE`, so
 that the site's processes do not starve the arm they are tested against.
 
+franky-sim's own command starts the arm at its default posture; ``FrankySim(initial_q=...)``
+starts it instead through this module's :func:`main` (``python -m experiment.franka_sim``), the
+same simulator and server with the arm at rest at the posture given (franky-sim's
+``MujocoSimulator.add_robot(initial_q=...)``), e.g. near the joint limits.
+
 Used by the tests (``tests/franka_support.py``) and the benchmark, as :class:`~experiment.processes.Router` is.
 """
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import random
@@ -30,8 +36,6 @@ from experiment.processes import wait_for_port
 log = logging.getLogger("hmi.franka_sim")
 
 ROBOT_PORT, GRIPPER_PORT = 1337, 1338
-#: where franky-sim's arm starts (rad; its ``DEFAULT_INITIAL_JOINT_POS``), not the model's home
-START_Q_RAD = (0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785)
 #: franky-sim's nice value when started as root (module docstring)
 SIM_NICE = -10
 
@@ -51,19 +55,24 @@ def free_loopback_host() -> str:
 
 
 class FrankySim:
-    """``franky-sim --simulator mujoco --hostname HOST``; a context manager that stops it."""
+    """``franky-sim --simulator mujoco --hostname HOST`` (with ``initial_q``, 7 joint positions in
+    rad: ``python -m experiment.franka_sim``, the arm starting there); a context manager that stops it."""
 
-    def __init__(self, host: str | None = None, log_file: Path | None = None):
+    def __init__(self, host: str | None = None, log_file: Path | None = None, initial_q=None):
         self.host = host or free_loopback_host()
         self.log_file = log_file
+        self.initial_q = None if initial_q is None else [float(v) for v in initial_q]
         self.proc: subprocess.Popen | None = None
 
     def start(self, timeout_s: float = 60.0) -> FrankySim:
-        script = Path(sys.executable).with_name("franky-sim")
         out = open(self.log_file, "ab") if self.log_file else subprocess.DEVNULL
         # always --simulator mujoco: the default ("auto") tries Genesis first and exits without it
         nice = ["nice", "-n", str(SIM_NICE)] if os.geteuid() == 0 else []
-        self.proc = subprocess.Popen([*nice, sys.executable, str(script), "--simulator", "mujoco", "--hostname", self.host],
+        if self.initial_q is None:
+            command = [str(Path(sys.executable).with_name("franky-sim")), "--simulator", "mujoco"]
+        else:
+            command = ["-m", "experiment.franka_sim", "--initial-q", *map(repr, self.initial_q)]
+        self.proc = subprocess.Popen([*nice, sys.executable, *command, "--hostname", self.host],
                                      stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         if out is not subprocess.DEVNULL:
             out.close()
@@ -100,3 +109,28 @@ class FrankySim:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """franky-sim's server (MuJoCo) at ``--hostname`` with the arm at rest at ``--initial-q``."""
+    parser = argparse.ArgumentParser(prog="python -m experiment.franka_sim",
+                                     description="franky-sim (MuJoCo) with the FR3 starting at a given posture")
+    parser.add_argument("--hostname", required=True, help="the loopback address to serve the arm at (127.0.0.N)")
+    parser.add_argument("--initial-q", type=float, nargs=7, required=True, metavar="RAD",
+                        help="the 7 joint positions (rad) the arm starts at rest at")
+    args = parser.parse_args(argv)
+    import franky_sim  # a test dependency: only this process needs it
+    from franky_sim.mujoco_simulator import MujocoSimulator
+
+    with MujocoSimulator(enable_visualization=False) as simulator:
+        simulator.add_robot(initial_q=tuple(args.initial_q))
+        with franky_sim.SimulationServer(simulator, hostname_candidates=[args.hostname]) as server:
+            try:
+                server.run_forever()
+            except KeyboardInterrupt:  # FrankySim.stop's SIGINT
+                pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

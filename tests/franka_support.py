@@ -19,6 +19,8 @@ from shared.messages import EStop
 from tests.site_support import hand_sample
 
 RATE_HZ = 500.0
+#: ``RealTimeSite.move_to``'s velocity target per rad left (1/s)
+GOAL_GAIN_PER_S = 20.0
 
 # Franka's "Limits for Franka Research 3" as libfranka's rate_limiting.h computes them
 # (computeUpperLimitsJointVelocity / computeLowerLimitsJointVelocity, kLimitEps = 0.001), written
@@ -107,11 +109,14 @@ class RealTimeSite:
     synthetic hand samples at 30 Hz. ``record`` keeps, per cycle: the mode, the site's command,
     the measured joints (libfranka's state), libfranka's own commanded joints and the hand's width."""
 
-    def __init__(self, sim: FrankySim, mapping: str = "direct", **driver_settings):
+    def __init__(self, sim: FrankySim | FrankaDriver, mapping: str = "direct", **driver_settings):
         self.model = load_robot("fr3")
         self.config = SiteConfig()
         self.config.robot.model, self.config.amt.mapping = "fr3", mapping
-        self.driver = FrankaDriver(self.model, sim.host, sim_config(**driver_settings), RATE_HZ)
+        #: on a simulator, a driver of its own (closed by ``close``); else the driver given, left open
+        self._owns_driver = isinstance(sim, FrankySim)
+        self.driver = (FrankaDriver(self.model, sim.host, sim_config(**driver_settings), RATE_HZ)
+                       if self._owns_driver else sim)
         self.controller = SiteController(self.config, self.model, self.driver)
         self.seq = 0
         self.log: list[tuple] = []
@@ -121,13 +126,8 @@ class RealTimeSite:
         """Step for ``duration_s`` (or until ``until(out)`` is true); ``path(t) -> position``
         (None: no samples) sampled at ``sample_hz``; ``estop`` and the recovery request ``recover``
         arrive with the first cycle."""
-        period = 1.0 / RATE_HZ
-        start = release = time.perf_counter()
-        next_sample = start
-        while (now := time.perf_counter()) - start < duration_s:
-            if now < release:
-                time.sleep(release - now)
-            t_rel = time.perf_counter() - start
+        next_sample = time.perf_counter()
+        for t_rel in self._cycles(duration_s):
             sample = None
             if path is not None and time.perf_counter() >= next_sample:
                 self.seq += 1
@@ -135,12 +135,39 @@ class RealTimeSite:
                 next_sample += 1.0 / sample_hz
             out = self.controller.step(time.time(), sample, station_alive, estop, recover)
             estop = recover = None
-            q, _ = self.driver.read_joints()
-            self.log.append((time.perf_counter(), out.mode, out.commanded, out.q.copy(), q,
-                             self.driver.commanded_joints(), self.driver.gripper_width_m))
-            release += period
+            self._record(out.mode, out.commanded, out.q)
             if until is not None and until(out):
                 return
+
+    def move_to(self, q_goal: np.ndarray, timeout_s: float = 5.0, tolerance_rad: float = 1e-3) -> None:
+        """Bring the site's command to rest within ``tolerance_rad`` of ``q_goal`` (rad) in joint
+        space, on the wall clock: the controller's own trajectory (Ruckig, every limit of it)
+        toward a velocity target proportional to what is left, every set-point through the
+        driver and its guard. Between a test's runs; the arm's servo follows as it can."""
+        trajectory, goal = self.controller.trajectory, np.asarray(q_goal, float)
+        speed = self.model.dq_max
+        for _ in self._cycles(timeout_s):
+            out = trajectory.update(np.clip(GOAL_GAIN_PER_S * (goal - trajectory.output.position), -speed, speed))
+            assert out.error is None, out.error
+            self.driver.command(out.position, out.velocity, False)
+            self._record(self.controller.mode, True, out.position)
+            if np.abs(goal - out.position).max() < tolerance_rad and np.abs(out.velocity).max() < 1e-3:
+                return
+        raise AssertionError(f"the command not at rest at {goal.tolist()} within {timeout_s:g} s")
+
+    def _cycles(self, duration_s: float):
+        """Yield at ``RATE_HZ`` on the wall clock for ``duration_s`` (the time since the start, s)."""
+        start = release = time.perf_counter()
+        while (now := time.perf_counter()) - start < duration_s:
+            if now < release:
+                time.sleep(release - now)
+            yield time.perf_counter() - start
+            release += 1.0 / RATE_HZ
+
+    def _record(self, mode, commanded: bool, q_command: np.ndarray) -> None:
+        q, _ = self.driver.read_joints()
+        self.log.append((time.perf_counter(), mode, commanded, q_command.copy(), q,
+                         self.driver.commanded_joints(), self.driver.gripper_width_m))
 
     def tcp_error_mm(self, mode=None) -> np.ndarray:
         """Per cycle (of ``mode``, or all): distance (mm) from the measured TCP to the TCP of the
@@ -150,7 +177,7 @@ class RealTimeSite:
 
     def sent(self) -> list[np.ndarray]:
         """Spy on the set-points the driver actually sends to libfranka (the call goes through)."""
-        sent, send = [], self.driver._send_target
+        sent, send = [], FrankaDriver._send_target.__get__(self.driver)  # the driver's own, not an earlier spy
 
         def record(q):
             sent.append(np.array(q, float))
@@ -160,4 +187,5 @@ class RealTimeSite:
         return sent
 
     def close(self) -> None:
-        self.driver.close()
+        if self._owns_driver:
+            self.driver.close()

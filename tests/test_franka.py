@@ -18,7 +18,7 @@ from robot_site.drivers.base import ArmUnavailable
 from robot_site.drivers.franka import FrankaDriver
 from robot_site.kinematics.loader import load_robot
 from shared.messages import EStop, Mode
-from tests.franka_support import RealTimeSite, assert_within_fr3_limits, circle, sim_config
+from tests.franka_support import RealTimeSite, assert_within_fr3_limits, circle, near_limit_posture, sim_config
 
 franky = pytest.importorskip("franky")
 
@@ -85,14 +85,15 @@ PAUSE_S = 0.3
 def test_start_reads_the_arm_and_commands_stay_where_it_is(sim):
     site = RealTimeSite(sim, state_timeout_s=PAUSE_S)
     try:
-        # the controller's set-point before its first cycle: the joints it read from the arm
+        # the controller's set-point before its first cycle: where the driver holds the arm, the
+        # joints libfranka read from it at the start
         q0 = site.controller.out.q.copy()
-        assert site.model.within_limits(q0)
-        # that was the arm's position: a fresh reading of the arm at rest agrees (franky-sim's
-        # position hold lets the joints settle by a few µrad between two readings)
-        assert np.abs(site.driver.read_joints()[0] - q0).max() < 1e-4
-        # no station: HOLD, the set-point stays at the measured start (250 cycles: 0.5 s at 500 Hz,
-        # longer on a loaded host)
+        assert site.model.within_limits(q0) and np.all(q0 == site.driver.held_joints())
+        # that was the arm's position: a fresh reading agrees within what franky-sim's idle arm
+        # sags under gravity until control holds it (at this posture up to 1.6 mrad measured)
+        assert np.abs(site.driver.read_joints()[0] - q0).max() < 5e-3
+        # no station: HOLD, the set-point stays at the start (250 cycles: 0.5 s at 500 Hz, longer
+        # on a loaded host)
         site.run(5.0, until=lambda out: len(site.log) >= 250)
         commanded = np.array([entry[3] for entry in site.log if entry[2]])
         assert len(commanded) > 100
@@ -182,18 +183,52 @@ def _hand_streams():
     return st.lists(step, min_size=20, max_size=60)
 
 
+#: franky-sim's arm for the random streams starts 0.05 rad (2.9°) from three joint limits: joint 4's
+#: upper (the elbow stretched), joint 6's lower and joint 7's upper (``near_limit_posture``)
+NEAR_LIMITS = [(3, 0.05, True), (5, 0.05, False), (6, 0.05, True)]
+#: each stream starts with the command at rest this close to that posture (rad)
+NEAR_START_RAD = 1e-3
+
+
+@pytest.fixture(scope="module")
+def fr3_near_limits(tmp_path_factory):
+    """One franky-sim for the random streams, its arm started at rest near the limits, and one
+    driver on it: control runs from the first stream to the last (franky-sim's arm, unlike an
+    FR3, sags under gravity whenever it is not controlled: joint 6 by 70 mrad between two drivers)."""
+    start = near_limit_posture(load_robot("fr3"), NEAR_LIMITS)
+    with FrankySim(initial_q=start, log_file=tmp_path_factory.mktemp("franky") / "sim.log") as sim:
+        driver = FrankaDriver(load_robot("fr3"), sim.host, sim_config(state_timeout_s=PAUSE_S), 500.0)
+        try:
+            yield driver, start
+        finally:
+            driver.close()
+
+
 @settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                 HealthCheck.function_scoped_fixture])
 @given(stream=_hand_streams())
-def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(sim, stream):
-    """Every set-point the driver sends within the FR3's limits, its joint velocity bounds at each
-    position and its Cartesian limits included (from postures near the joint limits: the
-    in-process test_site_fr3_limits). Three streams, each a few seconds of real time: the limit
-    guard under random streams is the in-process tests' (25 examples there), what this adds is
-    libfranka's path from the guard to the simulated arm."""
-    site = RealTimeSite(sim, mapping="position", state_timeout_s=PAUSE_S)
+def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_fr3_limits(fr3_near_limits, stream):
+    """From 0.05 rad of three joint limits, joint 6's among them (one simulator and one driver:
+    before each stream the command is brought there, after it the site stops the arm), every
+    set-point the driver sends, from the one it held the arm at, within the FR3's limits, its
+    joint velocity bounds at each position and its Cartesian limits included, and the driver
+    refused none. The first stream's site starts where the driver's start read the arm, which
+    franky-sim's arm sags away from until control holds it (tens of mrad at joint 6 here): a
+    site starting from a later reading stepped by more than the velocity bound near joint 6's
+    limit allows in a cycle, and faulted. Three streams, each a few seconds of real time: the
+    limit guard under random streams from drawn near-limit postures is the in-process tests'
+    (test_site_fr3_limits), what this adds is libfranka's path from the guard to the arm."""
+    driver, start = fr3_near_limits
+    site = RealTimeSite(driver, mapping="position")
     try:
+        # the site starts where the driver holds the arm: the first stream where libfranka read
+        # it at the driver's start (franky-sim's arm sagging meanwhile), the others where the
+        # last one left it; then its command is brought to rest at the start (checked too)
+        held = driver.held_joints()
+        assert np.all(site.controller.out.q == held)
         sent = site.sent()
+        site.move_to(start, tolerance_rad=NEAR_START_RAD)
+        moved = len(sent)
         position = np.array([0.0, 0.0, 0.8])
         steps = iter(stream)
         left = len(stream)
@@ -208,10 +243,12 @@ def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_
         # the whole stream at 30 Hz, and at least 150 commands to judge (a loaded host runs fewer
         # of the 500 Hz cycles in the stream's time)
         site.run(len(stream) / 30.0 + 5.0, path, grip=lambda t: bool(int(t * 7) % 2),
-                 until=lambda out: left <= 0 and len(sent) >= 150)
+                 until=lambda out: left <= 0 and len(sent) - moved >= 150)
+        assert left <= 0 and len(sent) - moved >= 150, (left, len(sent) - moved)
+        # the station gone: the site's stop to rest, where the next stream's site starts
+        site.run(3.0, station_alive=False, until=lambda out: np.abs(out.dq).max() < 1e-9)
         m, dt = site.model, 1.0 / 500.0
-        q = np.array(sent)
-        assert left <= 0 and len(q) >= 150, (left, len(q))
+        q = np.array([held, *sent])  # from where the arm was held at rest: the first step too
         assert np.all((q >= m.q_min) & (q <= m.q_max))
         tol = 1.0 + 1e-6
         d1 = np.diff(q, axis=0)
@@ -224,6 +261,6 @@ def test_a_random_hand_stream_never_makes_the_driver_send_a_command_outside_the_
         q_d = np.array([entry[5] for entry in site.log])
         q_d = q_d[np.abs(q_d).sum(axis=1) > 0.0]
         assert np.all((q_d >= m.q_min) & (q_d <= m.q_max))
-        assert site.driver.violations == 0
+        assert site.driver.violations == 0 and site.driver.fault() is None, site.driver.fault()
     finally:
         site.close()
