@@ -36,6 +36,8 @@ from experiment.processes import wait_for_port
 log = logging.getLogger("hmi.franka_sim")
 
 ROBOT_PORT, GRIPPER_PORT = 1337, 1338
+#: where franky-sim's arm starts (rad; its ``DEFAULT_INITIAL_JOINT_POS``), not the model's home
+START_Q_RAD = (0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785)
 #: franky-sim's nice value when started as root (module docstring)
 SIM_NICE = -10
 

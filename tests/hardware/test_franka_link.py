@@ -203,6 +203,7 @@ def test_a_recovery_starts_a_killed_hand_process_again_and_the_hand_then_follows
     old_hand = driver._hand.process
     open_width_m = driver.gripper_width_m
     old_hand.kill()
+    old_hand.wait(timeout=5.0)  # ended, not only signalled: a SIGKILLed process takes a moment to exit
     driver._arm.process.kill()
     site.run(1.0, circle(0.03, 4.0), until=lambda out: out.mode == Mode.FAULT)
     assert site.log[-1][1] == Mode.FAULT
