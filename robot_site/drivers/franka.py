@@ -303,12 +303,12 @@ class FrankaDriver:
         hand = self._hand
         if not self.config.hand or (hand is not None and hand.alive() and not self._hand_failed):
             return
+        why = "lost its gripper" if hand is not None and hand.alive() else "had ended"  # before the close ends it
         if hand is not None:
             hand.close(grace_s=0.0)
         self._hand, self._hand_busy, self._hand_failed = _Bridge("hand", self.host), True, False  # busy until ready
         self.hand_restarts += 1
-        log.warning("Franka Hand: its process is started again (it %s)", "lost its gripper" if hand is not None
-                    and hand.alive() else "had ended")
+        log.warning("Franka Hand: its process is started again (it %s)", why)
 
     def _restart_at(self, q: np.ndarray) -> None:
         """Clear the fault: the arm at rest at its measured joints ``q``, the limit guard from there."""
