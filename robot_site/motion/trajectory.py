@@ -181,10 +181,6 @@ class VelocityTrajectory:
         self.q_hi = model.q_max - LIMIT_EPS_RAD
         self.dq_max = model.dq_max
         self._cartesian = None if model.cartesian is None else CartesianScale(model)
-        #: the factors on the joint acceleration and jerk limits (:meth:`_use_scales`)
-        self._scales = (1.0, 1.0) if self._cartesian is None else self._cartesian.floor
-        self.ddq_max, self.dddq_max = model.ddq_max * self._scales[0], model.dddq_max * self._scales[1]
-        self._brake_decel = 0.5 * self.ddq_max  # braking curve of the target cap
         self._bounded = model.spec.joint_velocity_bound is not None
         self._otg = Ruckig(n, dt_s)
         self._inp = self._input(model)
@@ -192,6 +188,8 @@ class VelocityTrajectory:
         self._brake_otg = Ruckig(n)
         self._brake_inp = self._input(model)
         self._brake_inp.target_velocity = [0.0] * n
+        # the joint acceleration and jerk limits planned with, their factors and the braking curve
+        self._use_scales((1.0, 1.0) if self._cartesian is None else self._cartesian.floor)
         self._zero = [0.0] * n
         self._brake_traj = Trajectory(n)
         self.guard = LimitGuard(model, dt_s, GUARD_RTOL)
@@ -202,8 +200,6 @@ class VelocityTrajectory:
         inp.control_interface = ControlInterface.Velocity
         inp.synchronization = Synchronization.No
         inp.max_velocity = model.dq_max.tolist()
-        inp.max_acceleration = self.ddq_max.tolist()
-        inp.max_jerk = self.dddq_max.tolist()
         inp.target_acceleration = [0.0] * model.n
         return inp
 
@@ -288,7 +284,7 @@ class VelocityTrajectory:
         """Plan (and brake) with the joint acceleration and jerk limits scaled by ``scales``."""
         self._scales = scales
         self.ddq_max, self.dddq_max = self.model.ddq_max * scales[0], self.model.dddq_max * scales[1]
-        self._brake_decel = 0.5 * self.ddq_max
+        self._brake_decel = 0.5 * self.ddq_max  # braking curve of the target cap
         for inp in (self._inp, self._brake_inp):
             inp.max_acceleration = self.ddq_max.tolist()
             inp.max_jerk = self.dddq_max.tolist()
